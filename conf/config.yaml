@@ -1,0 +1,16 @@
+# Top of the composition that `kiss-imu params` turns into params.yaml.
+# Groups: one file per section default; `dataset` presets set sequences and datasets
+# (and may override any section, e.g. the tiny preset shortens training).
+defaults:
+  - simulation: default
+  - icp: default
+  - overlap: default
+  - pgo: default
+  - gmm: default
+  - train: default
+  - evaluate: default
+  - dataset: sim
+  - _self_
+
+trained_variants: [plain, gmm, supervised]
+variants: [baseline, plain, gmm, adaptive, full, supervised]

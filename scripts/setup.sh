@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Idempotent set-up: system libraries, a virtual environment in .venv and the pinned
+# packages. A second run only checks. Used by `make run`, `make test` and CI.
+#   scripts/setup.sh          pipeline packages
+#   scripts/setup.sh --dev    also the test oracles (gtsam, evo, pytest) and Chromium
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DEV=0; [ "${1:-}" = "--dev" ] && DEV=1
+PY=${PYTHON:-python3}
+VENV=.venv
+STAMP=$VENV/.installed
+
+apt_updated=0
+apt_install() {  # apt_install PKG...: install Debian packages (we run as root; sudo otherwise)
+  local SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  if [ $apt_updated -eq 0 ]; then $SUDO apt-get update -qq; apt_updated=1; fi
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "$@" >/dev/null
+}
+
+# open3d's wheel links against libusb-1.0.
+if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
+  echo "setup: installing libusb-1.0 (needed by open3d)"; apt_install libusb-1.0-0
+fi
+if [ $DEV -eq 1 ] && ! command -v chromium >/dev/null 2>&1; then
+  echo "setup: installing chromium (report test)"; apt_install chromium
+fi
+
+if [ ! -x $VENV/bin/python ]; then
+  echo "setup: creating $VENV"; $PY -m venv $VENV
+fi
+want="$(cat requirements.txt pyproject.toml; [ $DEV -eq 1 ] && cat requirements-dev.txt)"
+want_hash=$(printf '%s' "$want" | sha256sum | cut -c1-16)
+if [ ! -f $STAMP ] || ! grep -qx "$want_hash" $STAMP; then
+  echo "setup: installing packages into $VENV (first run takes a few minutes)"
+  reqs=(-r requirements.txt); [ $DEV -eq 1 ] && reqs+=(-r requirements-dev.txt)
+  $VENV/bin/pip install -q --disable-pip-version-check "${reqs[@]}"
+  $VENV/bin/pip install -q --disable-pip-version-check --no-deps -e .
+  # A --dev install also satisfies a plain one: record both hashes.
+  { echo "$want_hash"; printf '%s' "$(cat requirements.txt pyproject.toml)" | sha256sum | cut -c1-16; } > $STAMP
+fi
+$VENV/bin/python -c "import open3d, torch, kiss_icp, rosbags, kiss_imu" \
+  || { echo "setup: the environment in $VENV does not import; delete it and rerun" >&2; exit 1; }

@@ -1,0 +1,1 @@
+"""File formats: artifacts, trajectories, rosbags."""

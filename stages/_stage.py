@@ -1,0 +1,37 @@
+"""What every stage script shares: logging, params loading, clean error exits."""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+from collections.abc import Callable
+
+from kiss_imu.config import Params, load_params
+from kiss_imu.errors import KissImuError
+from kiss_imu.io.artifacts import write_json
+
+import layout
+
+log = logging.getLogger("kiss_imu.stage")
+
+
+def run(main: Callable[[Params, list[str]], None]) -> None:
+    """Run `main(params, argv)`; a KissImuError exits with status 2 and its message, no traceback."""
+    logging.basicConfig(level=os.environ.get("KISS_IMU_LOG", "INFO"),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    name = os.path.basename(sys.argv[0]).removesuffix(".py")
+    start = time.perf_counter()
+    try:
+        params = load_params(layout.ROOT / "params.yaml")
+        main(params, sys.argv[1:])
+    except KissImuError as exc:
+        print(f"error: {name} {' '.join(sys.argv[1:])}: {exc}", file=sys.stderr)
+        sys.exit(2)
+    elapsed = time.perf_counter() - start
+    log.info("%s %s done in %.1f s", name, " ".join(sys.argv[1:]), elapsed)
+    # Timings stay out of the artifacts (they would break byte-identical outputs); the
+    # report reads these untracked side files.
+    tag = "@".join([name] + sys.argv[1:2])
+    write_json({"stage": tag, "seconds": round(elapsed, 3)}, layout.REPORTS / "timings" / f"{tag}.json")

@@ -1,0 +1,54 @@
+"""params.yaml validation: every bad key is named with its value and what was expected."""
+
+import copy
+
+import pytest
+import yaml
+
+from kiss_imu.config import load_params, validate_params
+from kiss_imu.errors import ParamsError
+
+
+def _minimal():
+    seq = {"dataset": "d", "role": "train", "root": "data/raw/s", "bag": "recording",
+           "lidar": {"topic": "/points"}, "imu": {"topic": "/imu"}}
+    return {"sequences": {"s1": seq, "s2": dict(seq, role="test")},
+            "datasets": {"d": {"platform": "wheeled"}}, "dataset_names": ["d"]}
+
+
+def test_minimal_params_validate_with_defaults():
+    p = validate_params(_minimal())
+    assert p.sequences_of("d") == ["s1", "s2"]
+    assert p.sequences_of("d", "test") == ["s2"]
+    assert p.sequences["s1"].lidar.topic == "/points"
+
+
+@pytest.mark.parametrize("mutate, expect", [
+    (lambda d: d["sequences"]["s1"].update(role="seen"), "sequences.s1.role = 'seen'"),
+    (lambda d: d["sequences"]["s1"].update(colour="red"), "sequences.s1.colour: unknown key"),
+    (lambda d: d["sequences"]["s1"].pop("lidar"), "sequences.s1.lidar: required key is missing"),
+    (lambda d: d["sequences"]["s1"]["imu"].update(gap_warn_s=-1), "sequences.s1.imu.gap_warn_s = -1"),
+    (lambda d: d["sequences"]["s1"].update(dataset="nope"), "sequences.s1.dataset = 'nope'"),
+    (lambda d: d.update(dataset_names=["d", "e"]), "dataset_names = ['d', 'e']"),
+    (lambda d: d["sequences"].update({"bad key": d["sequences"]["s1"]}), "key 'bad key'"),
+    (lambda d: d["sequences"]["s1"].update(role="test"), "datasets.d: expected at least one sequence with role 'train'"),
+    (lambda d: d.update(variants=["baseline", "magic"]), "variants: 'magic' is not one of"),
+])
+def test_bad_values_are_named(mutate, expect):
+    d = copy.deepcopy(_minimal())
+    mutate(d)
+    with pytest.raises(ParamsError) as err:
+        validate_params(d, source="p.yaml")
+    assert expect in str(err.value)
+    assert str(err.value).startswith("p.yaml")
+
+
+def test_load_params_errors_name_the_file(tmp_path):
+    with pytest.raises(ParamsError, match="does not exist"):
+        load_params(tmp_path / "params.yaml")
+    bad = tmp_path / "params.yaml"
+    bad.write_text("sequences: [1, 2\n")
+    with pytest.raises(ParamsError, match="not valid YAML"):
+        load_params(bad)
+    bad.write_text(yaml.safe_dump(_minimal()))
+    assert load_params(bad).dataset_names == ["d"]
