@@ -28,12 +28,16 @@ fi
 if [ ! -x $VENV/bin/python ]; then
   echo "setup: creating $VENV"; $PY -m venv $VENV
 fi
-want="$(cat requirements.txt pyproject.toml; [ $DEV -eq 1 ] && cat requirements-dev.txt)"
+want="$(cat requirements.txt pyproject.toml; if [ $DEV -eq 1 ]; then cat requirements-dev.txt; fi)"
 want_hash=$(printf '%s' "$want" | sha256sum | cut -c1-16)
 if [ ! -f $STAMP ] || ! grep -qx "$want_hash" $STAMP; then
   echo "setup: installing packages into $VENV (first run takes a few minutes)"
   reqs=(-r requirements.txt); [ $DEV -eq 1 ] && reqs+=(-r requirements-dev.txt)
-  $VENV/bin/pip install -q --disable-pip-version-check "${reqs[@]}"
+  # pip warns about every local index folder it does not use; keep real messages only.
+  if ! $VENV/bin/pip install -q --disable-pip-version-check "${reqs[@]}" 2>&1 \
+      | { grep -v "is ignored: it is neither a file nor a directory" || true; }; then
+    echo "setup: pip install failed (see above)" >&2; exit 1
+  fi
   $VENV/bin/pip install -q --disable-pip-version-check --no-deps -e .
   # A --dev install also satisfies a plain one: record both hashes.
   { echo "$want_hash"; printf '%s' "$(cat requirements.txt pyproject.toml)" | sha256sum | cut -c1-16; } > $STAMP

@@ -1,0 +1,172 @@
+# The stage graph. Paths must agree with stages/layout.py (tests/test_layout.py checks).
+# Per-sequence stages declare only their own `sequences.<key>` entry plus the sections
+# they read, so editing one sequence reruns only that sequence's stages.
+stages:
+  simulate:
+    foreach: ${simulation.sequences}
+    do:
+      cmd: python stages/simulate.py ${key}
+      deps:
+        - stages/simulate.py
+        - src/kiss_imu/sim
+      params:
+        - simulation.sequences.${key}
+        - simulation.units
+        - simulation.lidars
+      outs:
+        - data/raw/${key}
+
+  extract:
+    foreach: ${sequences}
+    do:
+      cmd: python stages/extract.py ${key}
+      deps:
+        - stages/extract.py
+        - src/kiss_imu/io
+        - ${item.root}
+      params:
+        - sequences.${key}
+      outs:
+        - data/extract/${item.dataset}/${item.role}/${key}
+
+  icp:
+    foreach: ${sequences}
+    do:
+      cmd: python stages/icp.py ${key}
+      deps:
+        - stages/icp.py
+        - src/kiss_imu/lidar
+        - data/extract/${item.dataset}/${item.role}/${key}
+      params:
+        - icp
+        - overlap
+      outs:
+        - data/icp/${item.dataset}/${item.role}/${key}.parquet
+
+  pgo:
+    foreach: ${sequences}
+    do:
+      cmd: python stages/pgo.py ${key}
+      deps:
+        - stages/pgo.py
+        - src/kiss_imu/lie.py
+        - src/kiss_imu/imu
+        - src/kiss_imu/graph
+        - data/extract/${item.dataset}/${item.role}/${key}
+        - data/icp/${item.dataset}/${item.role}/${key}.parquet
+      params:
+        - pgo
+      outs:
+        - data/pgo/${item.dataset}/${item.role}/${key}.parquet
+
+  select:
+    foreach: ${sequences}
+    do:
+      cmd: python stages/select.py ${key}
+      deps:
+        - stages/select.py
+        - src/kiss_imu/labels
+        - src/kiss_imu/lidar
+        - data/extract/${item.dataset}/${item.role}/${key}
+        - data/icp/${item.dataset}/${item.role}/${key}.parquet
+        - data/pgo/${item.dataset}/${item.role}/${key}.parquet
+      params:
+        - overlap
+        - pgo
+      outs:
+        - data/labels/${item.dataset}/${item.role}/${key}.parquet
+
+  gmm:
+    foreach: ${datasets}
+    do:
+      cmd: python stages/gmm.py ${key}
+      deps:
+        - stages/gmm.py
+        - src/kiss_imu/motion
+        - data/extract/${key}/train
+      params:
+        - gmm
+      outs:
+        - data/gmm/${key}
+
+  motion:
+    foreach: ${datasets}
+    do:
+      cmd: python stages/motion.py ${key}
+      deps:
+        - stages/motion.py
+        - src/kiss_imu/motion
+        - data/extract/${key}
+        - data/gmm/${key}
+      params:
+        - gmm
+      outs:
+        - data/motion/${key}.json
+
+  train:
+    matrix:
+      dataset: ${dataset_names}
+      variant: ${trained_variants}
+    cmd: python stages/train.py ${item.dataset} ${item.variant}
+    deps:
+      - stages/train.py
+      - src/kiss_imu/lie.py
+      - src/kiss_imu/imu
+      - src/kiss_imu/graph
+      - src/kiss_imu/model
+      - src/kiss_imu/train
+      - data/extract/${item.dataset}/train
+      - data/icp/${item.dataset}/train
+      - data/pgo/${item.dataset}/train
+      - data/labels/${item.dataset}/train
+      - data/gmm/${item.dataset}
+    params:
+      - train
+    outs:
+      - models/${item.dataset}/${item.variant}/model.pt
+    metrics:
+      - models/${item.dataset}/${item.variant}/metrics.json:
+          cache: false
+    plots:
+      - models/${item.dataset}/${item.variant}/curves.csv:
+          cache: false
+
+  evaluate:
+    foreach: ${sequences}
+    do:
+      cmd: python stages/evaluate.py ${key}
+      deps:
+        - stages/evaluate.py
+        - src/kiss_imu/eval
+        - src/kiss_imu/graph
+        - src/kiss_imu/imu
+        - src/kiss_imu/model
+        - models/${item.dataset}
+        - data/extract/${item.dataset}/${item.role}/${key}
+        - data/icp/${item.dataset}/${item.role}/${key}.parquet
+      params:
+        - evaluate
+        - variants
+      outs:
+        - data/eval/${item.dataset}/${item.role}/${key}
+
+  report:
+    cmd: python stages/report.py
+    deps:
+      - stages/report.py
+      - src/kiss_imu/report
+      - data/eval
+      - data/gmm
+      - data/motion
+      - data/labels
+      - data/icp
+      - models
+    params:
+      - evaluate
+    outs:
+      - reports/index.html:
+          cache: false
+      - reports/metrics.csv:
+          cache: false
+      - reports/timings.csv:
+          cache: false

@@ -1,0 +1,61 @@
+"""dvc.yaml and stages/layout.py name the same paths for every stage of params.yaml."""
+
+from pathlib import Path
+
+import pytest
+
+import layout
+from kiss_imu.config import load_params
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _expected(params, name: str, key: str) -> set[str]:
+    rel = lambda p: str(Path(p).relative_to(layout.ROOT))  # noqa: E731
+    if name == "simulate":
+        return {rel(layout.raw_dir(key))}
+    if name == "extract":
+        return {rel(layout.extract_dir(params, key))}
+    if name == "icp":
+        return {rel(layout.icp_path(params, key))}
+    if name == "pgo":
+        return {rel(layout.pgo_path(params, key))}
+    if name == "select":
+        return {rel(layout.labels_path(params, key))}
+    if name == "gmm":
+        return {rel(layout.gmm_dir(key))}
+    if name == "motion":
+        return {rel(layout.motion_path(key))}
+    if name == "train":
+        ds, variant = key.split("-", 1)
+        d = layout.model_dir(ds, variant)
+        return {rel(d / "model.pt"), rel(d / "metrics.json"), rel(d / "curves.csv")}
+    if name == "evaluate":
+        return {rel(layout.eval_dir(params, key))}
+    if name == "report":
+        return {rel(layout.REPORTS / n) for n in ("index.html", "metrics.csv", "timings.csv")}
+    raise AssertionError(f"stage {name} unknown to this test")
+
+
+def test_dvc_outs_match_layout():
+    from dvc.repo import Repo
+    params = load_params(ROOT / "params.yaml")
+    with Repo(str(ROOT)) as repo:
+        stages = list(repo.index.stages)
+    seen = set()
+    for st in stages:
+        name, _, key = st.addressing.partition("@")
+        outs = {str(Path(o.def_path)) for o in st.outs}
+        assert outs == _expected(params, name, key), st.addressing
+        seen.add(name)
+    assert seen == {"simulate", "extract", "icp", "pgo", "select", "gmm", "motion", "train",
+                    "evaluate", "report"}
+    n_seq = len(params.sequences)
+    n_names = sum(1 for s in stages if s.addressing.startswith("extract@"))
+    assert n_names == n_seq
+
+
+@pytest.mark.parametrize("stage", ["simulate", "extract", "icp", "pgo", "select", "gmm", "motion",
+                                   "train", "evaluate", "report"])
+def test_every_stage_has_a_script(stage):
+    assert (ROOT / "stages" / f"{stage}.py").exists()
