@@ -11,6 +11,8 @@ stages:
         - src/kiss_imu/sim
       params:
         - simulation.sequences.${key}
+        - simulation.scenes
+        - simulation.platforms
         - simulation.units
         - simulation.lidars
       outs:
