@@ -147,8 +147,11 @@ stages:
         - data/extract/${item.dataset}/${item.role}/${key}
         - data/icp/${item.dataset}/${item.role}/${key}.parquet
       params:
+        - sequences.${key}
         - evaluate
+        - pgo
         - variants
+        - trained_variants
       outs:
         - data/eval/${item.dataset}/${item.role}/${key}
 
@@ -157,6 +160,7 @@ stages:
     deps:
       - stages/report.py
       - src/kiss_imu/report
+      - src/kiss_imu/eval
       - data/eval
       - data/gmm
       - data/motion
@@ -164,11 +168,17 @@ stages:
       - data/icp
       - models
     params:
+      - report
       - evaluate
+      - variants
+      - sequences
+      - datasets
     outs:
       - reports/index.html:
           cache: false
       - reports/metrics.csv:
           cache: false
       - reports/timings.csv:
+          cache: false
+      - reports/ttests.csv:
           cache: false

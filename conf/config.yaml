@@ -9,6 +9,7 @@ defaults:
   - gmm: default
   - train: default
   - evaluate: default
+  - report: default
   - dataset: sim
   - _self_
 

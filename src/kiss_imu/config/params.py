@@ -15,7 +15,7 @@ from pydantic import Field, ValidationError, model_validator
 
 from kiss_imu.config.base import Section
 from kiss_imu.config.dataset import DatasetParams
-from kiss_imu.config.evaluate import EvaluateParams
+from kiss_imu.config.evaluate import EvaluateParams, ReportParams
 from kiss_imu.config.gmm import GmmParams
 from kiss_imu.config.icp import IcpParams, OverlapParams
 from kiss_imu.config.pgo import PgoParams
@@ -41,6 +41,7 @@ class Params(Section):
     gmm: GmmParams = Field(default_factory=GmmParams)
     train: TrainParams = Field(default_factory=TrainParams)
     evaluate: EvaluateParams = Field(default_factory=EvaluateParams)
+    report: ReportParams = Field(default_factory=ReportParams)
 
     @model_validator(mode="after")
     def _cross_checks(self) -> "Params":

@@ -1,0 +1,13 @@
+# evaluate: adaptive-PGO evaluation and the paper's metrics (docs/report.md).
+rpe_interval_s: 0.2        # RPE interval; each starts from ground-truth pose and velocity (paper: 0.2 s)
+drift_horizons_s: [1.0, 5.0, 10.0]  # IMU-only dead-reckoning horizons of the drift metric
+max_time_diff_s: 0.01      # largest time difference when associating estimate and ground-truth poses
+max_imu_gap_s: 0.05        # RPE/drift intervals spanning a larger IMU gap are skipped (counted)
+kappa_r: 1.0e5             # eq. 11: ICP rotation information per unit overlap [1/rad^2] (~(3 mrad)^-2)
+kappa_p: 2.5e3             # eq. 11: ICP translation information per unit overlap [1/m^2] (~(2 cm)^-2)
+tau_R: 1.0                 # eq. 11: scale of the IMU rotation information (1 = trust the propagated covariance)
+tau_v: 1.0                 # eq. 11: scale of the IMU velocity information
+tau_p: 1.0                 # eq. 11: scale of the IMU position information
+imu_information: block     # block: inverse of each 3x3 block of Sigma (eq. 11's three terms); full: tau-scaled Sigma^-1
+min_variance: 1.0e-12      # eigenvalue floor of propagated covariances before inversion (counted repair)
+outages: {}                # sequence key -> [{start_s, duration_s}], seconds after the first IMU sample

@@ -1,0 +1,83 @@
+"""`evaluate` section (adaptive-PGO evaluation, metrics) and `report` section."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, field_validator, model_validator
+
+from kiss_imu.config.base import Section
+
+
+class OutageSpan(Section):
+    """A LiDAR outage: ICP edges overlapping [start_s, start_s + duration_s) are withheld."""
+
+    start_s: float = Field(ge=0, description="seconds after the sequence's first IMU sample")
+    duration_s: float = Field(gt=0, le=3600, description="length of the outage in seconds")
+
+
+class EvaluateParams(Section):
+    rpe_interval_s: float = Field(0.2, gt=0, le=10,
+                                  description="RPE interval: each starts from ground-truth pose and velocity (paper: 0.2 s)")
+    drift_horizons_s: list[float] = Field(default_factory=lambda: [1.0, 5.0, 10.0],
+                                          description="IMU-only dead-reckoning horizons for the drift metric")
+    max_time_diff_s: float = Field(0.01, gt=0, le=1.0,
+                                   description="largest time difference when associating estimate and ground-truth poses")
+    max_imu_gap_s: float = Field(0.05, gt=0, le=5.0,
+                                 description="RPE/drift intervals spanning an IMU gap larger than this are skipped (counted)")
+    kappa_r: float = Field(1.0e5, gt=0, le=1e12,
+                           description="eq. 11: ICP rotation information per unit overlap [1/rad^2]")
+    kappa_p: float = Field(2.5e3, gt=0, le=1e12,
+                           description="eq. 11: ICP translation information per unit overlap [1/m^2]")
+    tau_R: float = Field(1.0, gt=0, le=1e6, description="eq. 11: scale of the IMU rotation information")
+    tau_v: float = Field(1.0, gt=0, le=1e6, description="eq. 11: scale of the IMU velocity information")
+    tau_p: float = Field(1.0, gt=0, le=1e6, description="eq. 11: scale of the IMU position information")
+    imu_information: Literal["block", "full"] = Field(
+        "block", description="block: inverse of each 3x3 block of Sigma (eq. 11's separate terms); full: tau-scaled Sigma^-1")
+    min_variance: float = Field(1e-12, gt=0, le=1e-2,
+                                description="eigenvalue floor of propagated covariances before inversion (counted repair)")
+    outages: dict[str, list[OutageSpan]] = Field(
+        default_factory=dict, description="sequence key -> LiDAR outage spans for the outage scenario")
+
+    @field_validator("drift_horizons_s")
+    @classmethod
+    def _positive_horizons(cls, v: list[float]) -> list[float]:
+        if not v or any(h <= 0 or h > 600 for h in v):
+            raise ValueError(f"expected a non-empty list of horizons in (0, 600] s, got {v}")
+        if sorted(set(v)) != list(v):
+            raise ValueError(f"expected strictly increasing horizons, got {v}")
+        return v
+
+    @model_validator(mode="after")
+    def _outages_do_not_overlap(self) -> "EvaluateParams":
+        for seq, spans in self.outages.items():
+            ordered = sorted(spans, key=lambda s: s.start_s)
+            for a, b in zip(ordered, ordered[1:]):
+                if a.start_s + a.duration_s > b.start_s:
+                    raise ValueError(f"outages.{seq}: spans starting at {a.start_s} s and {b.start_s} s overlap")
+        return self
+
+
+REPORT_VARIANTS = ("baseline", "plain", "gmm", "adaptive", "full", "supervised")
+
+
+class ReportParams(Section):
+    title: str = Field("KISS-IMU evaluation report", min_length=1, max_length=200,
+                       description="title of reports/index.html")
+    max_plot_points: int = Field(1500, ge=50, le=100000,
+                                 description="trajectories are decimated to at most this many points per line")
+    ttest_pairs: list[tuple[str, str]] = Field(
+        default_factory=lambda: [("baseline", "full"), ("plain", "gmm"), ("gmm", "full"), ("adaptive", "full")],
+        description="variant pairs compared with a paired t-test on per-pose APE")
+    significance: float = Field(0.05, gt=0, lt=1, description="p-value below which a difference is called significant")
+
+    @field_validator("ttest_pairs")
+    @classmethod
+    def _known_variants(cls, v: list[tuple[str, str]]) -> list[tuple[str, str]]:
+        for a, b in v:
+            for name in (a, b):
+                if name not in REPORT_VARIANTS:
+                    raise ValueError(f"pair ({a!r}, {b!r}): {name!r} is not one of {list(REPORT_VARIANTS)}")
+            if a == b:
+                raise ValueError(f"pair ({a!r}, {b!r}): expected two different variants")
+        return v

@@ -1,0 +1,1 @@
+"""Self-contained HTML report (inline SVG, no external resources) and long-form CSV tables."""

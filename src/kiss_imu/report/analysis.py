@@ -1,0 +1,132 @@
+"""Numbers the report derives: per-pose APE, paired t-tests, pseudo-label error, the paper's claims."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+from scipy.spatial.transform import Rotation
+
+from kiss_imu.eval.metrics import PoseErrors, Trajectory, ape_errors, ground_truth_states
+
+PAPER_NAMES = {"baseline": "Baseline*", "plain": "Ours\u2021", "gmm": "Ours\u2020",
+               "adaptive": "Ours\u2020\u2020", "full": "Ours", "supervised": "AirIMU*-style upper bound"}
+
+
+def metric(seq_metrics: dict | None, variant: str, name: str) -> float:
+    """A metric from metrics.json, NaN where the variant or metric is absent."""
+    try:
+        v = seq_metrics["variants"][variant]["metrics"][name]
+        return float(v) if v is not None else float("nan")
+    except (KeyError, TypeError, ValueError):
+        return float("nan")
+
+
+def per_pose_ape(gt: Trajectory, trajectories: dict[str, Trajectory], max_diff_s: float) -> dict[str, PoseErrors]:
+    return {v: ape_errors(gt, t, "origin", max_diff_s) for v, t in trajectories.items()}
+
+
+@dataclass(frozen=True)
+class PairedTest:
+    a: str
+    b: str
+    n: int
+    mean_diff: float  # mean(err_a - err_b)
+    p_value: float
+
+
+def paired_ttest(errors: dict[str, PoseErrors], a: str, b: str) -> PairedTest | None:
+    """scipy.stats.ttest_rel on the APE of poses both variants have (paired by time)."""
+    if a not in errors or b not in errors:
+        return None
+    ea, eb = errors[a], errors[b]
+    common, ia, ib = np.intersect1d(ea.t_ns, eb.t_ns, return_indices=True)
+    if len(common) < 3:
+        return PairedTest(a, b, len(common), float("nan"), float("nan"))
+    xa, xb = ea.errors[ia], eb.errors[ib]
+    d = xa - xb
+    if np.allclose(d, 0.0, atol=1e-15):
+        return PairedTest(a, b, len(common), 0.0, 1.0)
+    res = stats.ttest_rel(xa, xb)
+    return PairedTest(a, b, len(common), float(d.mean()), float(res.pvalue))
+
+
+def label_errors(labels: pd.DataFrame, gt: Trajectory) -> pd.DataFrame:
+    """Error of each chosen relative pose against the ground truth's relative pose.
+
+    Columns: source, trans_err_m, rot_err_rad; only valid labels within the ground truth's span.
+    """
+    df = labels[labels["valid"].astype(bool)]
+    df = df[(df["t_i_ns"] >= gt.t_ns[0]) & (df["t_j_ns"] <= gt.t_ns[-1])]
+    if df.empty:
+        return pd.DataFrame({"source": [], "trans_err_m": [], "rot_err_rad": []})
+    si = ground_truth_states(gt, df["t_i_ns"].to_numpy(np.int64))
+    sj = ground_truth_states(gt, df["t_j_ns"].to_numpy(np.int64))
+    dR_gt = np.swapaxes(si.R, 1, 2) @ sj.R
+    dp_gt = np.einsum("nji,nj->ni", si.R, sj.p - si.p)  # R_i^T (p_j - p_i)
+    dp = df[["x", "y", "z"]].to_numpy(np.float64)
+    dR = Rotation.from_quat(df[["qx", "qy", "qz", "qw"]].to_numpy(np.float64)).as_matrix()
+    rot_err = Rotation.from_matrix(np.swapaxes(dR_gt, 1, 2) @ dR).magnitude()
+    return pd.DataFrame({"source": df["source"].astype(str).to_numpy(),
+                         "trans_err_m": np.linalg.norm(dp - dp_gt, axis=1), "rot_err_rad": rot_err})
+
+
+@dataclass(frozen=True)
+class Claim:
+    text: str
+    status: str  # "holds", "does not hold", "cannot be checked"
+    detail: str
+
+
+def check_claims(table: dict[str, dict[str, dict[str, float]]], roles: dict[str, str]) -> list[Claim]:
+    """The issue's expected results, checked on this data.
+
+    table[seq][variant] = {"ape_m": .., "rpe_m": ..}; roles[seq] = train/test.
+    """
+    unseen = [s for s in table if roles.get(s) == "test"]
+    claims = []
+
+    def val(seq, v, m):
+        return table.get(seq, {}).get(v, {}).get(m, float("nan"))
+
+    # 1. full < baseline APE on every unseen sequence
+    pairs = [(s, val(s, "full", "ape_m"), val(s, "baseline", "ape_m")) for s in unseen]
+    known = [(s, f, b) for s, f, b in pairs if np.isfinite(f) and np.isfinite(b)]
+    text = "full has lower APE than baseline on every unseen sequence"
+    if not unseen or len(known) < len(pairs) or not known:
+        missing = [s for s, f, b in pairs if not (np.isfinite(f) and np.isfinite(b))]
+        claims.append(Claim(text, "cannot be checked",
+                            "no unseen sequence" if not unseen else f"APE missing on {missing}"))
+    else:
+        fails = [f"{s}: full {f:.3f} m vs baseline {b:.3f} m" for s, f, b in known if not f < b]
+        ok = [f"{s}: {f:.3f} m < {b:.3f} m" for s, f, b in known if f < b]
+        claims.append(Claim(text, "holds" if not fails else "does not hold",
+                            "; ".join(fails) if fails else "; ".join(ok)))
+    # 2. mean RPE over unseen: gmm < plain
+    text = "gmm has lower RPE than plain on average over unseen sequences"
+    g = [val(s, "gmm", "rpe_m") for s in unseen]
+    p = [val(s, "plain", "rpe_m") for s in unseen]
+    if not unseen or not all(np.isfinite(g + p)):
+        claims.append(Claim(text, "cannot be checked", "RPE of gmm or plain missing on an unseen sequence"
+                            if unseen else "no unseen sequence"))
+    else:
+        mg, mp = float(np.mean(g)), float(np.mean(p))
+        claims.append(Claim(text, "holds" if mg < mp else "does not hold",
+                            f"mean RPE gmm {mg:.4f} m vs plain {mp:.4f} m ({(mg - mp) / mp * 100:+.1f} %)"))
+    # 3. full < gmm APE on every sequence
+    text = "full has lower APE than gmm (every sequence)"
+    pairs = [(s, val(s, "full", "ape_m"), val(s, "gmm", "ape_m")) for s in table]
+    known = [(s, f, b) for s, f, b in pairs if np.isfinite(f) and np.isfinite(b)]
+    if not known:
+        claims.append(Claim(text, "cannot be checked", "APE of full or gmm missing everywhere"))
+    else:
+        fails = [f"{s}: full {f:.3f} m vs gmm {b:.3f} m" for s, f, b in known if not f < b]
+        partial = len(known) < len(pairs)
+        detail = "; ".join(fails) if fails else "; ".join(f"{s}: {f:.3f} m < {b:.3f} m" for s, f, b in known)
+        if partial:
+            detail += f" (missing on {[s for s, f, b in pairs if (s, f, b) not in known]})"
+        claims.append(Claim(text, "holds" if not fails and not partial else
+                            ("does not hold" if fails else "cannot be checked"), detail))
+    return claims

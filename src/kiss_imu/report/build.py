@@ -1,0 +1,324 @@
+"""Assemble reports/index.html and the long-form CSV rows from loaded inputs.
+
+Every section is built under a guard: a section whose inputs are missing or malformed
+says it cannot be drawn and why, and the rest of the report still builds.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from html import escape
+
+import numpy as np
+
+from kiss_imu.config.evaluate import ReportParams
+from kiss_imu.eval.metrics import aligned_positions
+from kiss_imu.report import svg
+from kiss_imu.report.analysis import (PAPER_NAMES, check_claims, label_errors, metric, paired_ttest,
+                                      per_pose_ape)
+from kiss_imu.report.html import Raw, missing, page, section, table
+from kiss_imu.report.inputs import LOAD_ERRORS, DatasetInputs, RunInputs, SequenceInputs
+
+log = logging.getLogger(__name__)
+
+VARIANT_COLORS = {"baseline": "#7f7f7f", "plain": "#ff7f0e", "gmm": "#1f77b4", "adaptive": "#9467bd",
+                  "full": "#2ca02c", "supervised": "#8c564b"}
+GT_COLOR = "#000000"
+TABLE_METRICS = (("rpe_m", "RPE [m]"), ("ape_m", "APE [m]"))
+
+
+@dataclass
+class Report:
+    html: str
+    metrics_rows: list[dict] = field(default_factory=list)
+    ttest_rows: list[dict] = field(default_factory=list)
+    timing_rows: list[dict] = field(default_factory=list)
+
+
+def _guard(what: str, fn: Callable[[], str]) -> str:
+    try:
+        return fn()
+    except LOAD_ERRORS + (ArithmeticError, IndexError) as exc:
+        log.warning("report: %s failed: %s", what, exc)
+        return missing(what, f"{type(exc).__name__}: {exc}")
+
+
+def _color(v: str) -> str:
+    return VARIANT_COLORS.get(v, svg.PALETTE[hash(v) % len(svg.PALETTE)])
+
+
+def _role_mark(s: SequenceInputs) -> str:
+    return "seen" if s.seen else "unseen"
+
+
+def _ranks(values: list[float]) -> list[str]:
+    """rank1/rank2/rank3 classes for the three smallest distinct finite values."""
+    finite = sorted({round(v, 12) for v in values if np.isfinite(v)})
+    out = []
+    for v in values:
+        r = finite.index(round(v, 12)) + 1 if np.isfinite(v) else 0
+        out.append(f"rank{r}" if 1 <= r <= 3 else "")
+    return out
+
+
+def metrics_table(sequences: list[SequenceInputs], variants: list[str]) -> str:
+    """Paper Table I's shape: variants as rows, sequences (RPE, APE) as columns, best per column ranked."""
+    top = ['<tr><th class="name" rowspan="2">variant</th><th class="name" rowspan="2">paper</th>']
+    for s in sequences:
+        label = f"{s.key}" + (f" ({s.paper_name})" if s.paper_name else "")
+        top.append(f'<th colspan="2" class="seq" data-sequence="{escape(s.key)}">{escape(label)}<br>'
+                   f'<span class="role">{_role_mark(s)}</span></th>')
+    top.append("</tr>")
+    header = [m[1] for s in sequences for m in TABLE_METRICS]
+    values = [[metric(s.metrics, v, m) for s in sequences for m, _ in TABLE_METRICS] for v in variants]
+    cols = list(zip(*values)) if values else []
+    col_ranks = [_ranks(list(c)) for c in cols]
+    classes = [["", ""] + [col_ranks[c][r] for c in range(len(cols))] for r in range(len(variants))]
+    rows = [[Raw(f'<span class="variant">{escape(v)}</span>'), PAPER_NAMES.get(v, "")] + values[r]
+            for r, v in enumerate(variants)]
+    # table() draws the second header row; the first (sequence names) is passed raw.
+    body = table(["", ""] + header, rows, classes, table_id="metrics-table", name_cols=2,
+                 header_rows=["".join(top)])
+    # The empty first two header cells of the second row are covered by the rowspans above.
+    body = body.replace('<tr><th class="name"></th><th class="name"></th>', "<tr>", 1)
+    return (body + '<p class="note">Cells: green = best, light green = 2nd, yellow = 3rd in each column. '
+            "RPE: mean endpoint error of 0.2 s IMU-only intervals started from ground truth (paper protocol); "
+            "APE: mean position error after aligning the first pose. Variants sharing a network share RPE "
+            "(gmm/full, plain/adaptive), as in the paper.</p>")
+
+
+def claims_section(sequences: list[SequenceInputs], variants: list[str]) -> str:
+    tbl = {s.key: {v: {m: metric(s.metrics, v, m) for m, _ in TABLE_METRICS} for v in variants} for s in sequences}
+    claims = check_claims(tbl, {s.key: s.role for s in sequences})
+    items = []
+    for c in claims:
+        cls = {"holds": "claim-holds", "does not hold": "claim-fails"}.get(c.status, "missing")
+        items.append(f'<li><span class="{cls}">{escape(c.status)}</span>: {escape(c.text)}. '
+                     f"{escape(c.detail)}</li>")
+    fails = [c for c in claims if c.status != "holds"]
+    note = ("All expected results hold on this data." if not fails else
+            "Where an expected result does not hold (or cannot be checked) the numbers above say by how much; "
+            "see docs/report.md for what was found about why.")
+    return f'<ul id="claims">{"".join(items)}</ul><p class="note">{escape(note)}</p>'
+
+
+def _trajectory_figure(s: SequenceInputs, params: ReportParams, max_diff_s: float, outage: bool = False) -> str:
+    trajs = s.outage_trajectories if outage else s.trajectories
+    if not trajs:
+        raise KeyError(f"no trajectories in the evaluation output of {s.key}")
+    # With ground truth, estimates are shown as APE sees them (first pose aligned); without,
+    # in the PGO's own world frame.
+    series = [svg.Series("ground truth", s.gt.xyz[:, 0], s.gt.xyz[:, 1], GT_COLOR)] if s.gt is not None else []
+    for v, t in trajs.items():
+        xyz = aligned_positions(s.gt, t, "origin", max_diff_s) if s.gt is not None else t.xyz
+        series.append(svg.Series(v, xyz[:, 0], xyz[:, 1], _color(v), dashed=(v == "baseline")))
+    kind = "outage" if outage else "trajectory"
+    return svg.line_chart(series, f"{s.key}: top-down {'(LiDAR outage) ' if outage else ''}trajectories",
+                          "x [m]", "y [m]", f"{kind}-{s.key}", equal_aspect=True, max_points=params.max_plot_points)
+
+
+def sequence_section(s: SequenceInputs, variants: list[str], params: ReportParams, max_diff_s: float,
+                     ttest_rows: list[dict]) -> str:
+    parts = [f"<h3>{escape(s.key)} ({_role_mark(s)}{', ' + escape(s.paper_name) if s.paper_name else ''})</h3>"]
+    figs = [_guard(f"trajectory figure of {s.key}", lambda: _trajectory_figure(s, params, max_diff_s))]
+
+    def box() -> str:
+        if s.gt is None:
+            raise KeyError(f"no ground truth for {s.key}")
+        errs = per_pose_ape(s.gt, {v: s.trajectories[v] for v in variants if v in s.trajectories}, max_diff_s)
+        if not errs:
+            raise KeyError(f"no trajectories for {s.key}")
+        fig = svg.box_plot([(v, e.errors) for v, e in errs.items()], f"{s.key}: APE per pose",
+                           "position error [m]", f"box-{s.key}", [_color(v) for v in errs])
+        rows = []
+        for a, b in params.ttest_pairs:
+            t = paired_ttest(errs, a, b)
+            if t is None:
+                continue
+            sig = "yes" if np.isfinite(t.p_value) and t.p_value < params.significance else "no"
+            rows.append([f"{a} vs {b}", t.n, t.mean_diff, t.p_value, sig])
+            ttest_rows.append({"sequence": s.key, "role": s.role, "a": a, "b": b, "n": t.n,
+                               "mean_diff_m": t.mean_diff, "p_value": t.p_value})
+        tt = table(["pair", "poses", "mean(APE a - APE b) [m]", "p (paired t-test)", f"p < {params.significance}"],
+                   rows) if rows else '<p class="note">no variant pair of ttest_pairs is present</p>'
+        return fig + tt
+    figs.append(_guard(f"APE box plot of {s.key}", box))
+    parts.append('<div class="figures">' + "".join(figs) + "</div>")
+    return "\n".join(parts)
+
+
+def outage_section(sequences: list[SequenceInputs], variants: list[str], params: ReportParams,
+                   max_diff_s: float) -> str:
+    out = []
+    for s in sequences:
+        spans = (s.metrics or {}).get("outage_spans_s") or []
+        if not spans:
+            continue
+        rows = []
+        for v in variants:
+            o = ((s.metrics or {}).get("variants", {}).get(v, {}) or {}).get("outage") or {}
+            om = o.get("metrics", {})
+            rows.append([v, metric(s.metrics, v, "ape_m"), float(om.get("ape_m", np.nan)),
+                         float(om.get("ape_in_outage_m", np.nan)), o.get("icp_edges_withheld", "n/a")])
+        span_txt = ", ".join(f"{a:g}-{a + d:g} s" for a, d in spans)
+        out.append(f"<h3>{escape(s.key)}: ICP edges withheld during {escape(span_txt)}</h3>")
+        out.append(table(["variant", "APE nominal [m]", "APE with outage [m]", "mean error inside outage [m]",
+                          "ICP edges withheld"], rows))
+        out.append(_guard(f"outage trajectories of {s.key}",
+                          lambda s=s: _trajectory_figure(s, params, max_diff_s, outage=True)))
+    if not out:
+        return missing("The outage scenario", "no sequence has outage spans (evaluate.outages is empty) "
+                       "or no evaluation has run yet")
+    return "\n".join(out)
+
+
+def dataset_section(d: DatasetInputs, sequences: list[SequenceInputs], variants: list[str]) -> str:
+    parts = [f"<h3>{escape(d.name)}{' (' + escape(d.paper_name) + ')' if d.paper_name else ''}</h3>"]
+    figs = []
+
+    def occupancy() -> str:
+        if d.occupancy is None:
+            raise KeyError(d.problems.get("GMM occupancy", "not loaded"))
+        occ = d.occupancy
+        return svg.bar_chart([str(c) for c in occ["component"]],
+                             [("before balancing", occ["raw_share"].to_numpy()),
+                              ("after balancing", occ["balanced_share"].to_numpy())],
+                             f"{d.name}: GMM component occupancy", "share of windows", f"gmm-occupancy-{d.name}",
+                             xlabel="component")
+
+    def bic() -> str:
+        if d.bic is None:
+            raise KeyError(d.problems.get("BIC curve", "not loaded"))
+        b = d.bic.sort_values("k")
+        return svg.line_chart([svg.Series("BIC", b["k"].to_numpy(), b["bic"].to_numpy())],
+                              f"{d.name}: BIC over the number of components (chosen: "
+                              f"{int(b.loc[b['bic'].idxmin(), 'k'])})", "components G", "BIC", f"gmm-bic-{d.name}")
+
+    def motion() -> str:
+        if d.motion is None:
+            raise KeyError(d.problems.get("motion distances", "not loaded"))
+        seqs = d.motion["sequences"]
+        names = list(seqs)
+        vals = np.array([float(seqs[n].get("wasserstein_overall", np.nan)) for n in names])
+        roles = [seqs[n].get("role", "") for n in names]
+        return svg.bar_chart([f"{n} ({'seen' if r == 'train' else 'unseen'})" for n, r in zip(names, roles)],
+                             [("Wasserstein distance to training motion", vals)],
+                             f"{d.name}: motion distribution distance", "distance (standardised)",
+                             f"motion-{d.name}")
+
+    figs += [_guard(f"GMM occupancy of {d.name}", occupancy), _guard(f"BIC curve of {d.name}", bic),
+             _guard(f"motion distances of {d.name}", motion)]
+    for v in variants:
+        if v not in d.curves:
+            reason = d.problems.get(f"training curves {v}")
+            if reason:
+                figs.append(missing(f"training curves of {d.name}/{v}", reason))
+            continue
+
+        def curves(v=v) -> str:
+            c = d.curves[v]
+            cols = [k for k in c.columns if k.endswith("loss")]
+            if not cols:
+                raise KeyError(f"curves.csv of {v} has no *loss column; it has {list(c.columns)}")
+            x = c["epoch"].to_numpy(np.float64)
+            vals = [c[k].to_numpy(np.float64) for k in cols]
+            positive = all((y[np.isfinite(y)] > 0).all() for y in vals)
+            return svg.line_chart([svg.Series(k, x, y) for k, y in zip(cols, vals)],
+                                  f"{d.name}/{v}: training curves", "epoch",
+                                  "loss (log)" if positive else "loss", f"curves-{d.name}-{v}", log_y=positive)
+        figs.append(_guard(f"training curves of {d.name}/{v}", curves))
+    parts.append('<div class="figures">' + "".join(figs) + "</div>")
+    return "\n".join(parts)
+
+
+def labels_section(sequences: list[SequenceInputs]) -> str:
+    rows, shares_icp, shares_pgo, names = [], [], [], []
+    for s in sequences:
+        if s.labels is None:
+            rows.append([s.key, _role_mark(s), "n/a", "n/a", "n/a", "n/a", "n/a",
+                         s.problems.get("labels", "not loaded")])
+            continue
+        lab = s.labels
+        n = len(lab)
+        icp = float((lab["source"] == "icp").mean()) if n else float("nan")
+        err_icp = err_pgo = rot = float("nan")
+        note = ""
+        if s.gt is not None:
+            try:
+                e = label_errors(lab, s.gt)
+                err_icp = float(e.loc[e["source"] == "icp", "trans_err_m"].mean())
+                err_pgo = float(e.loc[e["source"] == "pgo", "trans_err_m"].mean())
+                rot = float(np.degrees(e["rot_err_rad"].mean()))
+            except LOAD_ERRORS as exc:
+                note = f"label error: {exc}"
+        else:
+            note = "no ground truth: label error unknown"
+        rows.append([s.key, _role_mark(s), n, icp, err_icp, err_pgo, rot, note])
+        names.append(s.key)
+        shares_icp.append(icp)
+        shares_pgo.append(1 - icp)
+    tbl = table(["sequence", "role", "labels", "ICP share", "ICP label error [m]", "PGO label error [m]",
+                 "rotation error [deg]", "note"], rows, table_id="labels-table")
+    fig = (svg.bar_chart(names, [("ICP", np.array(shares_icp)), ("PGO", np.array(shares_pgo))],
+                         "Pseudo-label source (higher symmetric overlap wins)", "share of edges", "label-shares")
+           if names else missing("The label-source figure", "no pseudo-labels were loaded"))
+    return tbl + fig + ('<p class="note">Label error: chosen relative pose of each edge against the ground '
+                        "truth's relative pose (translation norm; mean rotation angle).</p>")
+
+
+def metadata_section(run: RunInputs) -> str:
+    parts = [f"<p>git commit: <code>{escape(run.commit)}</code></p>"]
+    parts.append(table(["package", "version"], sorted(run.packages.items()), table_id="packages"))
+    if run.timings:
+        parts.append(table(["stage", "seconds"], [[t["stage"], t["seconds"]] for t in run.timings],
+                           table_id="timings"))
+        total = sum(t["seconds"] for t in run.timings)
+        parts.append(f'<p class="note">sum of stage times: {total:.1f} s</p>')
+    else:
+        parts.append(missing("The stage timing table", run.problems.get("timings", "no reports/timings/*.json yet")))
+    if run.params_text:
+        parts.append(f"<h3>params.yaml</h3><pre>{escape(run.params_text)}</pre>")
+    else:
+        parts.append(missing("params.yaml", run.problems.get("params", "empty")))
+    return "\n".join(parts)
+
+
+def long_rows(sequences: list[SequenceInputs]) -> list[dict]:
+    """Every metric in long form: sequence, role, variant, metric, value (sorted, NaN kept as empty)."""
+    rows = []
+    for s in sequences:
+        for v, entry in sorted(((s.metrics or {}).get("variants") or {}).items()):
+            for m, val in sorted((entry.get("metrics") or {}).items()):
+                rows.append({"sequence": s.key, "role": s.role, "variant": v, "metric": m, "value": val})
+            for m, val in sorted(((entry.get("outage") or {}).get("metrics") or {}).items()):
+                rows.append({"sequence": s.key, "role": s.role, "variant": v, "metric": f"outage_{m}", "value": val})
+    return rows
+
+
+def build_report(sequences: list[SequenceInputs], datasets: list[DatasetInputs], run: RunInputs,
+                 variants: list[str], params: ReportParams, max_diff_s: float = 0.01) -> Report:
+    ttest_rows: list[dict] = []
+    body = []
+    problems = {f"{s.key}: {k}": v for s in sequences for k, v in s.problems.items()}
+    body.append(section("Results (paper Table I)",
+                        _guard("The metrics table", lambda: metrics_table(sequences, variants))
+                        + "<h3>Expected results, checked on this data</h3>"
+                        + _guard("The claims check", lambda: claims_section(sequences, variants)),
+                        "results"))
+    body.append(section("Trajectories and APE per sequence (paper Fig. 9)",
+                        "\n".join(sequence_section(s, variants, params, max_diff_s, ttest_rows) for s in sequences)
+                        or missing("Per-sequence figures", "no sequences in params"), "sequences"))
+    body.append(section("LiDAR outage scenario",
+                        _guard("The outage scenario", lambda: outage_section(sequences, variants, params, max_diff_s)),
+                        "outage"))
+    body.append(section("Motion analysis and training",
+                        "\n".join(_guard(f"dataset {d.name}", lambda d=d: dataset_section(d, sequences, variants))
+                                  for d in datasets) or missing("Dataset figures", "no datasets"), "datasets"))
+    body.append(section("Pseudo-labels", _guard("The pseudo-label section", lambda: labels_section(sequences)),
+                        "labels"))
+    body.append(section("Run metadata", metadata_section(run), "metadata"))
+    if problems:
+        body.append(section("Missing inputs", table(["piece", "why"], sorted(problems.items())), "missing"))
+    return Report(page(params.title, "\n".join(body)), long_rows(sequences), ttest_rows, list(run.timings))

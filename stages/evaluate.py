@@ -1,0 +1,176 @@
+"""evaluate@<seq>: fused trajectories of every variant and the paper's metrics (Section III-D, IV).
+
+For each variant in params.variants: correct the IMU with the variant's network (none for
+baseline), run the whole-sequence PGO with fixed (baseline, plain, gmm) or adaptive eq. 11
+weights (adaptive, full, supervised), write <variant>.tum; where ground truth exists,
+measure APE (first pose aligned), APE after SE3 alignment with evo as cross-check, RPE
+(0.2 s protocol) and IMU-only drift. With evaluate.outages set for the sequence, the PGO
+is solved again with the ICP edges in those spans withheld (outage/<variant>.tum).
+
+Writes layout.eval_dir(params, seq)/: <variant>.tum, outage/<variant>.tum, gt.tum, metrics.json.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+import _stage
+import layout
+from kiss_imu.errors import ParamsError
+from kiss_imu.eval.evo_check import evo_ape
+from kiss_imu.eval.fusion import Edges, Solver, Weights, fuse
+from kiss_imu.eval.metrics import Trajectory, ape_errors, interval_errors
+from kiss_imu.eval.outages import in_spans, spans_ns, withheld_edges
+from kiss_imu.io.artifacts import atomic_dir, read_frame_checked, write_json
+from kiss_imu.io.tum import read_tum, write_tum
+from kiss_imu.model.network import infer_stream, load_model
+
+log = logging.getLogger("kiss_imu.stage.evaluate")
+
+# variant -> (network it uses, weights)
+VARIANTS = {"baseline": (None, "fixed"), "plain": ("plain", "fixed"), "gmm": ("gmm", "fixed"),
+            "adaptive": ("plain", "adaptive"), "full": ("gmm", "adaptive"), "supervised": ("supervised", "adaptive")}
+IMU_COLUMNS = ["t_ns", "gx", "gy", "gz", "ax", "ay", "az"]
+EDGE_COLUMNS = ["t_i_ns", "t_j_ns", "x", "y", "z", "qx", "qy", "qz", "qw", "overlap", "ok"]
+POSE_COLUMNS = ["t_ns", "x", "y", "z", "qx", "qy", "qz", "qw"]
+
+
+def solver_for(params) -> Solver:
+    """The training-time PGO's solver settings (pgo section), so fixed-weight variants match it."""
+    p = params.pgo
+    return Solver(prior_rot=p.prior_rot, prior_vel=p.prior_vel, prior_pos=p.prior_pos, robust=p.robust,
+                  robust_scale=p.robust_scale, max_iterations=p.max_iterations, window=p.window,
+                  window_prior=p.window_prior, gravity=p.gravity, init_duration=p.init_duration)
+
+
+def weights_for(mode: str, params) -> Weights:
+    e = params.evaluate
+    if mode == "fixed":  # the paper's w1..w4 of the training-time graph
+        return Weights("fixed", w_icp=params.pgo.w_icp, w_rot=params.pgo.w_rot, w_vel=params.pgo.w_vel,
+                       w_pos=params.pgo.w_pos)
+    return Weights("adaptive", kappa_r=e.kappa_r, kappa_p=e.kappa_p, tau_R=e.tau_R, tau_v=e.tau_v, tau_p=e.tau_p,
+                   imu_information=e.imu_information, min_variance=e.min_variance)
+
+
+def corrected_imu(dataset: str, network: str | None, imu: np.ndarray, cache: dict):
+    """(gyro, acc, eta or None) with the variant's network applied (eq. 2); cached per network."""
+    if network is None:
+        return imu[:, :3], imu[:, 3:], None
+    if network not in cache:
+        net, _ = load_model(layout.model_dir(dataset, network) / "model.pt")
+        sigma, eta = infer_stream(net, imu)
+        m = imu + sigma
+        cache[network] = (m[:, :3], m[:, 3:], eta)
+    return cache[network]
+
+
+def trajectory_metrics(gt_tum, est_tum, gt: Trajectory, e, imu_metrics: dict[str, float]) -> dict[str, float]:
+    est = Trajectory(*read_tum(est_tum), name=str(est_tum))
+    out = {"ape_m": ape_errors(gt, est, "origin", e.max_time_diff_s).mean,
+           "ape_se3_m": ape_errors(gt, est, "se3", e.max_time_diff_s).mean}
+    # evo on the same files, both alignments: the reported APE and the SE3-aligned one.
+    out["ape_evo_m"] = evo_ape(gt_tum, est_tum, "origin", e.max_time_diff_s)
+    out["ape_se3_evo_m"] = evo_ape(gt_tum, est_tum, "se3", e.max_time_diff_s)
+    out["evo_abs_diff_m"] = max(abs(out["ape_m"] - out["ape_evo_m"]), abs(out["ape_se3_m"] - out["ape_se3_evo_m"]))
+    out.update(imu_metrics)
+    return out
+
+
+def imu_only_metrics(gt: Trajectory, gyro, acc, t_imu, e, gravity: float) -> dict[str, float]:
+    """RPE (paper protocol) and drift: they depend on the network only, not on the PGO weights."""
+    out = {"rpe_m": interval_errors(t_imu, gyro, acc, gt, e.rpe_interval_s, gravity, e.max_imu_gap_s).mean}
+    for h in e.drift_horizons_s:
+        out[f"drift_{h:g}s_m"] = interval_errors(t_imu, gyro, acc, gt, h, gravity, e.max_imu_gap_s).mean
+    return out
+
+
+def _json_safe(obj):
+    """NaN/inf -> None: metrics.json stays strict JSON (a metric that cannot be computed is null)."""
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+def main(params, argv):
+    if len(argv) != 1 or argv[0] not in params.sequences:
+        raise ParamsError(f"arguments {argv}: expected one sequence key, one of {sorted(params.sequences)}")
+    seq = argv[0]
+    e = params.evaluate
+    for key, spans in e.outages.items():
+        if key not in params.sequences:
+            raise ParamsError(f"evaluate.outages.{key}: not a sequence; expected one of {sorted(params.sequences)}")
+        for span in spans:
+            # The initial attitude comes from the first pgo.init_duration seconds of ICP + IMU.
+            if span.start_s < params.pgo.init_duration:
+                raise ParamsError(f"evaluate.outages.{key}: span start_s = {span.start_s}; expected >= "
+                                  f"pgo.init_duration = {params.pgo.init_duration} s (the gravity window needs ICP)")
+    info = params.sequences[seq]
+    ext = layout.extract_dir(params, seq)
+    imu_df = read_frame_checked(ext / "imu.parquet", IMU_COLUMNS, what="IMU")
+    t_imu = imu_df["t_ns"].to_numpy(np.int64)
+    imu = imu_df[IMU_COLUMNS[1:]].to_numpy(np.float64)
+    icp_file = layout.icp_path(params, seq)
+    edges = Edges.from_table(read_frame_checked(icp_file, EDGE_COLUMNS, what="ICP edges"), str(icp_file))
+    gt_file = ext / "gt.parquet"
+    gt = None
+    if gt_file.exists():
+        g = read_frame_checked(gt_file, POSE_COLUMNS, what="ground truth")
+        gt = Trajectory(g["t_ns"].to_numpy(np.int64), g[["x", "y", "z"]].to_numpy(), g[["qx", "qy", "qz", "qw"]].to_numpy(),
+                        str(gt_file))
+    spans = spans_ns([(s.start_s, s.duration_s) for s in e.outages.get(seq, [])], int(t_imu[0]))
+    withheld = withheld_edges(edges.t_i_ns, edges.t_j_ns, spans)
+    solver = solver_for(params)
+    cache: dict = {}
+    imu_cache: dict = {}
+    result = {"sequence": seq, "dataset": info.dataset, "role": info.role, "ground_truth": gt is not None,
+              "outage_spans_s": [[s.start_s, s.duration_s] for s in e.outages.get(seq, [])], "variants": {}}
+    with atomic_dir(layout.eval_dir(params, seq)) as out:
+        if gt is not None:
+            write_tum(out / "gt.tum", gt.t_ns, gt.xyz, gt.quat)
+        for variant in params.variants:
+            network, mode = VARIANTS[variant]
+            if network is not None and network not in params.trained_variants:
+                result["variants"][variant] = {"status": "skipped",
+                                               "reason": f"network {network!r} is not in trained_variants"}
+                log.warning("%s: %s skipped (network %s not trained)", seq, variant, network)
+                continue
+            gyro, acc, eta = corrected_imu(info.dataset, network, imu, cache)
+            w = weights_for(mode, params)
+            entry = {"status": "ok", "network": network or "none", "weights": mode}
+            runs = [("", None)] + ([("outage", withheld)] if len(spans) else [])
+            for name, mask in runs:
+                fused = fuse(t_imu, gyro, acc, eta, edges, w, mask, solver)
+                path = (out / name if name else out) / f"{variant}.tum"
+                write_tum(path, fused.t_ns, fused.p, Rotation.from_matrix(fused.R).as_quat())
+                counts = {"nodes": len(fused.t_ns), "icp_edges_used": fused.icp_used,
+                          "icp_edges_withheld": fused.icp_withheld, "pgo_iterations": fused.iterations,
+                          "pgo_converged": fused.converged}
+                if not name:
+                    entry.update(counts=counts, repairs=fused.repairs)
+                    if gt is not None:
+                        if network not in imu_cache:
+                            imu_cache[network] = imu_only_metrics(gt, gyro, acc, t_imu, e, params.pgo.gravity)
+                        entry["metrics"] = trajectory_metrics(out / "gt.tum", path, gt, e, imu_cache[network])
+                else:
+                    o = {"icp_edges_withheld": fused.icp_withheld, "counts": counts}
+                    if gt is not None:
+                        est = Trajectory(*read_tum(path), name=str(path))
+                        errs = ape_errors(gt, est, "origin", e.max_time_diff_s)
+                        inside = in_spans(errs.t_ns, spans)
+                        o["metrics"] = {"ape_m": errs.mean,
+                                        "ape_in_outage_m": float(errs.errors[inside].mean()) if inside.any()
+                                        else float("nan")}
+                    entry["outage"] = o
+            result["variants"][variant] = entry
+        write_json(_json_safe(result), out / "metrics.json")
+
+
+if __name__ == "__main__":
+    _stage.run(main)

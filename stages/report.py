@@ -1,0 +1,43 @@
+"""report: reports/index.html (self-contained) and reports/*.csv from every stage's outputs.
+
+Reads what exists and says in the page what does not, so it can run while other stages
+are unfinished. CSVs: metrics.csv (sequence, role, variant, metric, value), ttests.csv
+(paired t-tests on per-pose APE), timings.csv (from reports/timings/*.json).
+"""
+
+from __future__ import annotations
+
+import _stage
+import layout
+from kiss_imu.config.evaluate import ReportParams
+from kiss_imu.config.params import TRAINED_VARIANTS
+from kiss_imu.io.artifacts import write_text
+from kiss_imu.report.build import build_report
+from kiss_imu.report.csvs import METRICS_COLUMNS, TIMING_COLUMNS, TTEST_COLUMNS, csv_text
+from kiss_imu.report.inputs import load_dataset, load_run, load_sequence
+
+PACKAGES = ["kiss-imu", "numpy", "scipy", "pandas", "pyarrow", "torch", "scikit-learn", "kiss-icp", "small-gicp",
+            "open3d", "rosbags", "evo", "dvc", "hydra-core", "pydantic"]
+
+
+def main(params, argv):
+    report_params = getattr(params, "report", None) or ReportParams()
+    sequences = [load_sequence(key, s.dataset, s.role, s.paper_name, layout.eval_dir(params, key),
+                               # evaluate copies the ground truth it measured against: one dependency less
+                               layout.eval_dir(params, key) / "gt.tum",
+                               layout.labels_path(params, key), params.variants)
+                 for key, s in params.sequences.items()]
+    datasets = [load_dataset(name, d.paper_name, layout.gmm_dir(name), layout.motion_path(name),
+                             {v: layout.model_dir(name, v) for v in params.trained_variants if v in TRAINED_VARIANTS})
+                for name, d in params.datasets.items()]
+    run = load_run(layout.ROOT, layout.ROOT / "params.yaml", layout.REPORTS / "timings", PACKAGES)
+    report = build_report(sequences, datasets, run, params.variants, report_params,
+                          params.evaluate.max_time_diff_s)
+    write_text(report.html, layout.REPORTS / "index.html")
+    write_text(csv_text(report.metrics_rows, METRICS_COLUMNS), layout.REPORTS / "metrics.csv")
+    write_text(csv_text(report.ttest_rows, TTEST_COLUMNS), layout.REPORTS / "ttests.csv")
+    write_text(csv_text(report.timing_rows, TIMING_COLUMNS), layout.REPORTS / "timings.csv")
+
+
+if __name__ == "__main__":
+    _stage.run(main)

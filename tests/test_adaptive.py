@@ -1,0 +1,168 @@
+"""Information matrices of eq. 11 (adaptive) and eq. 6 (fixed) against closed forms."""
+
+import numpy as np
+import pytest
+
+from kiss_imu.errors import InputError
+from kiss_imu.eval.adaptive import (adaptive_icp_information, adaptive_imu_information,
+                                    fixed_icp_information, fixed_imu_information)
+from kiss_imu.eval.outages import in_spans, spans_ns, withheld_edges
+
+
+def _random_cov(rng, n):
+    A = rng.normal(size=(n, 9, 9)) * np.repeat([1e-3, 1e-2, 1e-2], 3)[None, :, None]
+    return A @ np.swapaxes(A, 1, 2) + 1e-8 * np.eye(9)
+
+
+def test_fixed_information_is_scaled_identity():
+    icp = fixed_icp_information(4, 2.0)
+    imu = fixed_imu_information(4, 3.0, 5.0, 7.0)
+    assert icp.shape == (4, 6, 6) and imu.shape == (4, 9, 9)
+    np.testing.assert_array_equal(icp[2], 2.0 * np.eye(6))
+    np.testing.assert_array_equal(np.diag(imu[1]), [3, 3, 3, 5, 5, 5, 7, 7, 7])
+    assert np.count_nonzero(imu[1] - np.diag(np.diag(imu[1]))) == 0
+    with pytest.raises(InputError, match="w_vel = -1"):
+        fixed_imu_information(1, 1.0, -1, 1.0)
+
+
+def test_icp_information_scales_with_overlap():
+    info, rep = adaptive_icp_information(np.array([0.5, 1.0, np.nan, 0.0]), kappa_r=1e4, kappa_p=100.0)
+    np.testing.assert_allclose(np.diag(info[0]), [5e3] * 3 + [50.0] * 3)
+    np.testing.assert_allclose(np.diag(info[1]), [1e4] * 3 + [100.0] * 3)
+    assert np.all(info[2] == 0) and np.all(info[3] == 0)
+    assert rep.nan_overlap == 1
+    with pytest.raises(InputError, match=r"'overlap' row 1 = 1.5; expected a fraction in \[0, 1\]"):
+        adaptive_icp_information(np.array([0.2, 1.5]), 1.0, 1.0, source="icp.parquet")
+
+
+def test_imu_block_information_is_tau_times_block_inverse():
+    rng = np.random.default_rng(0)
+    cov = _random_cov(rng, 5)
+    info, rep = adaptive_imu_information(cov, tau_R=2.0, tau_v=3.0, tau_p=0.5, mode="block")
+    assert rep.floored_covariances == 0
+    r = rng.normal(size=(5, 9))
+    cost = np.einsum("ni,nij,nj->n", r, info, r)
+    # Independent: eq. 11's three Mahalanobis terms, each with its block of Sigma, by solve.
+    expected = sum(tau * np.einsum("ni,ni->n", r[:, sl], np.linalg.solve(cov[:, sl, sl], r[:, sl, None])[..., 0])
+                   for tau, sl in ((2.0, slice(0, 3)), (3.0, slice(3, 6)), (0.5, slice(6, 9))))
+    np.testing.assert_allclose(cost, expected, rtol=1e-9)
+    assert np.all(info[:, :3, 3:] == 0)  # blocks are decoupled
+
+
+def test_imu_full_information_is_chi_square_calibrated():
+    rng = np.random.default_rng(1)
+    cov = _random_cov(rng, 1)[0]
+    info, _ = adaptive_imu_information(cov[None], 1.0, 1.0, 1.0, mode="full")
+    L = np.linalg.cholesky(cov)
+    r = rng.normal(size=(40000, 9)) @ L.T  # residuals drawn from N(0, Sigma)
+    m = np.einsum("ni,ij,nj->n", r, info[0], r).mean()
+    assert m == pytest.approx(9.0, abs=0.1)  # E[chi^2_9] = 9 (std of the mean 0.02)
+    # tau scales each component's row and column by sqrt(tau): costs of a pure-velocity residual scale by tau_v.
+    info2, _ = adaptive_imu_information(cov[None], 1.0, 4.0, 1.0, mode="full")
+    x = np.zeros(9)
+    x[3:6] = [1e-2, -2e-2, 5e-3]
+    assert x @ info2[0] @ x == pytest.approx(4.0 * (x @ info[0] @ x), rel=1e-9)
+
+
+def test_block_and_full_agree_for_block_diagonal_covariance():
+    rng = np.random.default_rng(2)
+    cov = _random_cov(rng, 3)
+    for a in range(3):
+        for b in range(3):
+            if a != b:
+                cov[:, 3 * a:3 * a + 3, 3 * b:3 * b + 3] = 0
+    block, _ = adaptive_imu_information(cov, 2.0, 3.0, 4.0, "block")
+    full, _ = adaptive_imu_information(cov, 2.0, 3.0, 4.0, "full")
+    np.testing.assert_allclose(block, full, rtol=1e-8, atol=1e-6)
+
+
+def test_singular_covariance_is_floored_and_counted():
+    cov = np.zeros((2, 9, 9))
+    cov[1] = np.eye(9) * 1e-4
+    info, rep = adaptive_imu_information(cov, 1.0, 1.0, 1.0, "block", min_variance=1e-6)
+    assert rep.floored_covariances == 3  # the three blocks of edge 0
+    np.testing.assert_allclose(np.diag(info[0]), 1e6)
+    np.testing.assert_allclose(np.diag(info[1]), 1e4)
+    with pytest.raises(InputError, match="expected shape"):
+        adaptive_imu_information(np.zeros((2, 6, 6)), 1.0, 1.0, 1.0)
+    bad = cov.copy()
+    bad[1, 0, 0] = np.nan
+    with pytest.raises(InputError, match="edge 1 has a non-finite covariance"):
+        adaptive_imu_information(bad, 1.0, 1.0, 1.0)
+
+
+def test_outage_spans_withhold_overlapping_edges():
+    t0 = 1_000_000_000
+    spans = spans_ns([(1.0, 0.5), (3.0, 1.0)], t0)
+    np.testing.assert_array_equal(spans, [[2_000_000_000, 2_500_000_000], [4_000_000_000, 5_000_000_000]])
+    t_i = t0 + np.arange(0, 50, dtype=np.int64) * 100_000_000
+    t_j = t_i + 100_000_000
+    w = withheld_edges(t_i, t_j, spans)
+    # edges [t0+k*0.1, t0+(k+1)*0.1] intersect [t0+1.0, t0+1.5) for k = 10..14, [t0+3, t0+4) for k = 30..39
+    assert np.nonzero(w)[0].tolist() == list(range(10, 15)) + list(range(30, 40))
+    assert in_spans(np.array([2_000_000_000, 2_500_000_000, 4_999_999_999]), spans).tolist() == [True, False, True]
+    assert not withheld_edges(t_i, t_j, spans_ns([], t0)).any()
+
+
+# --- whole-sequence PGO with these weights, against simulated ground truth -------------------
+
+G = 9.81
+
+
+def _circle(T=10.0, rate=200, w=0.3, r=5.0):
+    from scipy.spatial.transform import Rotation
+    from kiss_imu.eval.metrics import Trajectory
+    t = np.arange(int(T * rate) + 1, dtype=np.int64) * (10**9 // rate)
+    yaw = w * t * 1e-9
+    p = np.c_[r * np.sin(yaw), r * (1 - np.cos(yaw)), 0 * yaw]
+    R = Rotation.from_euler("z", yaw[:, None]).as_matrix()
+    a_w = np.c_[-r * w * w * np.sin(yaw), r * w * w * np.cos(yaw), 0 * yaw]
+    acc = np.einsum("nji,nj->ni", R, a_w - np.array([0, 0, -G]))  # specific force in the body frame
+    gyro = np.tile([0.0, 0.0, w], (len(t), 1))
+    k = np.arange(0, len(t) - 1, 20)  # 10 Hz scans
+    i, j = k[:-1], k[1:]
+    T_rel = np.tile(np.eye(4), (len(i), 1, 1))
+    T_rel[:, :3, :3] = np.swapaxes(R[i], 1, 2) @ R[j]
+    T_rel[:, :3, 3] = np.einsum("nji,nj->ni", R[i], p[j] - p[i])
+    gt = Trajectory(t, p, Rotation.from_matrix(R).as_quat(), "gt")
+    return t, gyro, acc, gt, t[i], t[j], T_rel
+
+
+def _ape(res, gt):
+    from scipy.spatial.transform import Rotation
+    from kiss_imu.eval.metrics import Trajectory, ape
+    return ape(gt, Trajectory(res.t_ns, res.p, Rotation.from_matrix(res.R).as_quat(), "est"))
+
+
+def test_adaptive_pgo_downweights_low_overlap_edges():
+    from kiss_imu.eval.fusion import Edges, Weights, fuse
+    t, gyro, acc, gt, t_i, t_j, T_rel = _circle()
+    rng = np.random.default_rng(4)
+    bad = rng.random(len(t_i)) < 0.25
+    T_bad = T_rel.copy()
+    T_bad[bad, :3, 3] += rng.normal(scale=0.15, size=(int(bad.sum()), 3))  # 15 cm registration failures
+    overlap = np.where(bad, 0.02, 0.9)
+    edges = Edges(t_i, t_j, T_bad, overlap, np.ones(len(t_i), bool))
+    eta = np.tile([1e-6] * 3 + [1e-4] * 3, (len(t), 1))
+    fixed = fuse(t, gyro, acc, None, edges, Weights("fixed", w_icp=2.5e3, w_rot=1e4, w_vel=1e2, w_pos=1e4))
+    adaptive = fuse(t, gyro, acc, eta, edges, Weights("adaptive", kappa_r=1e5, kappa_p=2.5e3))
+    clean = fuse(t, gyro, acc, eta, Edges(t_i, t_j, T_rel, overlap, edges.ok), Weights("adaptive", kappa_r=1e5,
+                                                                                        kappa_p=2.5e3))
+    assert len(fixed.t_ns) == len(t_i) + 1 and fixed.icp_used == len(t_i)
+    a_fixed, a_adapt, a_clean = _ape(fixed, gt), _ape(adaptive, gt), _ape(clean, gt)
+    assert a_clean < 0.05  # perfect ICP + exact IMU reproduce the simulated circle
+    assert a_adapt < 0.5 * a_fixed  # overlap-scaled ICP trust removes most of the damage
+
+
+def test_outage_withholds_edges_and_imu_carries_through():
+    from kiss_imu.eval.fusion import Edges, Weights, fuse
+    t, gyro, acc, gt, t_i, t_j, T_rel = _circle()
+    edges = Edges(t_i, t_j, T_rel, np.full(len(t_i), 0.8), np.ones(len(t_i), bool))
+    spans = spans_ns([(3.0, 2.0)], int(t[0]))
+    mask = withheld_edges(t_i, t_j, spans)
+    assert mask.sum() == 20  # 2 s of 10 Hz edges
+    w = Weights("fixed", w_icp=2.5e3, w_rot=1e4, w_vel=1e2, w_pos=1e4)
+    res = fuse(t, gyro + [0.0, 0.0, 0.01], acc, None, edges, w, mask)
+    assert res.icp_withheld == 20 and res.icp_used == len(t_i) - 20
+    # With a 0.01 rad/s gyro bias and no ICP for 2 s, the error stays near the bias' drift scale.
+    assert _ape(res, gt) < 0.2

@@ -1,0 +1,231 @@
+"""The report from synthetic artifacts: table content and ranks, claims, statistics, CSV, robustness."""
+
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats
+from scipy.spatial.transform import Rotation
+
+from kiss_imu.config.evaluate import ReportParams
+from kiss_imu.eval.metrics import Trajectory, ape
+from kiss_imu.io.artifacts import write_json, write_table, write_text
+from kiss_imu.io.tum import write_tum
+from kiss_imu.report import svg
+from kiss_imu.report.analysis import check_claims, label_errors, paired_ttest, per_pose_ape
+from kiss_imu.report.build import build_report
+from kiss_imu.report.csvs import METRICS_COLUMNS, csv_text
+from kiss_imu.report.inputs import load_dataset, load_run, load_sequence
+
+VARIANTS = ["baseline", "plain", "gmm", "adaptive", "full", "supervised"]
+# Drift per second of each synthetic variant: the APE ranking is known by construction.
+DRIFT = {"baseline": 0.05, "plain": 0.03, "gmm": 0.025, "adaptive": 0.02, "full": 0.01, "supervised": 0.005}
+SEQS = {"seq_a": "train", "seq_b": "test"}
+
+
+def _gt(n=2000, rate=100.0, phase=0.0):
+    t = 1_000_000_000 + np.arange(n, dtype=np.int64) * int(1e9 / rate)
+    s = np.arange(n) / rate
+    yaw = 0.2 * s + phase
+    xyz = np.c_[8 * np.sin(0.2 * s + phase), 8 * (1 - np.cos(0.2 * s + phase)), 0.05 * np.sin(s)]
+    q = Rotation.from_euler("z", yaw[:, None]).as_quat()
+    return Trajectory(t, xyz, q, "gt")
+
+
+def write_synthetic(root, with_outage=True):
+    """Artifacts shaped like the pipeline's, under root; returns the inputs the stage would load."""
+    rng = np.random.default_rng(7)
+    seqs, datasets = [], []
+    for k, (seq, role) in enumerate(SEQS.items()):
+        gt = _gt(phase=0.3 * k)
+        write_table(pd.DataFrame({"t_ns": gt.t_ns, "x": gt.xyz[:, 0], "y": gt.xyz[:, 1], "z": gt.xyz[:, 2],
+                                  "qx": gt.quat[:, 0], "qy": gt.quat[:, 1], "qz": gt.quat[:, 2],
+                                  "qw": gt.quat[:, 3]}), root / seq / "gt.parquet")
+        ev = root / seq / "eval"
+        idx = np.arange(0, len(gt), 10)
+        s = (gt.t_ns[idx] - gt.t_ns[0]) * 1e-9
+        metrics = {"sequence": seq, "role": role, "variants": {}}
+        for v in VARIANTS:
+            xyz = gt.xyz[idx] + DRIFT[v] * s[:, None] * np.array([1.0, -0.5, 0.1]) + rng.normal(
+                scale=0.002, size=(len(idx), 3))
+            write_tum(ev / f"{v}.tum", gt.t_ns[idx], xyz, gt.quat[idx])
+            est = Trajectory(gt.t_ns[idx], xyz, gt.quat[idx], v)
+            m = {"ape_m": ape(gt, est), "rpe_m": 0.1 + DRIFT[v] + (0.001 if v in ("plain", "adaptive") else 0.0)}
+            entry = {"metrics": m, "status": "ok"}
+            if with_outage and role == "test":
+                write_tum(ev / "outage" / f"{v}.tum", gt.t_ns[idx], xyz * 1.01, gt.quat[idx])
+                entry["outage"] = {"metrics": {"ape_m": m["ape_m"] * 2, "ape_in_outage_m": m["ape_m"] * 3},
+                                   "icp_edges_withheld": 20}
+            metrics["variants"][v] = entry
+        if with_outage and role == "test":
+            metrics["outage_spans_s"] = [[5.0, 2.0]]
+        write_json(metrics, ev / "metrics.json")
+        # pseudo-labels: GT relative poses, the pgo ones off by 0.1 m along x
+        i, j = idx[:-1], idx[1:]
+        Ri, Rj = gt.rotations()[i], gt.rotations()[j]
+        dp = np.einsum("nji,nj->ni", Ri, gt.xyz[j] - gt.xyz[i])
+        dq = Rotation.from_matrix(np.swapaxes(Ri, 1, 2) @ Rj).as_quat()
+        source = np.where(np.arange(len(i)) % 4 == 0, "pgo", "icp")
+        dp = dp + (source == "pgo")[:, None] * np.array([0.1, 0.0, 0.0])
+        write_table(pd.DataFrame({"edge": np.arange(len(i), dtype=np.int32), "t_i_ns": gt.t_ns[i],
+                                  "t_j_ns": gt.t_ns[j], "source": source, "valid": True,
+                                  "x": dp[:, 0], "y": dp[:, 1], "z": dp[:, 2], "qx": dq[:, 0], "qy": dq[:, 1],
+                                  "qz": dq[:, 2], "qw": dq[:, 3]}), root / seq / "labels.parquet")
+        seqs.append((seq, role))
+    gmm = root / "gmm"
+    write_text("k,bic,chosen\n1,500.0,False\n2,420.0,False\n3,400.0,True\n4,410.0,False\n", gmm / "bic.csv")
+    write_text("component,raw_share,balanced_share\n0,0.7,0.4\n1,0.2,0.32\n2,0.1,0.28\n", gmm / "occupancy.csv")
+    write_json({"sequences": {"seq_a": {"role": "train", "wasserstein_overall": 0.05},
+                              "seq_b": {"role": "test", "wasserstein_overall": 0.4}}}, root / "motion.json")
+    for v in ("plain", "gmm", "supervised"):
+        e = np.arange(1, 11)
+        write_text(csv_text([{"epoch": int(x), "train_loss": 1.0 / x, "val_loss": 1.2 / x} for x in e],
+                            ["epoch", "train_loss", "val_loss"]), root / "models" / v / "curves.csv")
+    for stage, sec in (("extract@seq_a", 1.5), ("evaluate@seq_b", 3.25)):
+        write_json({"stage": stage, "seconds": sec}, root / "timings" / f"{stage}.json")
+    write_text("evaluate:\n  rpe_interval_s: 0.2\n", root / "params.yaml")
+    return seqs
+
+
+def load_all(root, seqs):
+    sequences = [load_sequence(seq, "sim", role, "", root / seq / "eval", root / seq / "gt.parquet",
+                               root / seq / "labels.parquet", VARIANTS) for seq, role in seqs]
+    datasets = [load_dataset("sim", "DiTer++-like", root / "gmm", root / "motion.json",
+                             {v: root / "models" / v for v in ("plain", "gmm", "supervised")})]
+    run = load_run(root, root / "params.yaml", root / "timings", ["numpy", "scipy", "no-such-package-xyz"])
+    return sequences, datasets, run
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory):
+    root = tmp_path_factory.mktemp("report")
+    seqs = write_synthetic(root)
+    sequences, datasets, run = load_all(root, seqs)
+    report = build_report(sequences, datasets, run, VARIANTS, ReportParams())
+    return root, sequences, report
+
+
+def _table_cells(html):
+    table = re.search(r'<table id="metrics-table">(.*?)</table>', html, re.S).group(1)
+    rows = re.findall(r"<tr>(.*?)</tr>", table, re.S)
+    return [re.findall(r'<td(?: class="([^"]*)")?>(.*?)</td>', r, re.S) for r in rows if "<td" in r]
+
+
+def test_table_has_every_variant_and_ranks_the_known_best(synthetic):
+    _, sequences, report = synthetic
+    cells = _table_cells(report.html)
+    assert [re.sub("<.*?>", "", r[0][1]) for r in cells] == VARIANTS
+    assert [r[1][1] for r in cells] == ["Baseline*", "Ours\u2021", "Ours\u2020", "Ours\u2020\u2020", "Ours",
+                                        "AirIMU*-style upper bound"]
+    for s in ("seq_a", "seq_b"):
+        assert f'data-sequence="{s}"' in report.html
+    assert "seq_a<br><span class=\"role\">seen</span>" in report.html
+    assert "seq_b<br><span class=\"role\">unseen</span>" in report.html
+    # Column 2 + 2k + 1 = APE of sequence k: supervised (smallest drift) is 1st, full 2nd, adaptive 3rd.
+    for col in (3, 5):
+        classes = {VARIANTS[r]: cells[r][col][0] for r in range(len(VARIANTS))}
+        assert classes["supervised"] == "rank1" and classes["full"] == "rank2" and classes["adaptive"] == "rank3"
+        assert classes["baseline"] == ""
+        best = float(cells[VARIANTS.index("supervised")][col][1])
+        ape_vals = [s.metrics["variants"]["supervised"]["metrics"]["ape_m"] for s in sequences]
+        assert min(abs(best - a) for a in ape_vals) < 5e-4 * max(ape_vals)
+
+
+def test_claims_stated_with_numbers(synthetic):
+    _, _, report = synthetic
+    claims = re.search(r'<ul id="claims">(.*?)</ul>', report.html, re.S).group(1)
+    # By construction full < baseline and gmm RPE < plain RPE, full < gmm.
+    assert claims.count('class="claim-holds"') == 3
+    table = {"s1": {"full": {"ape_m": 2.0, "rpe_m": 0.1}, "baseline": {"ape_m": 1.0, "rpe_m": 0.1},
+                    "gmm": {"ape_m": 1.5, "rpe_m": 0.3}, "plain": {"ape_m": 1.5, "rpe_m": 0.2}}}
+    c = check_claims(table, {"s1": "test"})
+    assert [x.status for x in c] == ["does not hold"] * 3
+    assert "full 2.000 m vs baseline 1.000 m" in c[0].detail
+    assert "+50.0 %" in c[1].detail
+    assert check_claims(table, {"s1": "train"})[0].status == "cannot be checked"
+
+
+def test_paired_ttest_matches_textbook_formula(synthetic):
+    _, sequences, _ = synthetic
+    s = sequences[1]
+    errs = per_pose_ape(s.gt, s.trajectories, 0.01)
+    t = paired_ttest(errs, "baseline", "full")
+    d = errs["baseline"].errors - errs["full"].errors
+    tstat = d.mean() / (d.std(ddof=1) / np.sqrt(len(d)))
+    p = 2 * stats.t.sf(abs(tstat), len(d) - 1)
+    assert t.n == len(d) == 200
+    assert t.mean_diff == pytest.approx(d.mean(), rel=1e-12)
+    assert t.p_value == pytest.approx(p, rel=1e-6, abs=1e-300)
+    assert t.p_value < 1e-10  # baseline drifts 5x more than full
+
+
+def test_label_errors_recover_the_known_offset(synthetic):
+    _, sequences, report = synthetic
+    s = sequences[0]
+    e = label_errors(s.labels, s.gt)
+    np.testing.assert_allclose(e.loc[e.source == "icp", "trans_err_m"], 0.0, atol=1e-6)
+    np.testing.assert_allclose(e.loc[e.source == "pgo", "trans_err_m"], 0.1, atol=1e-6)
+    assert e["rot_err_rad"].max() < 1e-7
+    assert re.search(r"<td class=\"name\">seq_a</td><td>seen</td><td>199</td><td>0.7487", report.html)
+
+
+def test_long_csv_has_every_metric(synthetic):
+    root, sequences, report = synthetic
+    text = csv_text(report.metrics_rows, METRICS_COLUMNS)
+    write_text(text, root / "metrics.csv")
+    df = pd.read_csv(root / "metrics.csv")
+    assert list(df.columns) == list(METRICS_COLUMNS)
+    # 2 sequences x 6 variants x 2 metrics + 6 variants x 2 outage metrics on seq_b
+    assert len(df) == 2 * 6 * 2 + 6 * 2
+    row = df[(df.sequence == "seq_b") & (df.variant == "full") & (df.metric == "ape_m")]
+    assert row.value.item() == pytest.approx(sequences[1].metrics["variants"]["full"]["metrics"]["ape_m"], rel=1e-15)
+    assert set(df[df.sequence == "seq_b"].role) == {"test"}
+    assert "outage_ape_in_outage_m" in set(df.metric)
+    assert [r["stage"] for r in report.timing_rows] == ["evaluate@seq_b", "extract@seq_a"]
+
+
+def test_report_is_deterministic(synthetic):
+    root, _, report = synthetic
+    sequences, datasets, run = load_all(root, [(k, r) for k, r in SEQS.items()])
+    again = build_report(sequences, datasets, run, VARIANTS, ReportParams())
+    assert again.html == report.html
+
+
+def test_every_figure_present(synthetic):
+    _, _, report = synthetic
+    ids = re.findall(r'<svg class="figure" data-figure="([^"]+)"', report.html)
+    expected = {"trajectory-seq_a", "trajectory-seq_b", "box-seq_a", "box-seq_b", "outage-seq_b",
+                "gmm-occupancy-sim", "gmm-bic-sim", "motion-sim", "curves-sim-plain", "curves-sim-gmm",
+                "curves-sim-supervised", "label-shares"}
+    assert set(ids) == expected
+    assert "cannot be drawn" not in report.html
+    assert "no-such-package-xyz</td><td>not installed" in report.html
+
+
+def test_report_builds_with_every_piece_missing(tmp_path):
+    sequences = [load_sequence("lonely", "sim", "test", "", tmp_path / "nope", tmp_path / "gt.parquet",
+                               tmp_path / "labels.parquet", VARIANTS)]
+    datasets = [load_dataset("sim", "", tmp_path / "gmm", tmp_path / "motion.json", {"plain": tmp_path / "m"})]
+    run = load_run(tmp_path, tmp_path / "params.yaml", tmp_path / "timings", ["numpy"])
+    html = build_report(sequences, datasets, run, VARIANTS, ReportParams()).html
+    for what in ("trajectory figure of lonely", "APE box plot of lonely", "The outage scenario",
+                 "GMM occupancy of sim", "BIC curve of sim", "motion distances of sim",
+                 "training curves of sim/plain", "params.yaml"):
+        assert f"{what} cannot be drawn" in html, what
+    assert "evaluation metrics" in html and "does not exist" in html  # the reason names the file
+    assert html.count('class="missing"') >= 8
+    assert "lonely" in html and "cannot be checked" in html
+
+
+def test_svg_maps_data_to_pixels():
+    assert svg.nice_ticks(0, 1) == [0.0, 0.2, 0.4, 0.6000000000000001, 0.8, 1.0]
+    assert svg.nice_ticks(-3.2, 7.9, 5) == [0.0, 5.0]  # step 2.22 rounds up to 5
+    out = svg.line_chart([svg.Series("a", np.array([0.0, 10.0]), np.array([0.0, 10.0]))], "t", "x", "y", "f")
+    # limits pad 5 %: x in [-0.5, 10.5] spans the plot width
+    w = svg.WIDTH - svg.MARGIN["left"] - svg.MARGIN["right"]
+    h = svg.HEIGHT - svg.MARGIN["top"] - svg.MARGIN["bottom"]
+    x0 = svg.MARGIN["left"] + 0.5 / 11 * w
+    y0 = svg.MARGIN["top"] + h - 0.5 / 11 * h
+    assert f'points="{x0:.2f},{y0:.2f} ' in out
+    assert len(svg.decimate(10_000, 100)) == 100 and svg.decimate(10_000, 100)[-1] == 9999

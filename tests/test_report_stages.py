@@ -1,0 +1,169 @@
+"""evaluate@<seq> and report as stage scripts, in a throw-away project built from simulated artifacts.
+
+The stages run as DVC would run them (python stages/<name>.py KEY in the project root),
+on a circle trajectory whose IMU and ICP edges are exact, with untrained networks.
+Checks: the metrics agree with evo, the trajectory follows ground truth, the report and
+CSVs are written and name what is missing, and a rerun gives byte-identical artifacts.
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from scipy.spatial.transform import Rotation
+
+from kiss_imu.config.train import NetworkParams
+from kiss_imu.io.artifacts import write_table
+from kiss_imu.model.network import build_network, save_model
+
+STAGES = Path(__file__).resolve().parent.parent / "stages"
+G = 9.81
+
+
+def _simulate(rate=200, T=12.0, w=0.25, r=6.0):
+    t = 5_000_000_000 + np.arange(int(T * rate) + 1, dtype=np.int64) * (10**9 // rate)
+    s = (t - t[0]) * 1e-9
+    yaw = w * s
+    p = np.c_[r * np.sin(yaw), r * (1 - np.cos(yaw)), 0 * s]
+    R = Rotation.from_euler("z", yaw[:, None]).as_matrix()
+    a_w = np.c_[-r * w * w * np.sin(yaw), r * w * w * np.cos(yaw), 0 * s]
+    acc = np.einsum("nji,nj->ni", R, a_w - np.array([0, 0, -G]))
+    gyro = np.tile([0.0, 0.0, w], (len(t), 1))
+    q = Rotation.from_matrix(R).as_quat()
+    k = np.arange(0, len(t) - 1, 20)
+    i, j = k[:-1], k[1:]
+    dq = Rotation.from_matrix(np.swapaxes(R[i], 1, 2) @ R[j]).as_quat()
+    dp = np.einsum("nji,nj->ni", R[i], p[j] - p[i])
+    imu = pd.DataFrame({"t_ns": t, "gx": gyro[:, 0], "gy": gyro[:, 1], "gz": gyro[:, 2],
+                        "ax": acc[:, 0], "ay": acc[:, 1], "az": acc[:, 2]})
+    gt = pd.DataFrame({"t_ns": t, "x": p[:, 0], "y": p[:, 1], "z": p[:, 2],
+                       "qx": q[:, 0], "qy": q[:, 1], "qz": q[:, 2], "qw": q[:, 3]})
+    icp = pd.DataFrame({"edge": np.arange(len(i), dtype=np.int32), "t_i_ns": t[i], "t_j_ns": t[j],
+                        "x": dp[:, 0], "y": dp[:, 1], "z": dp[:, 2], "qx": dq[:, 0], "qy": dq[:, 1],
+                        "qz": dq[:, 2], "qw": dq[:, 3], "overlap": np.full(len(i), 0.85),
+                        "n_points": np.full(len(i), 1000, dtype=np.int32), "ok": True})
+    return imu, gt, icp
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory):
+    root = tmp_path_factory.mktemp("project")
+    (root / "stages").mkdir()
+    for name in ("_stage.py", "layout.py", "evaluate.py", "report.py"):  # only what these stages import
+        shutil.copy(STAGES / name, root / "stages" / name)
+    params = {
+        "sequences": {"circ": {"dataset": "sim", "role": "train", "root": "x", "bag": "y",
+                               "lidar": {"topic": "/l"}, "imu": {"topic": "/i"}}},
+        "datasets": {"sim": {"paper_name": "toy"}}, "dataset_names": ["sim"],
+        "trained_variants": ["plain", "gmm"],
+        "variants": ["baseline", "plain", "gmm", "adaptive", "full", "supervised"],
+        "evaluate": {"outages": {"circ": [{"start_s": 4.0, "duration_s": 2.0}]}},
+    }
+    (root / "params.yaml").write_text(yaml.safe_dump(params))
+    imu, gt, icp = _simulate()
+    ext = root / "data" / "extract" / "sim" / "train" / "circ"
+    write_table(imu, ext / "imu.parquet")
+    write_table(gt, ext / "gt.parquet")
+    write_table(icp, root / "data" / "icp" / "sim" / "train" / "circ.parquet")
+    for k, v in enumerate(("plain", "gmm")):
+        save_model(build_network(NetworkParams(), seed=k), root / "models" / "sim" / v / "model.pt")
+    return root
+
+
+def _run(root, *args):
+    env = dict(os.environ, KISS_IMU_LOG="WARNING", OMP_NUM_THREADS="1")
+    return subprocess.run([sys.executable, *args], cwd=root, env=env, capture_output=True, text=True, timeout=240)
+
+
+@pytest.mark.slow
+def test_evaluate_and_report_stages(project):
+    root = project
+    r = _run(root, "stages/evaluate.py", "circ")
+    assert r.returncode == 0, r.stderr
+    out = root / "data" / "eval" / "sim" / "train" / "circ"
+    m = json.loads((out / "metrics.json").read_text())
+    first = {p.name: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+    assert set(first) >= {"adaptive.tum", "full.tum", "gt.tum", "metrics.json"}
+    assert (out / "outage" / "full.tum").exists()
+    assert m["variants"]["supervised"] == {"status": "skipped",
+                                           "reason": "network 'supervised' is not in trained_variants"}
+    nets = {"baseline": "none", "plain": "plain", "gmm": "gmm", "adaptive": "plain", "full": "gmm"}
+    for v in nets:
+        e = m["variants"][v]
+        assert e["network"] == nets[v]
+        assert e["weights"] == ("adaptive" if v in ("adaptive", "full") else "fixed")
+        assert e["metrics"]["evo_abs_diff_m"] < 1e-6
+        assert e["counts"]["icp_edges_used"] == 119 and e["counts"]["nodes"] == 120
+        # exact ICP edges: the fused trajectory follows the simulated circle
+        assert e["metrics"]["ape_m"] < 0.1
+        assert e["outage"]["icp_edges_withheld"] == 20
+        assert np.isfinite(e["metrics"]["rpe_m"]) and e["metrics"]["drift_10s_m"] > e["metrics"]["drift_1s_m"]
+    # The raw IMU is exact here: the RPE protocol gives (almost) no error for the baseline,
+    # and networks sharing a model share RPE (paper: Ours-dagger and Ours share RPE values).
+    assert m["variants"]["baseline"]["metrics"]["rpe_m"] < 1e-3
+    assert m["variants"]["gmm"]["metrics"]["rpe_m"] == m["variants"]["full"]["metrics"]["rpe_m"]
+    assert m["variants"]["plain"]["metrics"]["rpe_m"] == m["variants"]["adaptive"]["metrics"]["rpe_m"]
+    # Same inputs -> byte-identical artifacts.
+    r = _run(root, "stages/evaluate.py", "circ")
+    assert r.returncode == 0, r.stderr
+    assert {p.name: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()} == first
+
+    r = _run(root, "stages/report.py")
+    assert r.returncode == 0, r.stderr
+    html = (root / "reports" / "index.html").read_text()
+    assert 'data-figure="trajectory-circ"' in html and 'data-figure="outage-circ"' in html
+    assert "pseudo-labels" in html and "does not exist" in html  # no labels in this project: said so
+    df = pd.read_csv(root / "reports" / "metrics.csv")
+    ape = df[(df.variant == "full") & (df.metric == "ape_m")].value.item()
+    assert ape == pytest.approx(m["variants"]["full"]["metrics"]["ape_m"], rel=1e-15)
+    timings = pd.read_csv(root / "reports" / "timings.csv")
+    assert "evaluate@circ" in set(timings.stage)
+
+
+def test_evaluate_rejects_unknown_sequence(project):
+    r = _run(project, "stages/evaluate.py", "nope")
+    assert r.returncode == 2
+    assert "expected one sequence key, one of ['circ']" in r.stderr
+
+
+def _bare_project(tmp_path, evaluate):
+    (tmp_path / "stages").mkdir(parents=True)
+    for name in ("_stage.py", "layout.py", "evaluate.py"):
+        shutil.copy(STAGES / name, tmp_path / "stages" / name)
+    params = {"sequences": {"circ": {"dataset": "sim", "role": "train", "root": "x", "bag": "y",
+                                     "lidar": {"topic": "/l"}, "imu": {"topic": "/i"}}},
+              "datasets": {"sim": {}}, "dataset_names": ["sim"], "evaluate": evaluate}
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    return tmp_path
+
+
+def test_outage_params_are_checked_before_any_work(tmp_path):
+    root = _bare_project(tmp_path / "a", {"outages": {"circ": [{"start_s": 0.5, "duration_s": 1.0}]}})
+    r = _run(root, "stages/evaluate.py", "circ")
+    assert r.returncode == 2
+    assert "evaluate.outages.circ: span start_s = 0.5; expected >= pgo.init_duration = 1.0 s" in r.stderr
+    root = _bare_project(tmp_path / "b", {"outages": {"cric": [{"start_s": 2.0, "duration_s": 1.0}]}})
+    r = _run(root, "stages/evaluate.py", "circ")
+    assert r.returncode == 2 and "evaluate.outages.cric: not a sequence; expected one of ['circ']" in r.stderr
+
+
+def test_evaluate_and_report_params_validation():
+    from pydantic import ValidationError
+    from kiss_imu.config.evaluate import EvaluateParams, ReportParams
+    with pytest.raises(ValidationError, match=r"expected strictly increasing horizons, got \[5.0, 1.0\]"):
+        EvaluateParams(drift_horizons_s=[5.0, 1.0])
+    with pytest.raises(ValidationError, match="spans starting at 1.0 s and 2.0 s overlap"):
+        EvaluateParams(outages={"s": [{"start_s": 1.0, "duration_s": 2.0}, {"start_s": 2.0, "duration_s": 1.0}]})
+    with pytest.raises(ValidationError, match="greater than 0"):
+        EvaluateParams(kappa_r=0.0)
+    with pytest.raises(ValidationError, match="'fulll' is not one of"):
+        ReportParams(ttest_pairs=[("gmm", "fulll")])
+    with pytest.raises(ValidationError, match="extra"):
+        EvaluateParams(rpe_intervall_s=0.2)
