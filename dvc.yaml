@@ -11,10 +11,10 @@ stages:
         - src/kiss_imu/sim
       params:
         - simulation.sequences.${key}
-        - simulation.scenes
-        - simulation.platforms
-        - simulation.units
-        - simulation.lidars
+        - simulation.scenes.${item.scene}
+        - simulation.platforms.${item.platform}
+        - simulation.units.${item.unit}
+        - simulation.lidars.${item.lidar}
       outs:
         - data/raw/${key}
 

@@ -1,0 +1,247 @@
+# @package _global_
+# Default data: two simulated datasets mirroring the paper. Per dataset one seen (train) sequence and
+# two unseen (test) ones: more/sharper turns or a more aggressive gait, and a different terrain or a
+# final stretch with no objects near the path (degenerate_s: the scene's far end is open field). 280 s of data in all (see docs/simulator.md).
+simulation:
+  sequences:
+    wheeled_train:
+      scene: garden
+      platform: wheeled
+      unit: xsens
+      lidar: vlp16
+      seed: 11
+      duration_s: 60.0
+      format: ros1
+    wheeled_turns:
+      scene: garden
+      platform: wheeled
+      unit: xsens
+      lidar: vlp16
+      seed: 12
+      duration_s: 40.0
+      format: mcap
+      motion:
+        turns_per_min: 5.0
+        turn_angle_deg:
+        - 80.0
+        - 130.0
+        turn_duration_s:
+        - 2.0
+        - 3.0
+    wheeled_open:
+      scene: garden
+      platform: wheeled
+      unit: xsens
+      lidar: vlp16
+      seed: 13
+      duration_s: 40.0
+      format: sqlite3
+      motion:
+        turns_per_min: 1.0
+      degenerate_s:
+      - 24.0
+      - 40.0
+    quadruped_train:
+      scene: forest
+      platform: quadruped
+      unit: ouster_imu
+      lidar: os1_32
+      seed: 21
+      duration_s: 60.0
+      format: mcap
+    quadruped_aggressive:
+      scene: forest
+      platform: quadruped
+      unit: ouster_imu
+      lidar: os1_32
+      seed: 22
+      duration_s: 40.0
+      format: mcap
+      motion:
+        gait_scale: 1.6
+        turns_per_min: 8.0
+        turn_duration_s:
+        - 0.8
+        - 1.2
+    quadruped_terrain:
+      scene: garden
+      platform: quadruped
+      unit: ouster_imu
+      lidar: os1_32
+      seed: 23
+      duration_s: 40.0
+      format: mcap
+      motion:
+        turns_per_min: 1.0
+      degenerate_s:
+      - 30.0
+      - 40.0
+sequences:
+  wheeled_train:
+    dataset: wheeled
+    role: train
+    root: data/raw/wheeled_train
+    bag: recording.bag
+    lidar:
+      topic: /velodyne_points
+      time_field: time
+      time_unit: s
+      time_reference: relative
+      stamp: end
+    imu:
+      topic: /imu/data
+    extrinsic:
+      T_imu_lidar:
+      - 0.1
+      - 0.0
+      - 0.3
+      - 0.004476995
+      - -0.008668593
+      - 0.013127046
+      - 0.999866237
+    ground_truth:
+      path: gt.tum
+      format: tum
+      frame: imu
+  wheeled_turns:
+    dataset: wheeled
+    role: test
+    root: data/raw/wheeled_turns
+    bag: recording
+    lidar:
+      topic: /velodyne_points
+      time_field: time
+      time_unit: s
+      time_reference: relative
+      stamp: end
+    imu:
+      topic: /imu/data
+    extrinsic:
+      T_imu_lidar:
+      - 0.1
+      - 0.0
+      - 0.3
+      - 0.004476995
+      - -0.008668593
+      - 0.013127046
+      - 0.999866237
+    ground_truth:
+      path: gt.tum
+      format: tum
+      frame: imu
+  wheeled_open:
+    dataset: wheeled
+    role: test
+    root: data/raw/wheeled_open
+    bag: recording
+    lidar:
+      topic: /velodyne_points
+      time_field: time
+      time_unit: s
+      time_reference: relative
+      stamp: end
+    imu:
+      topic: /imu/data
+    extrinsic:
+      T_imu_lidar:
+      - 0.1
+      - 0.0
+      - 0.3
+      - 0.004476995
+      - -0.008668593
+      - 0.013127046
+      - 0.999866237
+    ground_truth:
+      path: gt.tum
+      format: tum
+      frame: imu
+  quadruped_train:
+    dataset: quadruped
+    role: train
+    root: data/raw/quadruped_train
+    bag: recording
+    lidar:
+      topic: /ouster/points
+      time_field: t
+      time_unit: ns
+      time_reference: relative
+      stamp: start
+    imu:
+      topic: /ouster/imu
+    extrinsic:
+      T_imu_lidar:
+      - 0.15
+      - 0.0
+      - 0.12
+      - -0.01745224
+      - -0.004362645
+      - 0.999838177
+      - -7.615e-05
+    ground_truth:
+      path: gt.tum
+      format: tum
+      frame: imu
+  quadruped_aggressive:
+    dataset: quadruped
+    role: test
+    root: data/raw/quadruped_aggressive
+    bag: recording
+    lidar:
+      topic: /ouster/points
+      time_field: t
+      time_unit: ns
+      time_reference: relative
+      stamp: start
+    imu:
+      topic: /ouster/imu
+    extrinsic:
+      T_imu_lidar:
+      - 0.15
+      - 0.0
+      - 0.12
+      - -0.01745224
+      - -0.004362645
+      - 0.999838177
+      - -7.615e-05
+    ground_truth:
+      path: gt.tum
+      format: tum
+      frame: imu
+  quadruped_terrain:
+    dataset: quadruped
+    role: test
+    root: data/raw/quadruped_terrain
+    bag: recording
+    lidar:
+      topic: /ouster/points
+      time_field: t
+      time_unit: ns
+      time_reference: relative
+      stamp: start
+    imu:
+      topic: /ouster/imu
+    extrinsic:
+      T_imu_lidar:
+      - 0.15
+      - 0.0
+      - 0.12
+      - -0.01745224
+      - -0.004362645
+      - 0.999838177
+      - -7.615e-05
+    ground_truth:
+      path: gt.tum
+      format: tum
+      frame: imu
+datasets:
+  wheeled:
+    platform: wheeled
+    description: wheeled robot in a garden, VLP-16, 400 Hz IMU
+    paper_name: Botanic Garden
+  quadruped:
+    platform: legged
+    description: trotting quadruped in a forest, Ouster OS1-32 and its 100 Hz IMU
+    paper_name: DiTer
+dataset_names:
+- wheeled
+- quadruped

@@ -1,0 +1,1 @@
+"""Simulator of LiDAR + IMU recordings: scenes, trajectories, ray casting, IMU errors, bags."""

@@ -1,0 +1,32 @@
+"""Stage simulate@<seq>: write data/raw/<seq>/ (bag, gt.tum, truth.parquet, sim.json) atomically."""
+
+from __future__ import annotations
+
+import _stage
+import layout
+from tqdm import tqdm
+
+from kiss_imu.errors import ParamsError
+from kiss_imu.io.artifacts import atomic_dir
+from kiss_imu.sim.simulate import write_sequence
+
+
+def main(params, argv):
+    if len(argv) != 1:
+        raise ParamsError(f"usage: stages/simulate.py SEQ (one of simulation.sequences "
+                          f"{sorted(params.simulation.sequences)}), got {argv}")
+    key = argv[0]
+    if key not in params.simulation.sequences:
+        raise ParamsError(f"simulate {key!r}: not a key of simulation.sequences "
+                          f"{sorted(params.simulation.sequences)}")
+    with tqdm(desc=f"simulate {key}", unit="sweep") as bar:
+        def progress(done, total):
+            bar.total = total
+            bar.update(done - bar.n)
+
+        with atomic_dir(layout.raw_dir(key)) as tmp:
+            write_sequence(params.simulation, key, tmp, progress)
+
+
+if __name__ == "__main__":
+    _stage.run(main)
