@@ -1,0 +1,27 @@
+# LiDAR odometry (the `icp` section; docs/icp.md, ranges in src/kiss_imu/config/icp.py).
+backend: kiss_icp            # kiss_icp (scan-to-map, KISS-ICP's Python API) | small_gicp (scan-to-scan)
+max_range: 100.0             # points farther than this are dropped [m]
+min_range: 0.0               # points closer than this are dropped (robot body) [m]
+deskew: true                 # motion-compensate each sweep from its per-point times
+min_points: 100              # scans with fewer points in range are not registered; their edge is flagged
+max_speed: 10.0              # fastest platform speed [m/s]; faster edges are flagged implausible
+max_rotation_rate: 6.0       # fastest platform turn rate [rad/s]; faster edges are flagged implausible
+num_threads: 1               # registration threads; 1 keeps the edges byte-identical run to run
+# KISS-ICP (its defaults; voxel_size = max_range / 100 as KISS-ICP derives it)
+voxel_size: 1.0              # map voxel [m]
+max_points_per_voxel: 20     # points kept per map voxel
+max_iterations: 500          # ICP iteration cap
+convergence_criterion: 1.0e-04  # stop when the update's norm is below
+initial_threshold: 2.0       # initial adaptive correspondence threshold [m]
+min_motion_th: 0.1           # motion below which the adaptive threshold is not updated [m]
+# small_gicp
+gicp_type: GICP              # GICP (KD-tree) | VGICP (Gaussian voxel map)
+gicp_downsampling: 0.25      # voxel downsampling resolution [m]
+gicp_neighbors: 10           # neighbours per covariance
+gicp_max_correspondence: 1.0 # max correspondence distance [m]
+gicp_voxel_resolution: 1.0   # VGICP voxel [m]
+gicp_max_iterations: 30      # iteration cap; not converged -> edge flagged
+# degeneracy indicator (both backends)
+degeneracy_voxel: 1.0        # voxel of the points the indicator uses [m]
+degeneracy_neighbors: 10     # neighbours per normal
+min_degeneracy: 5.0e-03      # lower -> edge flagged 'degenerate' (open field 3e-5, corridor 1e-3, rich 0.03-0.1); 0 = off

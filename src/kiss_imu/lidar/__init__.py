@@ -1,0 +1,8 @@
+"""LiDAR odometry (KISS-ICP, small_gicp) and the symmetric overlap score (paper eq. 7)."""
+
+from kiss_imu.lidar.accuracy import edge_errors, summarise
+from kiss_imu.lidar.overlap import PreparedScan, lidar_pose_from_imu, overlap, prepare
+from kiss_imu.lidar.transforms import imu_to_lidar, lidar_to_imu
+
+__all__ = ["PreparedScan", "prepare", "overlap", "lidar_pose_from_imu", "imu_to_lidar", "lidar_to_imu",
+           "edge_errors", "summarise"]

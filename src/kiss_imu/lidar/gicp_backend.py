@@ -1,0 +1,64 @@
+"""small_gicp scan-to-scan registration (GICP with a KD-tree, or VGICP with a Gaussian voxel map).
+
+Each scan is range-cropped, deskewed with the previous sweep's motion (constant velocity,
+`transforms.deskew`), downsampled, and aligned to the previous scan from the constant-velocity
+guess.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from kiss_imu.config.icp import IcpParams
+from kiss_imu.lidar.backend import Registration
+from kiss_imu.lidar.transforms import deskew
+
+log = logging.getLogger(__name__)
+
+
+class SmallGicpBackend:
+    def __init__(self, params: IcpParams):
+        import small_gicp
+
+        self._sg = small_gicp
+        self._p = params
+        self._pose = np.eye(4)
+        self._delta = np.eye(4)
+        self._target = None  # (cloud, tree) or a GaussianVoxelMap for VGICP
+
+    def register(self, xyz: np.ndarray, dt_s: np.ndarray | None) -> Registration:
+        p, sg = self._p, self._sg
+        r2 = np.einsum("ij,ij->i", xyz, xyz)
+        keep = (r2 <= p.max_range**2) & (r2 >= p.min_range**2)
+        pts = np.asarray(xyz[keep], dtype=np.float64)
+        if p.deskew and dt_s is not None:
+            t = dt_s[keep]
+            s = (t - t.min()) / (t.max() - t.min())
+            pts = deskew(pts, s, self._delta)
+        cloud, tree = sg.preprocess_points(pts, downsampling_resolution=p.gicp_downsampling,
+                                           num_neighbors=p.gicp_neighbors, num_threads=p.num_threads)
+        iterations, converged = 0, True
+        if self._target is not None:
+            common = dict(init_T_target_source=self._delta, max_correspondence_distance=p.gicp_max_correspondence,
+                          num_threads=p.num_threads, max_iterations=p.gicp_max_iterations)
+            if p.gicp_type == "VGICP":
+                res = sg.align(self._target, cloud, **common)
+            else:
+                res = sg.align(self._target[0], cloud, self._target[1], registration_type="GICP", **common)
+            T = np.array(res.T_target_source)
+            iterations, converged = int(res.iterations), bool(res.converged)
+            self._delta = T
+            self._pose = self._pose @ T
+        if p.gicp_type == "VGICP":
+            vmap = sg.GaussianVoxelMap(p.gicp_voxel_resolution)
+            vmap.insert(cloud)
+            self._target = vmap
+        else:
+            self._target = (cloud, tree)
+        return Registration(pose=self._pose.copy(), points=pts, n_points=cloud.size(),
+                            iterations=iterations, converged=converged)
+
+    def predict(self) -> np.ndarray:
+        return self._pose @ self._delta

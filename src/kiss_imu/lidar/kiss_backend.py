@@ -1,0 +1,63 @@
+"""KISS-ICP (scan-to-map, adaptive threshold, deskewing from per-point times) through its Python API."""
+
+from __future__ import annotations
+
+import logging
+import os
+
+import numpy as np
+
+from kiss_imu.config.icp import IcpParams
+from kiss_imu.errors import ParamsError
+from kiss_imu.lidar.backend import Registration
+
+log = logging.getLogger(__name__)
+
+
+def _refuse_env_overrides() -> None:
+    # KISSConfig is a pydantic BaseSettings with env_prefix "kiss_icp_" (case-insensitive): such a
+    # variable would silently override params.yaml and break the DVC cache's premise.
+    found = sorted(k for k in os.environ if k.lower().startswith("kiss_icp_"))
+    if found:
+        raise ParamsError(f"environment variable(s) {found} would override the icp params of KISS-ICP; "
+                          "unset them (configure KISS-ICP through params.yaml `icp:` only)")
+
+
+class KissIcpBackend:
+    def __init__(self, params: IcpParams):
+        _refuse_env_overrides()
+        from kiss_icp.config import load_config
+        from kiss_icp.kiss_icp import KissICP
+        from kiss_icp.preprocess import Preprocessor
+
+        cfg = load_config(None)
+        cfg.data.max_range = params.max_range
+        cfg.data.min_range = params.min_range
+        cfg.data.deskew = params.deskew
+        cfg.mapping.voxel_size = params.voxel_size
+        cfg.mapping.max_points_per_voxel = params.max_points_per_voxel
+        cfg.registration.max_num_iterations = params.max_iterations
+        cfg.registration.convergence_criterion = params.convergence_criterion
+        cfg.registration.max_num_threads = params.num_threads
+        cfg.adaptive_threshold.initial_threshold = params.initial_threshold
+        cfg.adaptive_threshold.min_motion_th = params.min_motion_th
+        self._odom = KissICP(config=cfg)
+        self._deskewing = self._odom.preprocessor
+        # KISS-ICP normalises per-point times by their span: constant times give 0/0 and abort
+        # the process inside Sophus, so such scans go through a crop-only preprocessor.
+        self._plain = Preprocessor(params.max_range, params.min_range, False, params.num_threads)
+
+    def register(self, xyz: np.ndarray, dt_s: np.ndarray | None) -> Registration:
+        if dt_s is None:
+            self._odom.preprocessor = self._plain
+            dt_s = np.zeros(len(xyz))
+        try:
+            frame, source = self._odom.register_frame(np.ascontiguousarray(xyz, dtype=np.float64),
+                                                      np.ascontiguousarray(dt_s, dtype=np.float64))
+        finally:
+            self._odom.preprocessor = self._deskewing
+        return Registration(pose=np.array(self._odom.last_pose), points=np.asarray(frame),
+                            n_points=len(source), iterations=-1, converged=True)
+
+    def predict(self) -> np.ndarray:
+        return self._odom.last_pose @ self._odom.last_delta

@@ -1,0 +1,181 @@
+"""LiDAR odometry over a sequence: one edge per consecutive scan pair, with per-edge diagnostics.
+
+Edges are relative poses of the IMU frame at scan j's time in the IMU frame at scan i's time,
+both at the convention KISS-ICP deskews to: the scan's last point (`t_end_ns`). Every failure
+(too few points, a non-finite or non-converged registration, a motion faster than the platform
+can move, a degenerate scene) is flagged on its edge (`ok`, `fail_reason`) and counted per edge;
+a scan that could not be registered flags both edges it belongs to; a flagged edge keeps the
+backend's estimate (or, for a scan not registered, the constant-velocity prediction) so the
+chain stays complete, and downstream stages decide what to do with it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyarrow as pa
+
+from kiss_imu.config.icp import IcpParams, OverlapParams
+from kiss_imu.errors import InputError
+from kiss_imu.lidar.backend import Backend
+from kiss_imu.lidar.degeneracy import degeneracy
+from kiss_imu.lidar.overlap import overlap, prepare
+from kiss_imu.lidar.transforms import invert, lidar_to_imu, matrix_to_pose, rotation_angle
+
+log = logging.getLogger(__name__)
+
+EDGE_SCHEMA = pa.schema([
+    ("edge", pa.int32()), ("t_i_ns", pa.int64()), ("t_j_ns", pa.int64()),
+    ("x", pa.float64()), ("y", pa.float64()), ("z", pa.float64()),
+    ("qx", pa.float64()), ("qy", pa.float64()), ("qz", pa.float64()), ("qw", pa.float64()),
+    ("overlap", pa.float64()), ("n_points", pa.int32()), ("iterations", pa.int32()),
+    ("degeneracy", pa.float64()), ("ok", pa.bool_()), ("fail_reason", pa.string()),
+])
+
+# fail_reason values (joined with ';' when several apply)
+TOO_FEW_POINTS = "too_few_points"
+DIVERGED = "diverged"
+NOT_CONVERGED = "not_converged"
+TOO_FAST = "implausible_translation"
+TOO_FAST_ROT = "implausible_rotation"
+DEGENERATE = "degenerate"
+
+
+def make_backend(params: IcpParams) -> Backend:
+    if params.backend == "kiss_icp":
+        from kiss_imu.lidar.kiss_backend import KissIcpBackend
+        return KissIcpBackend(params)
+    from kiss_imu.lidar.gicp_backend import SmallGicpBackend
+    return SmallGicpBackend(params)
+
+
+@dataclass
+class OdometryResult:
+    edges: pa.Table
+    failures: Counter = field(default_factory=Counter)
+    repairs: Counter = field(default_factory=Counter)
+    reg_time_s: np.ndarray = field(default_factory=lambda: np.empty(0))
+
+    def summary(self) -> dict:
+        n = self.edges.num_rows
+        t = self.reg_time_s
+        return {"edges": n, "failed": int(n - sum(self.edges.column("ok").to_pylist())),
+                "failures": dict(sorted(self.failures.items())), "repairs": dict(sorted(self.repairs.items())),
+                "reg_time_s": {"median": float(np.median(t)) if len(t) else None,
+                               "p95": float(np.percentile(t, 95)) if len(t) else None,
+                               "total": float(t.sum())}}
+
+
+def run_odometry(scans: Iterable[tuple[int, np.ndarray, np.ndarray]], t_ns: np.ndarray, T_imu_lidar: np.ndarray,
+                 icp: IcpParams, ov: OverlapParams, backend: Backend | None = None,
+                 source: str = "scans") -> OdometryResult:
+    """Register scans in order; `t_ns[i]` is scan i's time (its last point), `T_imu_lidar` the extrinsic.
+
+    `scans` yields (i, xyz (N, 3) LiDAR frame, dt_s (N,) seconds from the scan start), as
+    kiss_imu.io.scans.ScanReader does. `source` names the input in error messages.
+    """
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    if np.any(np.diff(t_ns) <= 0):
+        k = int(np.argmax(np.diff(t_ns) <= 0))
+        raise InputError(f"{source}: scan times must increase; scan {k + 1} at {t_ns[k + 1]} ns "
+                         f"follows scan {k} at {t_ns[k]} ns")
+    T_imu_lidar = np.asarray(T_imu_lidar, dtype=np.float64)
+    backend = backend if backend is not None else make_backend(icp)
+    failures, repairs = Counter(), Counter()
+    rows: dict[str, list] = {f.name: [] for f in EDGE_SCHEMA}
+    times: list[float] = []
+    prev_pose = prev_prep = None
+    prev_scan_reasons: list[str] = []  # a scan not registered taints both of its edges
+    n_warned = 0
+    expected = 0
+    for i, xyz, dt_s in scans:
+        if i != expected:
+            raise InputError(f"{source}: expected scan {expected}, got scan {i} (scans must come in order)")
+        expected += 1
+        if i >= len(t_ns):
+            raise InputError(f"{source}: scan {i} has no time (index has {len(t_ns)} scans)")
+        xyz, dt_s = _clean(xyz, dt_s, i, repairs, source)
+        scan_reasons: list[str] = []
+        r2 = np.einsum("ij,ij->i", xyz, xyz)
+        n_in_range = int(np.count_nonzero((r2 <= icp.max_range**2) & (r2 >= icp.min_range**2)))
+        start = time.perf_counter()
+        edge_reasons: list[str] = []
+        if n_in_range < icp.min_points:
+            scan_reasons.append(TOO_FEW_POINTS)
+            pose = backend.predict() if prev_pose is not None else np.eye(4)
+            points, n_used, iterations = np.empty((0, 3)), n_in_range, 0
+        else:
+            reg = backend.register(xyz, dt_s)
+            pose, points, n_used, iterations = reg.pose, reg.points, reg.n_points, reg.iterations
+            if not reg.converged:
+                edge_reasons.append(NOT_CONVERGED)
+            if not np.isfinite(pose).all():
+                scan_reasons.append(DIVERGED)
+                pose = backend.predict() if prev_pose is not None else np.eye(4)
+                if not np.isfinite(pose).all():
+                    pose = prev_pose if prev_pose is not None else np.eye(4)
+        prep = prepare(points, ov.voxel_size, ov.max_range)
+        if prev_pose is not None:
+            reasons = list(dict.fromkeys(prev_scan_reasons + scan_reasons + edge_reasons))
+            T_l = invert(prev_pose) @ pose
+            dt = (t_ns[i] - t_ns[i - 1]) * 1e-9
+            if np.linalg.norm(T_l[:3, 3]) > icp.max_speed * dt:
+                reasons.append(TOO_FAST)
+            if rotation_angle(T_l[:3, :3]) > icp.max_rotation_rate * dt:
+                reasons.append(TOO_FAST_ROT)
+            score = overlap(prev_prep, prep, T_l, ov.distance) if prep.n and prev_prep.n else 0.0
+            deg = degeneracy(points, icp.degeneracy_voxel, icp.degeneracy_neighbors) if len(points) else np.nan
+            if deg < icp.min_degeneracy:  # NaN (too few points) is already flagged as such
+                reasons.append(DEGENERATE)
+            times.append(time.perf_counter() - start)
+            pose7 = matrix_to_pose(lidar_to_imu(T_l, T_imu_lidar))
+            for r in reasons:
+                failures[r] += 1
+            _append(rows, i - 1, t_ns[i - 1], t_ns[i], pose7, score, n_used, iterations, deg, reasons)
+            if reasons:
+                n_warned += 1
+                level = logging.WARNING if n_warned <= 10 else logging.DEBUG  # the total is logged below
+                log.log(level, "%s: edge %d (scans %d-%d) flagged: %s", source, i - 1, i - 1, i, ";".join(reasons))
+        prev_pose, prev_prep, prev_scan_reasons = pose, prep, scan_reasons
+    if expected < len(t_ns):
+        raise InputError(f"{source}: index has {len(t_ns)} scans but only {expected} were read")
+    table = pa.table(rows, schema=EDGE_SCHEMA)
+    log.info("%s: %d edges, %d flagged %s", source, table.num_rows, sum(1 for ok in rows["ok"] if not ok),
+             dict(failures))
+    return OdometryResult(edges=table, failures=failures, repairs=repairs, reg_time_s=np.asarray(times))
+
+
+def _clean(xyz: np.ndarray, dt_s: np.ndarray, i: int, repairs: Counter, source: str):
+    """Drop non-finite points (counted); per-point times that cannot deskew become None (counted)."""
+    xyz = np.asarray(xyz, dtype=np.float64)
+    dt_s = np.asarray(dt_s, dtype=np.float64)
+    if xyz.ndim != 2 or xyz.shape[1] != 3 or dt_s.shape != (len(xyz),):
+        raise InputError(f"{source}: scan {i}: expected xyz (N, 3) and dt_s (N,), got {xyz.shape} and {dt_s.shape}")
+    good = np.isfinite(xyz).all(axis=1) & np.isfinite(dt_s)
+    if not good.all():
+        repairs["non_finite_points_dropped"] += int((~good).sum())
+        xyz, dt_s = xyz[good], dt_s[good]
+    if len(dt_s) and np.ptp(dt_s) <= 0.0:
+        repairs["scans_without_point_times_not_deskewed"] += 1
+        log.warning("%s: scan %d: all %d points share one time; registered without deskewing", source, i, len(dt_s))
+        return xyz, None
+    return xyz, dt_s
+
+
+def _append(rows, edge, t_i, t_j, pose7, score, n_used, iterations, deg, reasons) -> None:
+    for k, v in zip(("x", "y", "z", "qx", "qy", "qz", "qw"), pose7):
+        rows[k].append(float(v))
+    rows["edge"].append(int(edge))
+    rows["t_i_ns"].append(int(t_i))
+    rows["t_j_ns"].append(int(t_j))
+    rows["overlap"].append(float(score))
+    rows["n_points"].append(int(n_used))
+    rows["iterations"].append(int(iterations))
+    rows["degeneracy"].append(float(deg))
+    rows["ok"].append(not reasons)
+    rows["fail_reason"].append(";".join(reasons))

@@ -1,0 +1,37 @@
+"""Stage icp@<seq>: extracted scans -> one LiDAR odometry edge per consecutive scan pair (docs/icp.md).
+
+Writes the edges (deterministic: no timings inside) and a side summary with failure and repair
+counts and registration times under reports/icp/ (untracked, like reports/timings/).
+"""
+
+from __future__ import annotations
+
+from tqdm import tqdm
+
+import _stage
+import layout
+from kiss_imu.config import Params
+from kiss_imu.errors import ParamsError
+from kiss_imu.io.artifacts import write_json, write_table
+from kiss_imu.io.scans import ScanReader, read_extrinsic
+from kiss_imu.lidar.odometry import run_odometry
+
+
+def main(params: Params, argv: list[str]) -> None:
+    if len(argv) != 1 or argv[0] not in params.sequences:
+        raise ParamsError(f"usage: icp.py KEY with KEY one of sequences {sorted(params.sequences)}; got {argv}")
+    key = argv[0]
+    extract_dir = layout.extract_dir(params, key)
+    reader = ScanReader(extract_dir)
+    T_imu_lidar = read_extrinsic(extract_dir)
+    # Edge times: the last point of each scan, the time KISS-ICP's deskewed pose refers to.
+    t_ns = reader.index["t_end_ns"].to_numpy()
+    scans = tqdm(reader, total=reader.n, desc=f"icp {key}", unit="scan", mininterval=2.0)
+    result = run_odometry(scans, t_ns, T_imu_lidar, params.icp, params.overlap, source=str(extract_dir))
+    write_table(result.edges, layout.icp_path(params, key))
+    write_json({"sequence": key, "backend": params.icp.backend, "scans": reader.n, **result.summary()},
+               layout.REPORTS / "icp" / f"{key}.json")
+
+
+if __name__ == "__main__":
+    _stage.run(main)
