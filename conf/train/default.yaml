@@ -1,0 +1,32 @@
+# Training of the IMU network (docs/training.md). Sized for ~30 s per model on one CPU
+# core; the paper trains 30 epochs (epochs: 30) with data_ratio 1.0, 0.6 or 0.2.
+epochs: 8                 # training epochs (paper: 30)
+batch_size: 64            # intervals (or segments) per optimisation step
+lr: 0.001                 # Adam learning rate
+weight_decay: 0.0         # Adam weight decay
+grad_clip: 1.0            # gradient-norm clip (0 = none)
+epsilon: 0.001            # weight of the Gaussian-NLL terms (paper eq. 10)
+label_anchor: pgo         # interval start states: pgo = PGO node at t_i (default), chain = chained labels (paper)
+segment_intervals: 1      # consecutive scan intervals propagated as one sample (1 = paper)
+data_ratio: 1.0           # share of each training sequence's labels used (paper: 1.0 / 0.6 / 0.2)
+val_fraction: 0.2         # tail share of each training sequence held out for validation
+min_intervals: 8          # fewest usable training samples accepted
+refresh_every: 0          # re-run PGO + selection with the network every N epochs (0 = keep select's labels)
+gravity: 9.81             # gravity magnitude [m/s^2], world z up
+seed: 0                   # weight init and batch order
+threads: 1                # torch CPU threads
+device: auto              # auto | cpu | cuda
+network:
+  context: 50             # IMU samples of left context before each interval
+  conv_channels: 32       # causal 1-D convolution channels
+  conv_kernel: 5          # convolution kernel length [samples]
+  conv_layers: 2          # convolution layers before the GRU
+  gru_hidden: 32          # GRU hidden size
+  gru_layers: 1           # stacked GRU layers
+  gyro_scale: 0.017453292519943295  # rad/s per unit of the gyro correction head (1 deg/s)
+  acc_scale: 0.1          # m/s^2 per unit of the accelerometer correction head
+  gyro_eta_init: 1.0e-04  # gyro noise density at init [(rad/s)^2/Hz]; variance = eta/dt
+  acc_eta_init: 1.0e-02   # accelerometer noise density at init [(m/s^2)^2/Hz]
+  gyro_eta_floor: 1.0e-10 # gyro eta lower bound
+  acc_eta_floor: 1.0e-08  # accelerometer eta lower bound
+  eta_log_range: 12.0     # eta = eta_init * exp(u) + floor, u clipped to +-12

@@ -1,0 +1,1 @@
+"""The CNN-GRU IMU network."""

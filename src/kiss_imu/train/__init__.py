@@ -1,0 +1,1 @@
+"""Training the IMU network: intervals, losses, the loop, pseudo-label refresh."""

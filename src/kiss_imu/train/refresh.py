@@ -1,0 +1,146 @@
+"""Pseudo-label refresh (paper Fig. 2a): re-run the PGO and the overlap selection with the
+current network's corrected IMU and learned covariance.
+
+Per sequence, the parts that do not depend on the network are computed once and reused
+for every refresh: the ICP edges and their overlap scores s_ICP, and the scans' voxelised
+clouds with their KD-trees (`kiss_imu.lidar.prepare`). A refresh then
+1. corrects the IMU stream with the network (`infer_stream`) and preintegrates it between
+   the PGO nodes with the learned densities (eq. 2, 3, 5);
+2. solves the chain graph (`kiss_imu.graph.solve_chain`): ICP between-pose factors with
+   information w_icp I, IMU factors with the inverse propagated covariance, node 0 held
+   by a prior at the previous PGO solution, warm-started there;
+3. scores each PGO relative pose with the symmetric overlap (eq. 7) and keeps, per edge,
+   the source with the higher score (`kiss_imu.labels.choose`: ICP wins ties, a failed
+   ICP edge takes PGO);
+4. chains the supervisory states as the select stage does (`kiss_imu.labels.
+   supervisory_states`: T_{k+1} = T_k dT_k, v_{k+1} = (p_{k+1} - p_k) / dt, restarting at
+   the PGO state after an invalid edge) and turns them into training states with
+   `pseudo_label_states`, exactly as for the select stage's labels.
+The share of edges whose source changed is reported (curves.csv: label_switch_share).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import torch
+
+from kiss_imu import graph
+from kiss_imu import imu as imu_math
+from kiss_imu.labels.selection import choose, supervisory_states
+from kiss_imu.lidar import PreparedScan, lidar_pose_from_imu, overlap
+from kiss_imu.lie import matrix_to_quat
+from kiss_imu.model.network import ImuNet, infer_stream
+from kiss_imu.train.dataset import EdgeStates, pseudo_label_states
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RefreshInputs:
+    """What one sequence's refresh needs; built once per training run."""
+
+    name: str
+    t_imu_ns: np.ndarray  # (N,) int64
+    imu: np.ndarray  # (N, 6) raw gx..az
+    node_t_ns: np.ndarray  # (E+1,) int64 PGO node (scan) times
+    icp_T: np.ndarray  # (E, 4, 4) ICP relative poses, IMU frame (node k+1 in node k)
+    icp_ok: np.ndarray  # (E,) bool
+    s_icp: np.ndarray  # (E,) overlap score of each ICP pose (fixed)
+    scans: list[PreparedScan]  # (E+1) voxelised scans with KD-trees, LiDAR frame
+    T_imu_lidar: np.ndarray  # (4, 4)
+    pgo: graph.States  # current PGO solution: warm start and node-0 anchor
+    sources: np.ndarray  # (E,) 'icp' | 'pgo' of the labels in use
+
+
+@dataclass(frozen=True)
+class RefreshSettings:
+    w_icp: float  # ICP factor information (paper's w1), per dimension
+    overlap_distance: float  # eq. 7 neighbour distance, m
+    max_iterations: int = 20
+    prior_information: tuple[float, float, float] = (1e8, 1e8, 1e8)  # node-0 prior [rot, vel, pos]
+    gravity: float = 9.81
+    label_anchor: str = "chain"  # as train.label_anchor: how training states are formed
+
+
+@dataclass
+class RefreshResult:
+    states: EdgeStates
+    sources: np.ndarray
+    s_pgo: np.ndarray
+    switched: int
+    pgo: graph.States
+
+
+def refresh_sequence(net: ImuNet, inp: RefreshInputs, s: RefreshSettings) -> RefreshResult:
+    """New pseudo-labels of one sequence with the network's IMU; see the module docstring."""
+    sigma, eta = infer_stream(net, inp.imu)
+    corrected = inp.imu + sigma
+    t = np.asarray(inp.node_t_ns, np.int64)
+    cut = imu_math.cut_intervals(inp.t_imu_ns, t[:-1], t[1:])
+    m = torch.from_numpy(cut.gather(corrected))
+    var = imu_math.density_to_variance(torch.from_numpy(cut.gather(eta)), torch.from_numpy(cut.dt))
+    pre = imu_math.preintegrate(m[..., :3], m[..., 3:], cut.dt, cut.mask, var[..., :3], var[..., 3:])
+    pre_np = pre.numpy()
+    cov = 0.5 * (pre_np.cov + np.swapaxes(pre_np.cov, 1, 2))
+    info = np.linalg.inv(cov)
+    info = 0.5 * (info + np.swapaxes(info, 1, 2))
+    n_edges = len(t) - 1
+    idx = np.arange(n_edges)
+    imu_f = graph.ImuFactors.from_preintegrated(idx, idx + 1, pre_np, info)
+    ok = np.flatnonzero(np.asarray(inp.icp_ok, bool))
+    pose_f = graph.PoseFactors(ok, ok + 1, np.asarray(inp.icp_T)[ok],
+                               np.repeat((s.w_icp * np.eye(6))[None], len(ok), 0))
+    prior = graph.Prior(inp.pgo.R[0].copy(), inp.pgo.p[0].copy(), inp.pgo.v[0].copy(),
+                        np.diag(np.repeat(np.asarray(s.prior_information, np.float64), 3)))
+    res = graph.solve_chain(t, inp.pgo, pose_f, imu_f, prior, gravity=(0.0, 0.0, -s.gravity),
+                            max_iterations=s.max_iterations)
+    rel_pgo = graph.relative_poses(res.states)
+    s_pgo = np.array([overlap(inp.scans[k], inp.scans[k + 1], lidar_pose_from_imu(rel_pgo[k], inp.T_imu_lidar),
+                              s.overlap_distance) for k in range(n_edges)])
+    icp_ok = np.asarray(inp.icp_ok, bool)
+    pgo_ok = np.isfinite(rel_pgo).all((1, 2))
+    sources = choose(np.asarray(inp.s_icp, np.float64), s_pgo, icp_ok, pgo_ok)
+    use_pgo = sources == "pgo"
+    rel = np.where(use_pgo[:, None, None], rel_pgo, np.asarray(inp.icp_T))
+    valid = np.where(use_pgo, pgo_ok, icp_ok) & np.isfinite(rel).all((1, 2))
+    X = res.states
+    R_j, p_j, v_j = supervisory_states(t[:-1], t[1:], rel, valid, X.select(slice(0, n_edges)))
+    states = pseudo_label_states(_label_frame(t, rel, R_j, p_j, v_j, valid), _node_frame(t, X), where=inp.name,
+                                 anchor=s.label_anchor)
+    switched = int((sources != np.asarray(inp.sources)).sum())
+    log.info("refresh %s: %d of %d labels switched source (%d now from PGO), PGO cost %.4g -> %.4g",
+             inp.name, switched, n_edges, int(use_pgo.sum()), res.cost_initial, res.cost)
+    return RefreshResult(states, sources, s_pgo, switched, X)
+
+
+def _quat_or_nan(R: np.ndarray) -> np.ndarray:
+    q = np.full(R.shape[:-2] + (4,), np.nan)
+    ok = np.isfinite(R).all((-1, -2))
+    q[ok] = matrix_to_quat(R[ok])
+    return q
+
+
+def _label_frame(t, rel, R, p, v, valid) -> pd.DataFrame:
+    """The label columns `pseudo_label_states` reads, as the select stage writes them."""
+    q = _quat_or_nan(R)
+    dq = _quat_or_nan(rel[:, :3, :3])
+    cols = {"t_i_ns": t[:-1], "t_j_ns": t[1:], "valid": valid}
+    cols.update({c: rel[:, k, 3] for k, c in enumerate("xyz")})
+    cols.update({c: dq[:, k] for k, c in enumerate(("qx", "qy", "qz", "qw"))})
+    cols.update({c: p[:, k] for k, c in enumerate(("px", "py", "pz"))})
+    cols.update({c: q[:, k] for k, c in enumerate(("rqx", "rqy", "rqz", "rqw"))})
+    cols.update({c: v[:, k] for k, c in enumerate(("vx", "vy", "vz"))})
+    return pd.DataFrame(cols)
+
+
+def _node_frame(t, X: graph.States) -> pd.DataFrame:
+    q = matrix_to_quat(X.R)
+    cols = {"t_ns": t}
+    cols.update({c: X.p[:, k] for k, c in enumerate("xyz")})
+    cols.update({c: q[:, k] for k, c in enumerate(("qx", "qy", "qz", "qw"))})
+    cols.update({c: X.v[:, k] for k, c in enumerate(("vx", "vy", "vz"))})
+    return pd.DataFrame(cols)

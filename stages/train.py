@@ -1,0 +1,209 @@
+"""train@<dataset>-<variant>: train the IMU network on a dataset's training sequences.
+
+Variants: `plain` (pseudo-labels, no GMM weights), `gmm` (pseudo-labels with GMM
+weights), `supervised` (ground-truth states from gt.parquet, with GMM weights). The
+self-supervised variants never read ground truth; validation uses the held-out tail of
+each sequence's own labels. Called as `train.py DATASET VARIANT` or `train.py DATASET-VARIANT`.
+
+Writes layout.model_dir(dataset, variant)/: model.pt (weights + network config),
+metrics.json and curves.csv. While training, checkpoint.pt there lets an interrupted
+run resume; it is removed once the outputs are written.
+
+With train.refresh_every = N > 0 (self-supervised variants), every N epochs the PGO and
+the overlap selection are re-run with the current network (kiss_imu.train.refresh); the
+ICP edges, their overlap scores and the scans' KD-trees are prepared once here.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pandas as pd
+import torch
+
+import _stage
+import layout
+from kiss_imu.config.params import TRAINED_VARIANTS
+from kiss_imu.errors import InputError, ParamsError
+from kiss_imu.io.artifacts import read_frame_checked, read_json_checked, write_json, write_text
+from kiss_imu.model.network import save_model
+from kiss_imu.train import refresh as label_refresh
+from kiss_imu.train.dataset import (GT_COLUMNS, IMU_COLUMNS, LABEL_COLUMNS, NODE_COLUMNS, SequenceSamples,
+                                    build_interval_set, chain_segments, ground_truth_states,
+                                    pseudo_label_states, split_indices)
+from kiss_imu.train.loop import fit
+
+log = logging.getLogger("kiss_imu.stage.train")
+
+
+def parse_key(params, argv: list[str]) -> tuple[str, str]:
+    if len(argv) == 2:
+        dataset, variant = argv
+    elif len(argv) == 1 and "-" in argv[0]:
+        dataset, variant = argv[0].rsplit("-", 1)
+    else:
+        raise ParamsError(f"arguments {argv}: expected DATASET VARIANT or DATASET-VARIANT")
+    if dataset not in params.datasets:
+        raise ParamsError(f"dataset {dataset!r}: expected one of {sorted(params.datasets)}")
+    if variant not in TRAINED_VARIANTS:
+        raise ParamsError(f"variant {variant!r}: expected one of {list(TRAINED_VARIANTS)}")
+    return dataset, variant
+
+
+def sequence_states(params, seq: str, variant: str):
+    """Supervisory states of one sequence's scan intervals, or None (supervised, no ground truth)."""
+    labels_file = layout.labels_path(params, seq)
+    labels = read_frame_checked(labels_file, LABEL_COLUMNS, what="labels")
+    if variant == "supervised":
+        gt_file = layout.extract_dir(params, seq) / "gt.parquet"
+        if not gt_file.exists():
+            log.warning("%s: no ground truth (%s); not used by the supervised variant", seq, gt_file)
+            return None, labels_file
+        gt = read_frame_checked(gt_file, GT_COLUMNS, what="ground truth")
+        return ground_truth_states(gt, labels["t_i_ns"].to_numpy(np.int64), labels["t_j_ns"].to_numpy(np.int64),
+                                   where=str(gt_file)), gt_file
+    pgo_file = layout.pgo_path(params, seq)
+    nodes = read_frame_checked(pgo_file, NODE_COLUMNS, what="PGO nodes")
+    if len(nodes) == 0:
+        raise InputError(f"PGO nodes {pgo_file}: empty; expected one state per scan")
+    nodes = nodes.sort_values("t_ns")
+    return (pseudo_label_states(labels, nodes, where=str(labels_file), anchor=params.train.label_anchor),
+            labels_file)
+
+
+def sequence_samples(seq, states, imu, weight_fn, p):
+    """Train and validation samples of one sequence (chronological split) and their counts."""
+    segs = chain_segments(states, p.segment_intervals)
+    usable = np.flatnonzero(segs.usable)
+    tr, va = split_indices(len(usable), p.val_fraction, p.data_ratio)
+    w = weight_fn(segs.t_i_ns, segs.t_j_ns)
+    t_ns, m = imu
+    parts = [SequenceSamples(seq, t_ns, m, segs.take(idx), w[idx]) for idx in (usable[tr], usable[va])]
+    counts = {"samples": len(segs), "usable": len(usable), "train": len(tr), "val": len(va),
+              "dropped": dict(segs.dropped)}
+    return parts[0], parts[1], counts
+
+
+def refresh_inputs(params, seq: str, imu) -> label_refresh.RefreshInputs:
+    """Everything a refresh of `seq` reuses: ICP edges and scores, prepared scans, PGO states."""
+    from kiss_imu.graph import States
+    from kiss_imu.io.scans import ScanReader
+    from kiss_imu.lidar import lidar_pose_from_imu, overlap, prepare
+    from kiss_imu.lie import quat_to_matrix
+
+    ext = layout.extract_dir(params, seq)
+    icp_file, pgo_file = layout.icp_path(params, seq), layout.pgo_path(params, seq)
+    icp = read_frame_checked(icp_file, ("t_i_ns", "t_j_ns", "x", "y", "z", "qx", "qy", "qz", "qw", "ok"),
+                             what="ICP edges")
+    nodes = read_frame_checked(pgo_file, NODE_COLUMNS, what="PGO nodes").sort_values("node")
+    t = nodes["t_ns"].to_numpy(np.int64)
+    if len(t) != len(icp) + 1 or np.any(t[:-1] != icp["t_i_ns"].to_numpy()) or np.any(t[1:] != icp["t_j_ns"].to_numpy()):
+        raise InputError(f"{pgo_file}: node times do not match the edges of {icp_file} "
+                         f"({len(t)} nodes, {len(icp)} edges); expected edge k from node k to node k+1")
+    labels = read_frame_checked(layout.labels_path(params, seq), ("source",), what="labels")
+    T = np.zeros((len(icp), 4, 4))
+    T[:, :3, :3] = quat_to_matrix(icp[["qx", "qy", "qz", "qw"]].to_numpy(np.float64))
+    T[:, :3, 3] = icp[["x", "y", "z"]].to_numpy(np.float64)
+    T[:, 3, 3] = 1.0
+    ok = icp["ok"].to_numpy(bool) & np.isfinite(T).all((1, 2))
+    T[~ok] = np.eye(4)
+    reader = ScanReader(ext)
+    row_of = {int(te): i for i, te in enumerate(reader.index["t_end_ns"].to_numpy(np.int64))}
+    missing = [int(x) for x in t if int(x) not in row_of]
+    if missing:
+        raise InputError(f"{ext / 'scans.parquet'}: no scan ends at node time(s) {missing[:3]} ns "
+                         f"({len(missing)} in all); expected one scan per PGO node")
+    o = params.overlap
+    scans = [prepare(reader.scan(row_of[int(x)])[0], o.voxel_size, o.max_range) for x in t]
+    T_il = np.asarray(read_json_checked(ext / "extract.json", ("T_imu_lidar",), what="extraction summary")
+                      ["T_imu_lidar"], dtype=np.float64).reshape(4, 4)
+    s_icp = np.array([overlap(scans[k], scans[k + 1], lidar_pose_from_imu(T[k], T_il), o.distance) if ok[k]
+                      else 0.0 for k in range(len(T))])
+    pgo = States(quat_to_matrix(nodes[["qx", "qy", "qz", "qw"]].to_numpy(np.float64)),
+                 nodes[["x", "y", "z"]].to_numpy(np.float64), nodes[["vx", "vy", "vz"]].to_numpy(np.float64))
+    return label_refresh.RefreshInputs(seq, imu[0], imu[1], t, T, ok, s_icp, scans, T_il, pgo,
+                                       labels["source"].to_numpy(str))
+
+
+def make_refresher(params, seqs, imus, weight_fns):
+    """fit()'s refresh callback: new labels for every training sequence from the network."""
+    p, g = params.train, params.pgo
+    settings = label_refresh.RefreshSettings(w_icp=g.w_icp, overlap_distance=params.overlap.distance,
+                                             max_iterations=g.max_iterations,
+                                             prior_information=(g.prior_rot, g.prior_vel, g.prior_pos),
+                                             gravity=g.gravity, label_anchor=p.label_anchor)
+    inputs = {seq: refresh_inputs(params, seq, imus[seq]) for seq in imus}
+
+    def refresh(net, epoch):
+        train_parts, val_parts, switched, total = [], [], 0, 0
+        for seq, inp in inputs.items():
+            res = label_refresh.refresh_sequence(net, inp, settings)
+            inp.pgo, inp.sources = res.pgo, res.sources
+            switched += res.switched
+            total += len(res.sources)
+            tr, va, _ = sequence_samples(seq, res.states, imus[seq], weight_fns[seq], p)
+            train_parts.append(tr)
+            val_parts.append(va)
+        log.info("epoch %d: labels refreshed, %d of %d switched source", epoch, switched, total)
+        ctx = p.network.context
+        return build_interval_set(train_parts, ctx), build_interval_set(val_parts, ctx), switched / max(total, 1)
+
+    return refresh
+
+
+def main(params, argv):
+    dataset, variant = parse_key(params, argv)
+    p = params.train
+    torch.set_num_threads(p.threads)
+    seqs = params.sequences_of(dataset, "train")
+    weighted = variant in ("gmm", "supervised")
+    weights_df = None
+    if weighted:
+        from kiss_imu.motion.weights import window_weights_at
+        weights_df = read_frame_checked(layout.gmm_dir(dataset) / "weights.parquet",
+                                        ("sequence", "t_start_ns", "t_end_ns", "weight"), what="GMM weights")
+    if p.refresh_every > 0 and variant == "supervised":
+        raise ParamsError(f"train.refresh_every = {p.refresh_every} with variant 'supervised': ground-truth "
+                          "labels are not refreshed; expected 0 (or train only plain/gmm with refresh)")
+    train_parts, val_parts, counts, sources, imus, weight_fns = [], [], {}, [], {}, {}
+    for seq in seqs:
+        states, source = sequence_states(params, seq, variant)
+        if states is None:
+            continue
+        sources.append(str(source))
+        imu = read_frame_checked(layout.extract_dir(params, seq) / "imu.parquet", IMU_COLUMNS, what="IMU table")
+        imus[seq] = (imu["t_ns"].to_numpy(np.int64), imu[list(IMU_COLUMNS[1:])].to_numpy(np.float64))
+        weight_fns[seq] = ((lambda a, b, seq=seq: window_weights_at(weights_df, a, b, sequence=seq)) if weighted
+                           else (lambda a, b: np.ones(len(a))))
+        tr, va, counts[seq] = sequence_samples(seq, states, imus[seq], weight_fns[seq], p)
+        train_parts.append(tr)
+        val_parts.append(va)
+    if not train_parts:
+        raise InputError(f"dataset {dataset!r}, variant {variant!r}: no training sequence has "
+                         f"{'ground truth' if variant == 'supervised' else 'labels'} (sequences {seqs})")
+    ctx = p.network.context
+    train_set = build_interval_set(train_parts, ctx)
+    val_set = build_interval_set(val_parts, ctx)
+    if len(train_set) < p.min_intervals:
+        raise InputError(f"dataset {dataset!r}, variant {variant!r}: {len(train_set)} usable training samples "
+                         f"in {sources}; expected at least train.min_intervals = {p.min_intervals}. "
+                         f"Per sequence: {counts}; IMU coverage drops: {train_set.dropped}")
+    out = layout.model_dir(dataset, variant)
+    ckpt = out / "checkpoint.pt"
+    refresher = None
+    if p.refresh_every > 0:
+        refresher = make_refresher(params, seqs, imus, weight_fns)
+    res = fit(train_set, val_set, p, checkpoint=ckpt, progress=True, refresh=refresher)
+    metrics = {"dataset": dataset, "variant": variant, "sequences": counts, **res.metrics,
+               "nonfinite_first": res.nonfinite[:20]}
+    curves = pd.DataFrame(res.curves)
+    write_json(metrics, out / "metrics.json")
+    write_text(curves.to_csv(index=False, lineterminator="\n", float_format="%.9g"), out / "curves.csv")
+    save_model(res.net, out / "model.pt", extra={"dataset": dataset, "variant": variant,
+                                                 "gravity": p.gravity, "best_epoch": res.metrics["best_epoch"]})
+    ckpt.unlink(missing_ok=True)
+
+
+if __name__ == "__main__":
+    _stage.run(main)

@@ -1,0 +1,142 @@
+"""Pseudo-label refresh: with an exact IMU, PGO repairs corrupted ICP edges, the overlap
+selection switches exactly those to PGO, and the chained states follow the truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from kiss_imu import graph
+from kiss_imu.config.train import NetworkParams
+from kiss_imu.lidar import prepare
+from kiss_imu.lidar.overlap import overlap
+from kiss_imu.model.network import build_network
+from kiss_imu.train.refresh import RefreshInputs, RefreshSettings, refresh_sequence
+from test_train_sim import simulate
+from test_train_stage import tree  # noqa: F401  (fixture: a temporary data/ tree)
+
+torch.set_num_threads(1)
+
+
+def _world(rng):
+    """Ground plane plus walls and pillars around the analytic trajectory."""
+    pts = [np.c_[rng.uniform(-15, 20, (4000, 2)), rng.normal(-1.5, 0.01, 4000)]]
+    for x0 in (-10, 14):
+        pts.append(np.c_[np.full(1500, x0) + rng.normal(0, 0.01, 1500), rng.uniform(-12, 12, 1500),
+                         rng.uniform(-1.5, 3, 1500)])
+    for _ in range(25):
+        c = rng.uniform([-9, -10], [13, 10])
+        pts.append(np.c_[c + rng.normal(0, 0.15, (120, 2)), rng.uniform(-1.5, 3, 120)])
+    return np.vstack(pts)
+
+
+def _rel(R, p):
+    T = np.zeros((len(R) - 1, 4, 4))
+    Rt = np.swapaxes(R[:-1], 1, 2)
+    T[:, :3, :3] = Rt @ R[1:]
+    T[:, :3, 3] = np.einsum("nij,nj->ni", Rt, p[1:] - p[:-1])
+    T[:, 3, 3] = 1
+    return T
+
+
+def test_refresh_switches_corrupted_icp_edges_to_pgo_and_counts_switches():
+    rng = np.random.default_rng(0)
+    seq, _ = simulate(duration_s=5.0)
+    st = seq.states
+    t = np.r_[st.t_i_ns, st.t_j_ns[-1]]
+    R = np.concatenate([st.R_i, st.R_j[-1:]])
+    p = np.concatenate([st.p_i, st.p_j[-1:]])
+    v = np.concatenate([st.v_i, st.v_j[-1:]])
+    world = _world(rng)
+    scans = [prepare((world - p[k]) @ R[k], 0.2, max_range=15.0) for k in range(len(t))]
+    true_T = _rel(R, p)
+    icp_T = true_T.copy()
+    bad = np.array([5, 17, 28])
+    icp_T[bad, :3, 3] += [0.35, -0.2, 0.1]  # a registration that slid along the scene
+    eye = np.eye(4)
+    s_icp = np.array([overlap(scans[k], scans[k + 1], icp_T[k], 0.3) for k in range(len(icp_T))])
+    # the labels in use came from ICP everywhere except edge 33 (PGO)
+    old = np.array(["icp"] * len(icp_T))
+    old[33] = "pgo"
+    noisy = p + rng.normal(0, 0.02, p.shape)  # warm start off by 2 cm, node 0 (the anchor) exact
+    noisy[0] = p[0]
+    init = graph.States(R.copy(), noisy, v.copy())
+    inp = RefreshInputs("sim", seq.t_ns, seq.imu, t, icp_T, np.ones(len(icp_T), bool), s_icp, scans, eye,
+                        init, old)
+    net = build_network(NetworkParams(context=10), seed=0)
+    with torch.no_grad():  # an exact IMU: the network must not change it
+        for q in (net.sigma_head.weight, net.sigma_head.bias, net.sigma_skip.weight):
+            q.zero_()
+    res = refresh_sequence(net, inp, RefreshSettings(w_icp=1.0, overlap_distance=0.3))
+    assert set(np.flatnonzero(res.sources == "pgo")) >= set(bad)
+    assert (res.s_pgo[bad] > s_icp[bad] + 0.05).all()
+    assert res.switched == int((res.sources != old).sum())
+    assert res.switched >= len(bad)
+    # chained labels stay on the truth (the ICP chain alone drifts by the corruptions)
+    err = np.linalg.norm(res.states.p_j - st.p_j, axis=1).max()
+    icp_p = _chain_positions(R[0], p[0], icp_T)
+    assert err < 0.005 < 0.2 < np.linalg.norm(icp_p - st.p_j, axis=1).max()
+    # the state at t_i is the previous label's t_j state
+    np.testing.assert_allclose(res.states.p_i[1:], res.states.p_j[:-1])
+    np.testing.assert_allclose(res.states.v_j[3], (res.states.p_j[3] - res.states.p_i[3])
+                               / ((res.states.t_j_ns[3] - res.states.t_i_ns[3]) * 1e-9), atol=1e-9)
+
+
+def _chain_positions(R0, p0, T):
+    """Positions at every t_j chained from node 0 along relative poses (the ICP-only labels)."""
+    R, p, out = R0, p0, []
+    for Tk in T:
+        p = p + R @ Tk[:3, 3]
+        R = R @ Tk[:3, :3]
+        out.append(p)
+    return np.array(out)
+
+
+def test_train_stage_refreshes_labels_and_records_the_switch_share(tree):
+    """stages/train.py with refresh_every = 1: the second epoch trains on refreshed labels
+    and curves.csv records the share of labels that switched (the corrupted ICP edges)."""
+    import pandas as pd
+
+    import layout
+    import train as train_stage
+    from kiss_imu.io.artifacts import write_json, write_table
+    from kiss_imu.io.scans import ScanWriter
+    from kiss_imu.lie import matrix_to_quat
+    from test_train_stage import _params
+
+    _, labels, ext = tree
+    params = _params(refresh_every=1)
+    seq, _ = simulate(duration_s=6.0, acc_bias=(0.05, 0, 0), name="s1")
+    st = seq.states
+    t = np.r_[st.t_i_ns, st.t_j_ns[-1]]
+    R = np.concatenate([st.R_i, st.R_j[-1:]])
+    p = np.concatenate([st.p_i, st.p_j[-1:]])
+    v = np.concatenate([st.v_i, st.v_j[-1:]])
+    rng = np.random.default_rng(3)
+    world = _world(rng)
+    writer = ScanWriter(ext)
+    for k in range(len(t)):
+        body = (world - p[k]) @ R[k]
+        body = body[np.linalg.norm(body, axis=1) < 15.0]
+        writer.write(body, t[k] - np.linspace(90_000_000, 0, len(body)).astype(np.int64), int(t[k]))
+    writer.close()
+    write_json({"T_imu_lidar": np.eye(4).reshape(-1).tolist()}, ext / "extract.json")
+    T = _rel(R, p)
+    bad = [5, 17, 28]
+    T[bad, :3, 3] += [0.35, -0.2, 0.1]
+    q = matrix_to_quat(T[:, :3, :3])
+    write_table(pd.DataFrame({"edge": np.arange(len(T), dtype=np.int32), "t_i_ns": t[:-1], "t_j_ns": t[1:],
+                              "x": T[:, 0, 3], "y": T[:, 1, 3], "z": T[:, 2, 3], "qx": q[:, 0], "qy": q[:, 1],
+                              "qz": q[:, 2], "qw": q[:, 3], "ok": True}), layout.icp_path(params, "s1"))
+    qn = matrix_to_quat(R)
+    write_table(pd.DataFrame({"node": np.arange(len(t), dtype=np.int32), "t_ns": t, "x": p[:, 0], "y": p[:, 1],
+                              "z": p[:, 2], "qx": qn[:, 0], "qy": qn[:, 1], "qz": qn[:, 2], "qw": qn[:, 3],
+                              "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2]}), layout.pgo_path(params, "s1"))
+    train_stage.main(params, ["d", "plain"])
+    curves = pd.read_csv(layout.model_dir("d", "plain") / "curves.csv")
+    assert curves["refreshed"].tolist() == [False, True]
+    assert np.isnan(curves["label_switch_share"][0])
+    switched = curves["label_switch_share"][1] * len(T)
+    # an integer count of edges, at least the corrupted ones (overlap ties decide the rest)
+    assert abs(switched - round(switched)) < 1e-6 and len(bad) <= round(switched) < len(T)
+    assert np.isfinite(curves["val_loss"]).all()

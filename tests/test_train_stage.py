@@ -1,0 +1,135 @@
+"""stages/train.py end to end on simulated artifacts in a temporary data/ tree: outputs,
+byte-identical reruns, variants' inputs, clear errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+import layout
+import train as train_stage
+from kiss_imu.config import validate_params
+from kiss_imu.errors import InputError, ParamsError
+from kiss_imu.io.artifacts import write_table
+from kiss_imu.lie import matrix_to_quat
+from kiss_imu.model.network import load_model
+from test_train_sim import imu_frame, position, rotation, simulate
+
+torch.set_num_threads(1)
+
+
+def _params(**train):
+    seq = {"dataset": "d", "role": "train", "root": "data/raw/s", "bag": "recording",
+           "lidar": {"topic": "/points"}, "imu": {"topic": "/imu"}}
+    t = {"epochs": 2, "batch_size": 32, "device": "cpu", "network": {"context": 10, "conv_channels": 8, "gru_hidden": 8}}
+    t.update(train)
+    return validate_params({"sequences": {"s1": seq, "s2": dict(seq, role="test")},
+                            "datasets": {"d": {"platform": "wheeled"}}, "dataset_names": ["d"], "train": t})
+
+
+@pytest.fixture
+def tree(tmp_path, monkeypatch):
+    monkeypatch.setattr(layout, "DATA", tmp_path / "data")
+    monkeypatch.setattr(layout, "MODELS", tmp_path / "models")
+    params = _params()
+    seq, _ = simulate(duration_s=6.0, acc_bias=(0.05, 0, 0), name="s1")
+    st = seq.states
+    ext = layout.extract_dir(params, "s1")
+    write_table(imu_frame(seq), ext / "imu.parquet")
+    q_j = matrix_to_quat(st.R_j)
+    dR = np.swapaxes(st.R_i, 1, 2) @ st.R_j  # exact relative poses and states: ideal labels
+    dp = np.einsum("nji,nj->ni", st.R_i, st.p_j - st.p_i)
+    dq = matrix_to_quat(dR)
+    labels = pd.DataFrame({"edge": np.arange(len(st), dtype=np.int32), "t_i_ns": st.t_i_ns, "t_j_ns": st.t_j_ns,
+                           "source": "icp", "x": dp[:, 0], "y": dp[:, 1], "z": dp[:, 2], "qx": dq[:, 0],
+                           "qy": dq[:, 1], "qz": dq[:, 2], "qw": dq[:, 3],
+                           "px": st.p_j[:, 0], "py": st.p_j[:, 1], "pz": st.p_j[:, 2],
+                           "rqx": q_j[:, 0], "rqy": q_j[:, 1], "rqz": q_j[:, 2], "rqw": q_j[:, 3],
+                           "vx": st.v_j[:, 0], "vy": st.v_j[:, 1], "vz": st.v_j[:, 2], "valid": True})
+    write_table(labels, layout.labels_path(params, "s1"))
+    t = np.r_[st.t_i_ns, st.t_j_ns[-1]]
+    R, p = np.concatenate([st.R_i, st.R_j[-1:]]), np.concatenate([st.p_i, st.p_j[-1:]])
+    v, qn = np.concatenate([st.v_i, st.v_j[-1:]]), matrix_to_quat(np.concatenate([st.R_i, st.R_j[-1:]]))
+    node = pd.DataFrame({"node": np.arange(len(t), dtype=np.int32), "t_ns": t, "x": p[:, 0], "y": p[:, 1],
+                         "z": p[:, 2], "qx": qn[:, 0], "qy": qn[:, 1], "qz": qn[:, 2], "qw": qn[:, 3],
+                         "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2]})
+    write_table(node, layout.pgo_path(params, "s1"))
+    # GMM windows of 0.2 s; the second half of the sequence weighs 3x the first.
+    w0 = np.arange(seq.t_ns[0], seq.t_ns[-1] - 200_000_000, 200_000_000)
+    weights = pd.DataFrame({"sequence": "s1", "t_start_ns": w0, "t_end_ns": w0 + 200_000_000,
+                            "weight": np.where(np.arange(len(w0)) < len(w0) // 2, 0.5, 1.5)})
+    write_table(weights, layout.gmm_dir("d") / "weights.parquet")
+    return params, labels, ext
+
+
+def _outputs(variant):
+    d = layout.model_dir("d", variant)
+    return {n: (d / n).read_bytes() for n in ("model.pt", "metrics.json", "curves.csv")}
+
+
+def test_both_label_anchors_read_the_same_ideal_labels_alike(tree):
+    """With exact labels and PGO nodes, chained and PGO-anchored states coincide, so the
+    two anchors train the same network (up to float rounding in the states)."""
+    params, _, _ = tree
+    from kiss_imu.train.dataset import pseudo_label_states
+    labels = pd.read_parquet(layout.labels_path(params, "s1"))
+    nodes = pd.read_parquet(layout.pgo_path(params, "s1"))
+    a = pseudo_label_states(labels, nodes, anchor="chain")
+    b = pseudo_label_states(labels, nodes, anchor="pgo")
+    assert a.usable.all() and b.usable.all()
+    for k in ("R_i", "p_i", "v_i", "R_j", "p_j", "v_j"):
+        np.testing.assert_allclose(getattr(a, k), getattr(b, k), atol=1e-9)
+
+
+def test_stage_writes_model_metrics_and_curves_byte_identically(tree):
+    params, _, ext = tree
+    (ext / "gt.parquet").write_text("not parquet: self-supervised variants must not read it")
+    train_stage.main(params, ["d", "gmm"])
+    first = _outputs("gmm")
+    assert not (layout.model_dir("d", "gmm") / "checkpoint.pt").exists()
+    train_stage.main(params, ["d-gmm"])
+    assert _outputs("gmm") == first
+    metrics = json.loads(first["metrics.json"])
+    assert metrics["variant"] == "gmm" and metrics["epochs"] == 2
+    assert metrics["n_train"] + metrics["n_val"] == metrics["sequences"]["s1"]["usable"]
+    curves = pd.read_csv(layout.model_dir("d", "gmm") / "curves.csv")
+    assert curves["epoch"].tolist() == [1, 2] and np.isfinite(curves["val_loss"]).all()
+    net, extra = load_model(layout.model_dir("d", "gmm") / "model.pt")
+    assert extra["variant"] == "gmm" and net.config.context == 10
+    train_stage.main(params, ["d", "plain"])  # reads no GMM weights file either
+    assert _outputs("plain")["model.pt"] != first["model.pt"]  # weighting changed the training
+
+
+def test_supervised_variant_trains_on_ground_truth_and_needs_it(tree):
+    params, _, ext = tree
+    with pytest.raises(InputError, match=r"no training sequence has ground truth"):
+        train_stage.main(params, ["d", "supervised"])
+    seq, _ = simulate(duration_s=6.0, name="s1")
+    t = np.arange(seq.t_ns[0], seq.t_ns[-1], 2_500_000)
+    s = (t - seq.t_ns[0]) * 1e-9
+    q, p = matrix_to_quat(rotation(s)), position(s)
+    write_table(pd.DataFrame({"t_ns": t, "x": p[:, 0], "y": p[:, 1], "z": p[:, 2], "qx": q[:, 0], "qy": q[:, 1],
+                              "qz": q[:, 2], "qw": q[:, 3]}), ext / "gt.parquet")
+    train_stage.main(params, ["d", "supervised"])
+    metrics = json.loads(_outputs("supervised")["metrics.json"])
+    # ground truth is exact here: the held-out position error is far below the raw IMU's
+    assert metrics["best_val_L_p"] < 0.01
+
+
+def test_no_usable_labels_fail_with_the_files_named(tree):
+    params, labels, _ = tree
+    write_table(labels.assign(valid=False), layout.labels_path(params, "s1"))
+    with pytest.raises(InputError, match=r"0 usable training samples in \[.*s1\.parquet'\].*label_invalid"):
+        train_stage.main(params, ["d", "plain"])
+
+
+def test_bad_arguments_are_named(tree):
+    params, _, _ = tree
+    with pytest.raises(ParamsError, match="variant 'fancy'"):
+        train_stage.main(params, ["d", "fancy"])
+    with pytest.raises(ParamsError, match="dataset 'x'"):
+        train_stage.main(params, ["x-gmm"])
