@@ -64,11 +64,13 @@ stages:
   select:
     foreach: ${sequences}
     do:
-      cmd: python stages/select.py ${key}
+      cmd: python stages/select_labels.py ${key}
       deps:
-        - stages/select.py
+        - stages/select_labels.py
         - src/kiss_imu/labels
         - src/kiss_imu/lidar
+        - src/kiss_imu/graph
+        - src/kiss_imu/lie.py
         - data/extract/${item.dataset}/${item.role}/${key}
         - data/icp/${item.dataset}/${item.role}/${key}.parquet
         - data/pgo/${item.dataset}/${item.role}/${key}.parquet

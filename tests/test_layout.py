@@ -2,7 +2,9 @@
 
 from pathlib import Path
 
-import pytest
+import importlib.machinery
+
+import yaml
 
 import layout
 from kiss_imu.config import load_params
@@ -55,7 +57,21 @@ def test_dvc_outs_match_layout():
     assert n_names == n_seq
 
 
-@pytest.mark.parametrize("stage", ["simulate", "extract", "icp", "pgo", "select", "gmm", "motion",
-                                   "train", "evaluate", "report"])
-def test_every_stage_has_a_script(stage):
-    assert (ROOT / "stages" / f"{stage}.py").exists()
+def test_every_stage_runs_an_existing_script():
+    doc = yaml.safe_load((ROOT / "dvc.yaml").read_text())
+    for name, st in doc["stages"].items():
+        cmd = (st.get("do") or st)["cmd"]
+        script = cmd.split()[1]
+        assert cmd.startswith("python stages/") and (ROOT / script).exists(), (name, cmd)
+
+
+def test_no_stage_script_shadows_a_module():
+    """Stage scripts run with stages/ first on sys.path: a script named like a module
+    (stages/select.py once hid the standard library's `select`) breaks every stage."""
+    import sys
+    stages = str(ROOT / "stages")
+    rest = [p for p in sys.path if p != stages]
+    for script in (ROOT / "stages").glob("*.py"):
+        name = script.stem
+        clash = name in sys.stdlib_module_names or importlib.machinery.PathFinder.find_spec(name, rest)
+        assert not clash, f"stages/{script.name} shadows the module {name!r}; rename it"

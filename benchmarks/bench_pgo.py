@@ -1,0 +1,257 @@
+"""Benchmark: pose-graph solver vs gtsam LM on the same chains, and preintegration throughput.
+
+    .venv/bin/python benchmarks/bench_pgo.py [--sizes 1000 10000 100000]
+
+Each (solver, size) runs in a fresh process so its peak resident memory (ru_maxrss) is
+its own; "peak MB" is the rise of the peak RSS over the RSS after the problem was built.
+Both solvers get the same factors: BetweenFactorPose3 / our ICP factor with the same
+covariance, ImuFactor / our IMU factor with the same preintegration and covariance (the
+gtsam one, mapped to our residuals as in tests/test_pgo_gtsam.py), the same prior and
+the same initial values. Writes reports/bench_pgo.md and reports/bench_pgo.csv.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import multiprocessing as mp
+import os
+import platform
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+STEPS, H = 10, 0.01  # IMU steps per edge (100 Hz, 10 Hz scans)
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
+
+
+def _peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def make_problem(n: int, seed: int = 0):
+    import gtsam
+    from kiss_imu import lie
+    from kiss_imu.graph import States
+    from kiss_imu.imu import preintegrate
+
+    rng = np.random.default_rng(seed)
+    E = n - 1
+    axis = rng.normal(size=(E, 1, 3))
+    w = axis / np.linalg.norm(axis, axis=2, keepdims=True) * rng.uniform(-0.3, 0.3, (E, STEPS, 1))
+    a = rng.normal(size=(E, STEPS, 3)) * 0.2 + [0, 0, 9.81]
+    pre = preintegrate(w, a, np.full((E, STEPS), H), np.ones((E, STEPS), bool)).numpy()
+    params = gtsam.PreintegrationParams.MakeSharedU(9.81)
+    params.setIntegrationCovariance(np.eye(3) * 1e-12)
+    params.setGyroscopeCovariance(np.eye(3) * 1e-6)
+    params.setAccelerometerCovariance(np.eye(3) * 1e-4)
+    pims = []
+    for e in range(E):
+        pim = gtsam.PreintegratedImuMeasurements(params, gtsam.imuBias.ConstantBias())
+        for k in range(STEPS):
+            pim.integrateMeasurement(a[e, k], w[e, k], H)
+        pims.append(pim)
+    # Truth propagated through the IMU deltas (eq. 4), node by node.
+    R = np.empty((n, 3, 3)); p = np.empty((n, 3)); v = np.empty((n, 3))
+    R[0], p[0], v[0] = np.eye(3), 0.0, [1.0, 0, 0]
+    g = np.array([0, 0, -9.81])
+    T = STEPS * H
+    for k in range(E):
+        R[k + 1] = R[k] @ pre.dR[k]
+        v[k + 1] = v[k] + g * T + R[k] @ pre.dv[k]
+        p[k + 1] = p[k] + v[k] * T + 0.5 * g * T * T + R[k] @ pre.dp[k]
+    truth = States(R, p, v)
+    Tn = truth.poses()
+    Z = np.linalg.inv(Tn[:-1]) @ Tn[1:] @ lie.se3_exp(rng.normal(size=(E, 6)) * 5e-4)
+    icp_cov = np.tile(np.diag([1e-6] * 3 + [1e-4] * 3), (E, 1, 1))
+    init = States(R @ lie.so3_exp(rng.normal(size=(n, 3)) * 0.01), p + rng.normal(size=(n, 3)) * 0.02,
+                  v + rng.normal(size=(n, 3)) * 0.02)
+    return truth, pims, pre, Z, icp_cov, init
+
+
+def _prior_cov():
+    return np.diag([1e-8] * 3 + [1e-8] * 3 + [1e-8] * 3)
+
+
+def run_ours(n: int):
+    from kiss_imu.graph import ImuFactors, PoseFactors, Prior, solve_chain
+
+    truth, pims, pre, Z, icp_cov, init = make_problem(n)
+    info = np.empty((n - 1, 9, 9))
+    for e, pim in enumerate(pims):
+        M = np.zeros((9, 9))
+        M[0:3, 0:3] = np.eye(3)
+        M[3:6, 6:9] = pre.dR[e].T
+        M[6:9, 3:6] = pre.dR[e].T
+        info[e] = M.T @ np.linalg.inv(pim.preintMeasCov()) @ M
+    del pims
+    rss0 = _rss_mb()
+    t0 = time.perf_counter()
+    i, j = np.arange(n - 1), np.arange(1, n)
+    pose = PoseFactors(i, j, Z, np.linalg.inv(icp_cov))
+    imu = ImuFactors(i, j, pre.dR, pre.dv, pre.dp, pre.dt_total, info)
+    prior = Prior(truth.R[0], truth.p[0], truth.v[0], np.linalg.inv(_prior_cov()))
+    t1 = time.perf_counter()
+    res = solve_chain(np.arange(n, dtype=np.int64) * int(STEPS * H * 1e9), init, pose, imu, prior,
+                      gravity=(0, 0, -9.81), max_iterations=50, rel_tol=1e-10)
+    t2 = time.perf_counter()
+    return dict(build_s=t1 - t0, solve_s=t2 - t1, iterations=res.iterations, cost=res.cost,
+                peak_mb=_peak_mb() - rss0, p=_rel_t(res.states.R, res.states.p),
+                pos_err=float(np.abs(res.states.p - truth.p).max()))
+
+
+def _rel_t(R, p):
+    """Per-edge relative translations (well determined, unlike a long chain's far end)."""
+    return np.einsum("kji,kj->ki", R[:-1], p[1:] - p[:-1])
+
+
+def run_gtsam(n: int):
+    import gtsam
+    from gtsam.symbol_shorthand import B, V, X
+
+    truth, pims, pre, Z, icp_cov, init = make_problem(n)
+    rss0 = _rss_mb()
+    t0 = time.perf_counter()
+    graph = gtsam.NonlinearFactorGraph()
+    pc = _prior_cov()
+    graph.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(truth.poses()[0]), gtsam.noiseModel.Gaussian.Covariance(pc[:6, :6])))
+    graph.add(gtsam.PriorFactorVector(V(0), truth.v[0], gtsam.noiseModel.Gaussian.Covariance(pc[6:, 6:])))
+    graph.add(gtsam.PriorFactorConstantBias(B(0), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Isotropic.Sigma(6, 1e-10)))
+    Ti = init.poses()
+    values = gtsam.Values()
+    for k in range(n - 1):
+        graph.add(gtsam.ImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(0), pims[k]))
+        graph.add(gtsam.BetweenFactorPose3(X(k), X(k + 1), gtsam.Pose3(Z[k]),
+                                           gtsam.noiseModel.Gaussian.Covariance(icp_cov[k])))
+    for k in range(n):
+        values.insert(X(k), gtsam.Pose3(Ti[k]))
+        values.insert(V(k), init.v[k])
+    values.insert(B(0), gtsam.imuBias.ConstantBias())
+    lm = gtsam.LevenbergMarquardtParams()
+    lm.setMaxIterations(50)
+    lm.setRelativeErrorTol(1e-10)  # as tight as ours (its default 1e-5 stops in a drift valley)
+    lm.setAbsoluteErrorTol(1e-10)
+    t1 = time.perf_counter()
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, lm)
+    res = opt.optimize()
+    t2 = time.perf_counter()
+    p = np.array([res.atPose3(X(k)).rotation().matrix().T @ (res.atPose3(X(k + 1)).translation()
+                  - res.atPose3(X(k)).translation()) for k in range(n - 1)])
+    return dict(build_s=t1 - t0, solve_s=t2 - t1, iterations=opt.iterations(), cost=graph.error(res),
+                peak_mb=_peak_mb() - rss0, p=p, pos_err=float("nan"))
+
+
+def preintegration_throughput(B=5000, K=20, repeats=3):
+    import torch
+    from kiss_imu.imu import preintegrate
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(1)
+    w, a = torch.tensor(rng.normal(size=(B, K, 3))), torch.tensor(rng.normal(size=(B, K, 3)))
+    dt = torch.full((B, K), 0.005, dtype=torch.float64)
+    mask = torch.ones(B, K, dtype=torch.bool)
+    var = torch.full((B, K, 3), 1e-4, dtype=torch.float64)
+    rows = []
+    for name, kw in (("deltas", {}), ("deltas+cov", dict(gyro_var=var, acc_var=var))):
+        best = np.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            with torch.no_grad():
+                preintegrate(w, a, dt, mask, **kw)
+            best = min(best, time.perf_counter() - t0)
+        rows.append((f"ours {name} (B={B}, K={K}, 1 thread)", B * K / best))
+    import gtsam
+    params = gtsam.PreintegrationParams.MakeSharedU(9.81)
+    params.setGyroscopeCovariance(np.eye(3) * 1e-6)
+    params.setAccelerometerCovariance(np.eye(3) * 1e-4)
+    params.setIntegrationCovariance(np.eye(3) * 1e-12)
+    wn, an = w.numpy()[:500], a.numpy()[:500]
+    t0 = time.perf_counter()
+    for b in range(500):
+        pim = gtsam.PreintegratedImuMeasurements(params, gtsam.imuBias.ConstantBias())
+        for k in range(K):
+            pim.integrateMeasurement(an[b, k], wn[b, k], 0.005)
+    rows.append(("gtsam integrateMeasurement loop (deltas+cov, from Python)", 500 * K / (time.perf_counter() - t0)))
+    return rows
+
+
+def _child(fn, n):
+    return globals()[fn](n)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
+    args = ap.parse_args()
+    ctx = mp.get_context("spawn")
+    results = []
+    thr = preintegration_throughput()
+    for n in args.sizes:
+        row = {"nodes": n}
+        for name in ("ours", "gtsam"):
+            with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as ex:
+                try:
+                    row[name] = ex.submit(_child, f"run_{name}", n).result()
+                except cf.process.BrokenProcessPool:  # e.g. gtsam segfaulting on a 100k chain
+                    row[name] = dict(build_s=np.nan, solve_s=np.nan, iterations=0, cost=np.nan,
+                                     peak_mb=np.nan, p=None, pos_err=np.nan, crashed=True)
+        ok = row["ours"]["p"] is not None and row["gtsam"]["p"] is not None
+        row["agree_m"] = float(np.abs(row["ours"]["p"] - row["gtsam"]["p"]).max()) if ok else float("nan")
+        results.append(row)
+        print(f"n={n}: ours {row['ours']['solve_s']:.2f} s, gtsam {row['gtsam']['solve_s']:.2f} s", flush=True)
+        write_report(results, thr)  # after every size: a long 100k gtsam run leaves the rest on disk
+
+
+def write_report(results, thr):
+    lines = ["# bench_pgo: pose-graph solver and preintegration", "",
+             f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared), "
+             f"Python {sys.version.split()[0]}. Command: `.venv/bin/python benchmarks/bench_pgo.py`.", "",
+             "Chains of n nodes: ICP between-pose + IMU factor per edge, prior on node 0, same graphs and "
+             "initial values for both; LM to convergence (relative cost decrease tolerance 1e-10 for both; "
+             "cap 50 iterations). The gap column compares per-edge relative translations (a long "
+             "chain's far end drifts along a nearly flat valley, where second-order differences "
+             "between gtsam's IMU error and eq. 6 move the argmin). Times exclude problem "
+             "generation; gtsam's 'build' is constructing its factor graph from Python.", "",
+             "| nodes | ours solve s | ours iters | ours ms/iter | ours peak MB | gtsam build s | gtsam LM s | "
+             "gtsam iters | gtsam ms/iter | gtsam peak MB | LM time ratio gtsam/ours | max per-edge rel. translation gap m |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    csv = ["nodes,ours_build_s,ours_solve_s,ours_iterations,ours_peak_mb,gtsam_build_s,gtsam_lm_s,"
+           "gtsam_iterations,gtsam_peak_mb,ratio_lm,max_position_gap_m"]
+    for r in results:
+        o, g = r["ours"], r["gtsam"]
+        ratio = g["solve_s"] / o["solve_s"]
+        lines.append(f"| {r['nodes']} | {o['solve_s']:.3f} | {o['iterations']} | "
+                     f"{1e3 * o['solve_s'] / max(o['iterations'], 1):.1f} | {o['peak_mb']:.0f} | "
+                     f"{g['build_s']:.2f} | {g['solve_s']:.3f} | {g['iterations']} | "
+                     f"{1e3 * g['solve_s'] / max(g['iterations'], 1):.1f} | {g['peak_mb']:.0f} | "
+                     f"{ratio:.2f} | {r['agree_m']:.1e} |")
+        csv.append(f"{r['nodes']},{o['build_s']:.4f},{o['solve_s']:.4f},{o['iterations']},{o['peak_mb']:.1f},"
+                   f"{g['build_s']:.4f},{g['solve_s']:.4f},{g['iterations']},{g['peak_mb']:.1f},{ratio:.3f},"
+                   f"{r['agree_m']:.3e}")
+    crashed = [str(r["nodes"]) for r in results for k in ("ours", "gtsam") if r[k].get("crashed")]
+    if crashed:
+        lines += ["", f"nan = the solver's process died (segfault) at n = {', '.join(crashed)}."]
+    lines += ["", "| preintegration | IMU samples/s |", "|---|---|"]
+    for name, rate in thr:
+        lines.append(f"| {name} | {rate:,.0f} |")
+        csv.append(f"# {name},{rate:.0f}")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    out = ROOT / "reports"
+    sys.path.insert(0, str(ROOT / "src"))
+    from kiss_imu.io.artifacts import write_text
+    write_text(text, out / "bench_pgo.md")
+    write_text("\n".join(csv) + "\n", out / "bench_pgo.csv")
+
+
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,89 @@
+"""Residuals and analytic Jacobians of the factors (ARCHITECTURE.md "Math that stages share").
+
+All vectorised over factors, float64 numpy. Jacobians are with respect to the node
+tangent [d_phi, d_p, d_v] (see factors.py), so each factor gives (r, J_i, J_j) with
+J_* of shape (E, dim, 9).
+
+- Pose (ICP) between:  r = Log_SE3(Z^-1 T_i^-1 T_j)          [rot, trans]
+    J_j = Jr^-1(r),  J_i = -Jr^-1(r) Ad(T_j^-1 T_i)  (pose columns; velocity columns zero)
+- IMU (eq. 6), [rot, vel, pos]:
+    r_R = Log(dR^T R_i^T R_j)
+    r_v = R_i^T (v_j - v_i - g dt) - dv
+    r_p = R_i^T (p_j - p_i - v_i dt - g dt^2 / 2) - dp
+- Prior: [Log_SE3(T0^-1 T) rot part, v - v0, trans part].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kiss_imu import lie
+
+__all__ = ["pose_between", "imu", "prior"]
+
+
+def _T(R, p):
+    T = np.zeros(R.shape[:-2] + (4, 4))
+    T[..., :3, :3], T[..., :3, 3], T[..., 3, 3] = R, p, 1.0
+    return T
+
+
+def _inv(T):
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    return _T(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
+
+
+def pose_between(Ri, pi, Rj, pj, Z, jacobians=True):
+    Ti, Tj = _T(Ri, pi), _T(Rj, pj)
+    E = _inv(Z) @ _inv(Ti) @ Tj
+    r = lie.se3_log(E)
+    if not jacobians:
+        return r, None, None
+    Jinv = lie.se3_jr_inv(r)
+    Ji6 = -Jinv @ lie.se3_adjoint(_inv(Tj) @ Ti)
+    n = r.shape[0]
+    Ji, Jj = np.zeros((n, 6, 9)), np.zeros((n, 6, 9))
+    Ji[:, :, :6], Jj[:, :, :6] = Ji6, Jinv
+    return r, Ji, Jj
+
+
+def imu(Ri, pi, vi, Rj, pj, vj, dR, dv, dp, dt, g, jacobians=True):
+    Rit = np.swapaxes(Ri, -1, -2)
+    dtc = dt[:, None]
+    dvw = vj - vi - g * dtc
+    dpw = pj - pi - vi * dtc - 0.5 * g * dtc * dtc
+    a = np.einsum("nij,nj->ni", Rit, dvw)
+    b = np.einsum("nij,nj->ni", Rit, dpw)
+    rR = lie.so3_log(np.swapaxes(dR, -1, -2) @ Rit @ Rj)
+    r = np.concatenate([rR, a - dv, b - dp], axis=1)
+    if not jacobians:
+        return r, None, None
+    n = r.shape[0]
+    Jr_inv = lie.so3_jr_inv(rR)
+    Ji, Jj = np.zeros((n, 9, 9)), np.zeros((n, 9, 9))
+    eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+    # rows: r_R 0:3, r_v 3:6, r_p 6:9; columns: d_phi 0:3, d_p 3:6, d_v 6:9
+    Ji[:, 0:3, 0:3] = -Jr_inv @ np.swapaxes(Rj, -1, -2) @ Ri
+    Jj[:, 0:3, 0:3] = Jr_inv
+    Ji[:, 3:6, 0:3] = lie.hat(a)
+    Ji[:, 3:6, 6:9] = -Rit
+    Jj[:, 3:6, 6:9] = Rit
+    Ji[:, 6:9, 0:3] = lie.hat(b)
+    Ji[:, 6:9, 3:6] = -eye
+    Ji[:, 6:9, 6:9] = -Rit * dtc[:, :, None]
+    Jj[:, 6:9, 3:6] = Rit @ Rj
+    return r, Ji, Jj
+
+
+def prior(R, p, v, R0, p0, v0, jacobians=True):
+    r6 = lie.se3_log(_inv(_T(R0, p0)) @ _T(R, p))
+    r = np.concatenate([r6[:, :3], v - v0, r6[:, 3:]], axis=1)
+    if not jacobians:
+        return r, None
+    J6 = lie.se3_jr_inv(r6)
+    n = r.shape[0]
+    J = np.zeros((n, 9, 9))
+    J[:, 0:3, 0:6] = J6[:, 0:3]
+    J[:, 6:9, 0:6] = J6[:, 3:6]
+    J[:, 3:6, 6:9] = np.eye(3)
+    return r, J

@@ -1,0 +1,117 @@
+"""IMU preintegration between scan times (paper eq. 3) and world propagation (eq. 4).
+
+Steps are zero-order holds of (corrected) measurements, as produced by
+``cut_intervals``. Per step, with R = dR_{i,k} at the START of the step:
+
+    dp += dv dt + R a dt^2 / 2;   dv += R a dt;   dR = dR Exp(w dt)
+
+(position and velocity first: they use the rotation at the step's start, the
+convention that keeps a static or purely rotating IMU at zero velocity exactly).
+Gravity never enters the preintegrated deltas; ``propagate`` adds it in the world
+frame in closed form (eq. 4), so no per-step rotation of gravity can go wrong.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from kiss_imu import lie
+from kiss_imu.errors import InputError
+from kiss_imu.imu.covariance import propagate_covariance_step
+
+__all__ = ["Preintegrated", "preintegrate", "propagate", "GRAVITY"]
+
+GRAVITY = (0.0, 0.0, -9.81)
+
+
+@dataclass
+class Preintegrated:
+    """Preintegrated deltas of B intervals; ``cov`` is 9x9 in [rot, vel, pos] order."""
+
+    dR: torch.Tensor        # (B,3,3)
+    dv: torch.Tensor        # (B,3)
+    dp: torch.Tensor        # (B,3)
+    dt_total: torch.Tensor  # (B,)
+    cov: torch.Tensor | None = None  # (B,9,9)
+
+    def numpy(self) -> "Preintegrated":
+        """A detached copy holding numpy arrays (for the solver)."""
+        f = lambda x: None if x is None else (x.detach().cpu().numpy() if torch.is_tensor(x) else np.asarray(x))
+        return Preintegrated(f(self.dR), f(self.dv), f(self.dp), f(self.dt_total), f(self.cov))
+
+    def __len__(self) -> int:
+        return int(self.dR.shape[0])
+
+    def select(self, idx) -> "Preintegrated":
+        f = lambda x: None if x is None else x[idx]
+        return Preintegrated(f(self.dR), f(self.dv), f(self.dp), f(self.dt_total), f(self.cov))
+
+
+def _t(x, name: str) -> torch.Tensor:
+    if x is None:
+        return None
+    t = torch.as_tensor(x)
+    if t.dtype != torch.float64 and t.dtype != torch.bool:
+        t = t.to(torch.float64)
+    return t
+
+
+def preintegrate(gyro, acc, dt, mask, gyro_var=None, acc_var=None, cov0=None) -> Preintegrated:
+    """Preintegrate B padded intervals of K steps (torch float64, differentiable).
+
+    gyro, acc: (B,K,3) held measurements; dt: (B,K) seconds; mask: (B,K) bool.
+    gyro_var, acc_var: (B,K,3) DISCRETE per-step variances (see
+    ``density_to_variance``); the covariance is computed when either is given.
+    cov0: optional (B,9,9) or (9,9) initial covariance.
+    """
+    gyro, acc, dt = _t(gyro, "gyro"), _t(acc, "acc"), _t(dt, "dt")
+    mask = torch.as_tensor(mask, dtype=torch.bool)
+    if gyro.dim() != 3 or gyro.shape[-1] != 3 or acc.shape != gyro.shape:
+        raise InputError(f"preintegrate: gyro {tuple(gyro.shape)} / acc {tuple(acc.shape)}; expected (B,K,3) both")
+    B, K, _ = gyro.shape
+    if dt.shape != (B, K) or mask.shape != (B, K):
+        raise InputError(f"preintegrate: dt {tuple(dt.shape)} / mask {tuple(mask.shape)}; expected ({B},{K})")
+    if bool((dt[mask] < 0).any()):
+        raise InputError("preintegrate: negative dt in a valid step; expected dt >= 0 seconds")
+    dt = torch.where(mask, dt, torch.zeros_like(dt))
+    want_cov = gyro_var is not None or acc_var is not None or cov0 is not None
+    zeros3 = torch.zeros_like(gyro)
+    gvar = torch.where(mask[..., None], _t(gyro_var, "gyro_var"), zeros3) if gyro_var is not None else zeros3
+    avar = torch.where(mask[..., None], _t(acc_var, "acc_var"), zeros3) if acc_var is not None else zeros3
+    for name, v in (("gyro_var", gvar), ("acc_var", avar)):
+        if v.shape != gyro.shape:
+            raise InputError(f"preintegrate: {name} has shape {tuple(v.shape)}; expected {(B, K, 3)}")
+    R = torch.eye(3, dtype=torch.float64).expand(B, 3, 3).clone()
+    v = torch.zeros(B, 3, dtype=torch.float64)
+    p = torch.zeros(B, 3, dtype=torch.float64)
+    cov = None
+    if want_cov:
+        cov = torch.zeros(B, 9, 9, dtype=torch.float64)
+        if cov0 is not None:
+            cov = cov + _t(cov0, "cov0")
+    for k in range(K):
+        h = dt[:, k]
+        a = acc[:, k]
+        w = gyro[:, k]
+        if cov is not None:
+            cov = propagate_covariance_step(cov, R, w, a, h, gvar[:, k], avar[:, k])
+        Ra = (R @ a[..., None])[..., 0]
+        p = p + v * h[:, None] + 0.5 * Ra * (h * h)[:, None]
+        v = v + Ra * h[:, None]
+        R = R @ lie.so3_exp(w * h[:, None])
+    return Preintegrated(R, v, p, dt.sum(1), cov)
+
+
+def propagate(R_i, v_i, p_i, pre: Preintegrated, g=GRAVITY):
+    """World states at t_j from those at t_i (paper eq. 4); returns (R_j, v_j, p_j)."""
+    R_i, v_i, p_i = _t(R_i, "R_i"), _t(v_i, "v_i"), _t(p_i, "p_i")
+    dR, dv, dp, T = (_t(x, n) for x, n in ((pre.dR, "dR"), (pre.dv, "dv"), (pre.dp, "dp"), (pre.dt_total, "dt")))
+    g = torch.as_tensor(g, dtype=torch.float64)
+    T = T[..., None]
+    R_j = R_i @ dR
+    v_j = v_i + g * T + (R_i @ dv[..., None])[..., 0]
+    p_j = p_i + v_i * T + 0.5 * g * T * T + (R_i @ dp[..., None])[..., 0]
+    return R_j, v_j, p_j

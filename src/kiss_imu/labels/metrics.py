@@ -1,0 +1,95 @@
+"""Per-edge pseudo-label error against ground truth (for evaluation and the report only:
+the select stage itself never reads ground truth)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from scipy.spatial.transform import Rotation, Slerp
+
+from kiss_imu import lie
+from kiss_imu.errors import InputError
+
+__all__ = ["interpolate_poses", "label_errors", "summarize_label_errors", "edge_flags"]
+
+GT_COLUMNS = ["t_ns", "x", "y", "z", "qx", "qy", "qz", "qw"]
+
+
+def interpolate_poses(gt: pd.DataFrame, t_ns: np.ndarray) -> np.ndarray:
+    """(T,4,4) ground-truth poses at t_ns: linear in position, slerp in rotation."""
+    missing = [c for c in GT_COLUMNS if c not in gt.columns]
+    if missing:
+        raise InputError(f"ground truth lacks column(s) {missing}; expected {GT_COLUMNS}")
+    tg = gt["t_ns"].to_numpy(np.int64)
+    t = np.asarray(t_ns, dtype=np.int64)
+    if t.min() < tg[0] or t.max() > tg[-1]:
+        raise InputError(f"label times [{t.min()}, {t.max()}] ns fall outside the ground truth "
+                         f"[{tg[0]}, {tg[-1]}] ns")
+    rel = (tg - tg[0]).astype(np.float64)
+    x = (t - tg[0]).astype(np.float64)
+    T = np.tile(np.eye(4), (len(t), 1, 1))
+    for k, c in enumerate("xyz"):
+        T[:, k, 3] = np.interp(x, rel, gt[c].to_numpy(np.float64))
+    slerp = Slerp(rel, Rotation.from_quat(gt[["qx", "qy", "qz", "qw"]].to_numpy(np.float64)))
+    T[:, :3, :3] = slerp(x).as_matrix()
+    return T
+
+
+def _poses(df: pd.DataFrame, prefix: str) -> np.ndarray:
+    cols = [prefix + c for c in ["x", "y", "z", "qx", "qy", "qz", "qw"]]
+    missing = [c for c in cols if c not in df.columns]
+    if missing:
+        raise InputError(f"labels lack column(s) {missing}; expected the select stage's artifact")
+    v = df[cols].to_numpy(np.float64)
+    T = np.full((len(df), 4, 4), np.nan)
+    ok = np.isfinite(v).all(1)
+    T[ok] = np.eye(4)
+    T[ok, :3, :3] = lie.quat_to_matrix(v[ok, 3:])
+    T[ok, :3, 3] = v[ok, :3]
+    return T
+
+
+def label_errors(labels_df: pd.DataFrame, gt: pd.DataFrame) -> pd.DataFrame:
+    """Per edge: translation (m) and rotation (rad) error of the ICP, PGO and selected
+    relative poses against the ground-truth relative pose (IMU frame j in frame i)."""
+    ti = labels_df["t_i_ns"].to_numpy(np.int64)
+    tj = labels_df["t_j_ns"].to_numpy(np.int64)
+    Ti, Tj = interpolate_poses(gt, ti), interpolate_poses(gt, tj)
+    Tg = np.linalg.inv(Ti) @ Tj
+    out = {"edge": labels_df["edge"].to_numpy(), "t_i_ns": ti, "t_j_ns": tj,
+           "source": labels_df["source"].to_numpy()}
+    for name, prefix in (("icp", "icp_"), ("pgo", "pgo_"), ("label", "")):
+        T = _poses(labels_df, prefix)
+        out[f"err_t_{name}"] = np.linalg.norm(T[:, :3, 3] - Tg[:, :3, 3], axis=1)
+        dR = np.swapaxes(Tg[:, :3, :3], 1, 2) @ np.nan_to_num(T[:, :3, :3])
+        ang = np.linalg.norm(lie.so3_log(dR), axis=1)
+        out[f"err_r_{name}"] = np.where(np.isfinite(T).all(axis=(1, 2)), ang, np.nan)
+    return pd.DataFrame(out)
+
+
+def summarize_label_errors(errors: pd.DataFrame, degenerate: np.ndarray | None = None) -> dict:
+    """Means over edges (NaN-skipping), PGO share; with per-edge ``degenerate`` flags the same on that stretch."""
+    def block(df):
+        d = {f"mean_{k}": float(np.nanmean(df[k])) if len(df) else float("nan")
+             for k in df.columns if k.startswith("err_")}
+        d["pgo_fraction"] = float((df["source"] == "pgo").mean()) if len(df) else float("nan")
+        d["edges"] = int(len(df))
+        return d
+    out = {"all": block(errors)}
+    if degenerate is not None:
+        deg = np.asarray(degenerate, bool)
+        out["degenerate"] = block(errors[deg])
+        out["nondegenerate"] = block(errors[~deg])
+    return out
+
+
+def edge_flags(truth: pd.DataFrame, t_i_ns: np.ndarray, t_j_ns: np.ndarray, column: str = "degenerate") -> np.ndarray:
+    """Per edge: True if any truth sample in [t_i, t_j] has ``column`` set (e.g. the simulator's
+    `degenerate` flag in truth.parquet)."""
+    if column not in truth.columns or "t_ns" not in truth.columns:
+        raise InputError(f"truth table lacks 't_ns' or {column!r}; it has {list(truth.columns)}")
+    t = truth["t_ns"].to_numpy(np.int64)
+    flag = np.concatenate([[0], np.cumsum(truth[column].to_numpy(bool))])
+    lo = np.searchsorted(t, np.asarray(t_i_ns), side="left")
+    hi = np.searchsorted(t, np.asarray(t_j_ns), side="right")
+    return flag[hi] - flag[lo] > 0

@@ -1,0 +1,63 @@
+"""The `select` stage's library half: score both candidates of every edge, choose, chain."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pandas as pd
+
+from kiss_imu.errors import InputError
+from kiss_imu.graph.sequence import edges_to_poses
+from kiss_imu.labels.selection import label_table, pgo_relative_poses, score_edge
+
+log = logging.getLogger(__name__)
+
+__all__ = ["select_sequence"]
+
+
+def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lidar: np.ndarray,
+                    voxel_size: float, distance: float, max_range: float, deskew: bool,
+                    progress: callable = lambda it, **kw: it) -> tuple[pd.DataFrame, dict]:
+    """reader: ``ScanReader``-like (``index`` with t_start_ns/t_end_ns, ``scan(i)`` -> (xyz, dt_s))."""
+    t_end = reader.index["t_end_ns"].to_numpy(np.int64)
+    t_start = reader.index["t_start_ns"].to_numpy(np.int64)
+    ti, tj = edges["t_i_ns"].to_numpy(np.int64), edges["t_j_ns"].to_numpy(np.int64)
+    si, sj = np.searchsorted(t_end, ti), np.searchsorted(t_end, tj)
+    bad = (si >= len(t_end)) | (sj >= len(t_end))
+    bad |= (t_end[np.minimum(si, len(t_end) - 1)] != ti) | (t_end[np.minimum(sj, len(t_end) - 1)] != tj)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise InputError(f"ICP edge {k}: times {ti[k]} -> {tj[k]} ns match no scan's t_end_ns "
+                         "(the ICP artifact is from other scans: rerun icp)")
+    icp_ok = edges["ok"].to_numpy(bool)
+    T_icp = edges_to_poses(edges.fillna({c: 0.0 for c in ["x", "y", "z", "qx", "qy", "qz"]} | {"qw": 1.0}))
+    T_icp[~icp_ok] = np.nan
+    T_pgo, pgo_ok, anchors = pgo_relative_poses(nodes, ti, tj)
+    s_icp = np.full(len(edges), np.nan)
+    s_pgo = np.full(len(edges), np.nan)
+    cache: dict[int, tuple] = {}
+
+    def get(k):
+        if k not in cache:
+            if len(cache) > 2:
+                cache.pop(min(cache))
+            xyz, dt_s = reader.scan(int(k))
+            cache[k] = (xyz, t_start[k] + np.round(dt_s * 1e9).astype(np.int64), t_end[k])
+        return cache[k]
+
+    for e in progress(range(len(edges)), total=len(edges), desc="select", unit="edge"):
+        a, b = get(si[e]), get(sj[e])
+        if icp_ok[e]:
+            s_icp[e] = score_edge(a, b, T_icp[e], T_imu_lidar, voxel_size, distance, max_range, deskew)
+        if pgo_ok[e]:
+            s_pgo[e] = score_edge(a, b, T_pgo[e], T_imu_lidar, voxel_size, distance, max_range, deskew)
+    labels = label_table(edges, T_icp, icp_ok, T_pgo, pgo_ok, s_icp, s_pgo, anchors)
+    summary = {"edges": int(len(labels)), "valid": int(labels["valid"].sum()),
+               "pgo_selected": int((labels["source"] == "pgo").sum()),
+               "icp_failed": int((~icp_ok).sum()), "pgo_missing": int((~pgo_ok).sum()),
+               "mean_s_icp": float(np.nanmean(s_icp)) if np.isfinite(s_icp).any() else None,
+               "mean_s_pgo": float(np.nanmean(s_pgo)) if np.isfinite(s_pgo).any() else None}
+    log.info("select: %d edges, PGO chosen on %d, %d valid", summary["edges"], summary["pgo_selected"],
+             summary["valid"])
+    return labels, summary

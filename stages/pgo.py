@@ -1,0 +1,31 @@
+"""Stage pgo@<seq>: ICP edges + raw IMU -> fixed-weight pose-graph node states (docs/math.md).
+
+With the raw IMU this is also the `baseline` variant's trajectory. A side summary (cost,
+iterations, trimmed edges) goes under reports/pgo/ (untracked, like reports/timings/).
+"""
+
+from __future__ import annotations
+
+import _stage
+import layout
+from kiss_imu.config import Params
+from kiss_imu.errors import ParamsError
+from kiss_imu.graph.sequence import EDGE_COLUMNS, run_pgo
+from kiss_imu.io.artifacts import read_frame_checked, write_json, write_table
+from kiss_imu.io.scans import read_imu
+
+
+def main(params: Params, argv: list[str]) -> None:
+    if len(argv) != 1 or argv[0] not in params.sequences:
+        raise ParamsError(f"usage: pgo.py KEY with KEY one of sequences {sorted(params.sequences)}; got {argv}")
+    key = argv[0]
+    imu = read_imu(layout.extract_dir(params, key))
+    icp_path = layout.icp_path(params, key)
+    edges = read_frame_checked(icp_path, EDGE_COLUMNS, what="ICP edges")
+    out = run_pgo(imu, edges, params.pgo, source=str(icp_path))
+    write_table(out.nodes, layout.pgo_path(params, key))
+    write_json({"sequence": key, **out.summary}, layout.REPORTS / "pgo" / f"{key}.json")
+
+
+if __name__ == "__main__":
+    _stage.run(main)

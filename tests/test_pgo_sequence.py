@@ -1,0 +1,109 @@
+"""The pgo stage's library half (run_pgo) on a synthetic recording with exact IMU."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from kiss_imu import lie
+from kiss_imu.config.pgo import PgoParams
+from kiss_imu.errors import InputError
+from kiss_imu.graph import relative_poses
+from kiss_imu.graph.sequence import run_pgo, states_from_nodes
+
+G = np.array([0.0, 0.0, -9.81])
+H_NS = 5_000_000  # 200 Hz IMU
+SCAN_NS = 100_000_000
+
+
+def _recording(rng, seconds=6.0, static=1.0):
+    """Truth sampled at the IMU rate; gyro/acc defined so that the zero-order-hold
+    integrator reproduces it exactly (what is tested is the graph, not the integrator)."""
+    n = int(seconds * 1e9 / H_NS) + 1
+    t = np.arange(n) * H_NS * 1e-9
+    s = np.clip((t - static) / 1.0, 0, 1)
+    ramp = s * s * (3 - 2 * s)  # smooth start after the static part
+    yaw = np.cumsum(0.6 * ramp) * H_NS * 1e-9 + 0.4
+    tilt = np.stack([0.05 + 0.02 * ramp * np.sin(2 * t), -0.03 + 0.02 * ramp * np.cos(3 * t), np.zeros(n)], 1)
+    R = lie.so3_exp(np.stack([np.zeros(n), np.zeros(n), yaw], 1)) @ lie.so3_exp(tilt)
+    v = np.stack([1.5 * ramp * np.cos(yaw), 1.5 * ramp * np.sin(yaw), 0.1 * ramp * np.sin(t)], 1)
+    h = H_NS * 1e-9
+    gyro = lie.so3_log(np.swapaxes(R[:-1], 1, 2) @ R[1:]) / h
+    acc = np.einsum("kji,kj->ki", R[:-1], (v[1:] - v[:-1]) / h - G)
+    p = np.zeros((n, 3))
+    p[1:] = np.cumsum(0.5 * (v[:-1] + v[1:]) * h, axis=0)
+    imu = pd.DataFrame({"t_ns": (np.arange(n - 1) * H_NS).astype(np.int64),
+                        "gx": gyro[:, 0], "gy": gyro[:, 1], "gz": gyro[:, 2],
+                        "ax": acc[:, 0], "ay": acc[:, 1], "az": acc[:, 2]})
+    return imu, R, p, v
+
+
+def _edges(rng, R, p, noise, last_ns, static_until_ns=0):
+    """ICP edges from the truth with noise; while static a scan matches its twin: 30x less noise."""
+    t_scan = np.arange(SCAN_NS, last_ns, SCAN_NS)
+    k = t_scan // H_NS
+    T = np.tile(np.eye(4), (len(k), 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = R[k], p[k]
+    scale = np.where(t_scan[1:] <= static_until_ns, 1 / 30, 1.0)[:, None]
+    Z = np.linalg.inv(T[:-1]) @ T[1:] @ lie.se3_exp(rng.normal(size=(len(k) - 1, 6)) * noise * scale)
+    q = lie.matrix_to_quat(Z[:, :3, :3])
+    return pd.DataFrame({"edge": np.arange(len(Z), dtype=np.int32), "t_i_ns": t_scan[:-1], "t_j_ns": t_scan[1:],
+                         "x": Z[:, 0, 3], "y": Z[:, 1, 3], "z": Z[:, 2, 3], "qx": q[:, 0], "qy": q[:, 1],
+                         "qz": q[:, 2], "qw": q[:, 3], "ok": np.ones(len(Z), bool)}), k
+
+
+def test_run_pgo_recovers_relative_motion_and_gravity():
+    rng = np.random.default_rng(40)
+    imu, R, p, v = _recording(rng)
+    noise = np.array([3e-3] * 3 + [3e-2] * 3)
+    edges, k = _edges(rng, R, p, noise, int(imu["t_ns"].iloc[-1]), static_until_ns=1_000_000_000)
+    edges.loc[20, "ok"] = False  # a failed registration: bridged by the IMU
+    out = run_pgo(imu, edges, PgoParams(w_icp=1e3, w_rot=1e6, w_vel=1e4, w_pos=1e6))
+    X = states_from_nodes(out.nodes)
+    assert out.summary["converged"] and out.summary["icp_failed"] == 1
+    np.testing.assert_array_equal(out.nodes["t_ns"].to_numpy(), np.r_[edges["t_i_ns"].iloc[0], edges["t_j_ns"]])
+    # Roll and pitch come from gravity (static start): the body's view of world z agrees
+    # (0.06 deg; ICP noise while moving limits what the graph adds later).
+    z_true, z_est = np.swapaxes(R[k], 1, 2)[:, :, 2], np.swapaxes(X.R, 1, 2)[:, :, 2]
+    assert np.arccos(np.clip((z_true * z_est).sum(1), -1, 1)).max() < 2e-3
+    # Per-edge relative motion: far better than the ICP measurements (exact IMU).
+    T_true = np.tile(np.eye(4), (len(k), 1, 1))
+    T_true[:, :3, :3], T_true[:, :3, 3] = R[k], p[k]
+    rel_true = np.linalg.inv(T_true[:-1]) @ T_true[1:]
+    err = np.linalg.norm(relative_poses(X)[:, :3, 3] - rel_true[:, :3, 3], axis=1)
+    icp_err = np.linalg.norm(edges[["x", "y", "z"]].to_numpy() - rel_true[:, :3, 3], axis=1)
+    assert err.mean() < 0.1 * icp_err.mean() and err[20] < 0.01
+    # Speeds do not depend on the yaw gauge; ICP's 3 cm per edge bounds them to a few cm/s.
+    speed_err = np.abs(np.linalg.norm(X.v, axis=1) - np.linalg.norm(v[k], axis=1))
+    assert speed_err.mean() < 0.03 and speed_err.max() < 0.1
+
+
+def test_run_pgo_is_deterministic_and_trims_uncovered_edges():
+    rng = np.random.default_rng(41)
+    imu, R, p, v = _recording(rng, seconds=3.0)
+    edges, _ = _edges(rng, R, p, np.full(6, 1e-3), int(imu["t_ns"].iloc[-1]))
+    late = imu[imu["t_ns"] >= 250_000_000].reset_index(drop=True)  # IMU starts after 2 edges
+    a = run_pgo(late, edges, PgoParams())
+    b = run_pgo(late, edges, PgoParams())
+    assert a.summary["edges_trimmed"] == 2
+    pd.testing.assert_frame_equal(a.nodes, b.nodes, check_exact=True)
+    assert a.nodes["t_ns"].iloc[0] == edges["t_i_ns"].iloc[2]
+
+
+def test_run_pgo_rejects_edges_that_do_not_chain():
+    rng = np.random.default_rng(42)
+    imu, R, p, v = _recording(rng, seconds=2.0)
+    edges, _ = _edges(rng, R, p, np.full(6, 1e-3), int(imu["t_ns"].iloc[-1]))
+    edges = edges.drop(index=5).reset_index(drop=True)
+    with pytest.raises(InputError, match="edges 4 and 5 do not chain"):
+        run_pgo(imu, edges, PgoParams())
+
+
+@pytest.mark.parametrize("key, value, match", [
+    ("window", 1, "window = 1"), ("w_icp", 0.0, "greater than 0"), ("robust", "tukey", "none"),
+    ("w_pos", float("nan"), "w_pos"),
+])
+def test_pgo_params_are_range_checked(key, value, match):
+    from pydantic import ValidationError
+    with pytest.raises(ValidationError, match=match):
+        PgoParams(**{key: value})
+    assert PgoParams().window == 0  # the documented default solves the whole sequence
