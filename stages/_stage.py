@@ -9,12 +9,20 @@ import time
 from collections.abc import Callable
 
 from kiss_imu.config import Params, load_params
-from kiss_imu.errors import KissImuError
+from kiss_imu.errors import KissImuError, ParamsError
 from kiss_imu.io.artifacts import write_json
 
 import layout
 
 log = logging.getLogger("kiss_imu.stage")
+
+
+def one_key(argv: list[str], choices, what: str) -> str:
+    """The stage's single argument, checked against the params keys it must name."""
+    choices = sorted(choices)
+    if len(argv) != 1 or argv[0] not in choices:
+        raise ParamsError(f"expected one argument KEY, one of {what} {choices}; got {argv}")
+    return argv[0]
 
 
 def run(main: Callable[[Params, list[str]], None]) -> None:

@@ -99,9 +99,7 @@ def _json_safe(obj):
 
 
 def main(params, argv):
-    if len(argv) != 1 or argv[0] not in params.sequences:
-        raise ParamsError(f"arguments {argv}: expected one sequence key, one of {sorted(params.sequences)}")
-    seq = argv[0]
+    seq = _stage.one_key(argv, params.sequences, "sequences")
     e = params.evaluate
     for key, spans in e.outages.items():
         if key not in params.sequences:

@@ -7,15 +7,11 @@ from tqdm import tqdm
 import _stage
 import layout
 from kiss_imu.config import Params
-from kiss_imu.errors import ParamsError
 from kiss_imu.io.extract import extract_sequence
 
 
 def main(params: Params, argv: list[str]) -> None:
-    if len(argv) != 1 or argv[0] not in params.sequences:
-        raise ParamsError(f"usage: extract.py KEY with KEY one of sequences {sorted(params.sequences)}; "
-                          f"got {argv}")
-    key = argv[0]
+    key = _stage.one_key(argv, params.sequences, "sequences")
     seq = params.sequences[key]
     with tqdm(desc=f"extract {key}", unit="msg", disable=None) as bar:
         def progress(done: int, total: int) -> None:

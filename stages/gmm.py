@@ -12,17 +12,10 @@ import pandas as pd
 
 import _stage
 import layout
-from kiss_imu.errors import ParamsError
 from kiss_imu.io.artifacts import atomic_dir, write_json, write_table, write_text
 from kiss_imu.motion.descriptors import imu_file_descriptors
 from kiss_imu.motion.gmm import fit_motion_model
 from kiss_imu.motion.weights import occupancy
-
-
-def dataset_arg(params, argv: list[str]) -> str:
-    if len(argv) != 1 or argv[0] not in params.datasets:
-        raise ParamsError(f"arguments {argv}: expected one dataset key, one of {sorted(params.datasets)}")
-    return argv[0]
 
 
 def sequence_descriptors(params, seq: str, cfg):
@@ -35,7 +28,7 @@ def csv_text(df: pd.DataFrame) -> str:
 
 
 def main(params, argv):
-    dataset = dataset_arg(params, argv)
+    dataset = _stage.one_key(argv, params.datasets, "datasets")
     cfg = params.gmm
     seqs = params.sequences_of(dataset, "train")
     settings = {"features": cfg.features, "window_s": cfg.window_s,

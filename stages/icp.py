@@ -11,16 +11,13 @@ from tqdm import tqdm
 import _stage
 import layout
 from kiss_imu.config import Params
-from kiss_imu.errors import ParamsError
 from kiss_imu.io.artifacts import write_json, write_table
 from kiss_imu.io.scans import ScanReader, read_extrinsic
 from kiss_imu.lidar.odometry import run_odometry
 
 
 def main(params: Params, argv: list[str]) -> None:
-    if len(argv) != 1 or argv[0] not in params.sequences:
-        raise ParamsError(f"usage: icp.py KEY with KEY one of sequences {sorted(params.sequences)}; got {argv}")
-    key = argv[0]
+    key = _stage.one_key(argv, params.sequences, "sequences")
     extract_dir = layout.extract_dir(params, key)
     reader = ScanReader(extract_dir)
     T_imu_lidar = read_extrinsic(extract_dir)

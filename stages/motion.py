@@ -12,7 +12,6 @@ import numpy as np
 
 import _stage
 import layout
-from kiss_imu.errors import ParamsError
 from kiss_imu.io.artifacts import read_json_checked, write_json
 from kiss_imu.motion.descriptors import imu_file_descriptors
 from kiss_imu.motion.distances import feature_distances, histograms, overall_distance
@@ -20,9 +19,7 @@ from kiss_imu.motion.gmm import MotionModel
 
 
 def main(params, argv):
-    if len(argv) != 1 or argv[0] not in params.datasets:
-        raise ParamsError(f"arguments {argv}: expected one dataset key, one of {sorted(params.datasets)}")
-    dataset = argv[0]
+    dataset = _stage.one_key(argv, params.datasets, "datasets")
     path = layout.gmm_dir(dataset) / "model.json"
     model = MotionModel.from_json(read_json_checked(path, what="motion model"), str(path))
     # The stored descriptor settings, not today's params: distances must use the fitted mapping.

@@ -9,16 +9,13 @@ from __future__ import annotations
 import _stage
 import layout
 from kiss_imu.config import Params
-from kiss_imu.errors import ParamsError
 from kiss_imu.graph.sequence import EDGE_COLUMNS, run_pgo
 from kiss_imu.io.artifacts import read_frame_checked, write_json, write_table
 from kiss_imu.io.scans import read_imu
 
 
 def main(params: Params, argv: list[str]) -> None:
-    if len(argv) != 1 or argv[0] not in params.sequences:
-        raise ParamsError(f"usage: pgo.py KEY with KEY one of sequences {sorted(params.sequences)}; got {argv}")
-    key = argv[0]
+    key = _stage.one_key(argv, params.sequences, "sequences")
     imu = read_imu(layout.extract_dir(params, key))
     icp_path = layout.icp_path(params, key)
     edges = read_frame_checked(icp_path, EDGE_COLUMNS, what="ICP edges")

@@ -10,7 +10,6 @@ from tqdm import tqdm
 import _stage
 import layout
 from kiss_imu.config import Params
-from kiss_imu.errors import ParamsError
 from kiss_imu.graph.sequence import EDGE_COLUMNS, NODE_COLUMNS
 from kiss_imu.io.artifacts import read_frame_checked, write_json, write_table
 from kiss_imu.io.scans import ScanReader, read_extrinsic
@@ -18,9 +17,7 @@ from kiss_imu.labels.sequence import select_sequence
 
 
 def main(params: Params, argv: list[str]) -> None:
-    if len(argv) != 1 or argv[0] not in params.sequences:
-        raise ParamsError(f"usage: select_labels.py KEY with KEY one of sequences {sorted(params.sequences)}; got {argv}")
-    key = argv[0]
+    key = _stage.one_key(argv, params.sequences, "sequences")
     extract_dir = layout.extract_dir(params, key)
     reader = ScanReader(extract_dir)
     edges = read_frame_checked(layout.icp_path(params, key), EDGE_COLUMNS, what="ICP edges")

@@ -6,19 +6,12 @@ import _stage
 import layout
 from tqdm import tqdm
 
-from kiss_imu.errors import ParamsError
 from kiss_imu.io.artifacts import atomic_dir
 from kiss_imu.sim.simulate import write_sequence
 
 
 def main(params, argv):
-    if len(argv) != 1:
-        raise ParamsError(f"usage: stages/simulate.py SEQ (one of simulation.sequences "
-                          f"{sorted(params.simulation.sequences)}), got {argv}")
-    key = argv[0]
-    if key not in params.simulation.sequences:
-        raise ParamsError(f"simulate {key!r}: not a key of simulation.sequences "
-                          f"{sorted(params.simulation.sequences)}")
+    key = _stage.one_key(argv, params.simulation.sequences, "simulation.sequences")
     with tqdm(desc=f"simulate {key}", unit="sweep") as bar:
         def progress(done, total):
             bar.total = total

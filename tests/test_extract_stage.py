@@ -24,5 +24,5 @@ def test_stage_extracts_to_the_layout_path(tmp_path, monkeypatch):
     r = ScanReader(out)
     assert r.n == len(rec.sweeps)
     assert r.index.stamp_ns.tolist() == [s.stamp_ns for s in rec.sweeps]
-    with pytest.raises(ParamsError, match=r"extract.py KEY with KEY one of sequences \['s1'\]; got \['s2'\]"):
+    with pytest.raises(ParamsError, match=r"KEY, one of sequences \['s1'\]; got \['s2'\]"):
         stage.main(params, ["s2"])

@@ -55,5 +55,5 @@ def test_stage_writes_deterministic_edges_at_the_layout_path(tmp_path, monkeypat
     assert summary["edges"] == 7 and summary["failed"] == 0 and summary["scans"] == 8
     stage.main(params, ["s1"])
     assert out.read_bytes() == first
-    with pytest.raises(ParamsError, match=r"icp.py KEY with KEY one of sequences \['s1'\]; got \['s2'\]"):
+    with pytest.raises(ParamsError, match=r"KEY, one of sequences \['s1'\]; got \['s2'\]"):
         stage.main(params, ["s2"])

@@ -130,7 +130,7 @@ def test_evaluate_and_report_stages(project):
 def test_evaluate_rejects_unknown_sequence(project):
     r = _run(project, "stages/evaluate.py", "nope")
     assert r.returncode == 2
-    assert "expected one sequence key, one of ['circ']" in r.stderr
+    assert "KEY, one of sequences ['circ']; got ['nope']" in r.stderr
 
 
 def _bare_project(tmp_path, evaluate):
