@@ -1,5 +1,6 @@
 """Benchmark the evaluation metrics side by side: our APE vs evo's on the same TUM files, and the
-evaluator's dead reckoning (RPE protocol) vs kiss_imu.imu preintegrate + propagate on the same intervals.
+RPE protocol's integration (kiss_imu.imu preintegrate + propagate, what the metrics use) vs an
+independent step-by-step numpy integrator (tests/deadreckon_reference.py) on the same intervals.
 
 Run: .venv/bin/python benchmarks/bench_metrics.py  -> prints a table, writes reports/bench_metrics.{md,csv}
 """
@@ -15,7 +16,8 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from kiss_imu.eval.deadreckon import dead_reckon
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+from deadreckon_reference import dead_reckon  # noqa: E402  (test oracle)
 from kiss_imu.eval.evo_check import evo_ape
 from kiss_imu.eval.metrics import Trajectory, ape, cut_intervals
 from kiss_imu.imu import cut_intervals as imu_cut, preintegrate, propagate
@@ -68,17 +70,17 @@ def main() -> None:
             R0 = np.tile(np.eye(3), (B, 1, 1))
             v0, p0 = np.zeros((B, 3)), np.zeros((B, 3))
             g = np.array([0, 0, -9.81])
-            t_ours, (_, _, p_ours) = best_of(lambda: dead_reckon(t, gyro, acc, iv.start, iv.end, R0, v0, p0, g))
+            t_peer, (_, _, p_peer) = best_of(lambda: dead_reckon(t, gyro, acc, iv.start, iv.end, R0, v0, p0, g))
 
-            def peer():
+            def ours():
                 c = imu_cut(t, t[iv.start], t[iv.end])
                 pre = preintegrate(c.gather(gyro), c.gather(acc), c.dt, c.mask)
                 return propagate(R0, v0, p0, pre, tuple(g))
-            t_peer, (_, _, p_peer) = best_of(peer)
-            rows.append({"case": f"RPE dead reckoning, {B} intervals of 0.2 s ({seconds} s at 200 Hz)",
-                         "ours_s": t_ours, "peer": "kiss_imu.imu preintegrate+propagate", "peer_s": t_peer,
+            t_ours, (_, _, p_ours) = best_of(ours)
+            rows.append({"case": f"RPE integration, {B} intervals of 0.2 s ({seconds} s at 200 Hz)",
+                         "ours_s": t_ours, "peer": "numpy step-by-step reference", "peer_s": t_peer,
                          "ratio_peer_over_ours": t_peer / t_ours,
-                         "agreement": f"max abs dp {np.abs(p_ours - p_peer.numpy()).max():.1e} m"})
+                         "agreement": f"max abs dp {np.abs(p_ours.numpy() - p_peer).max():.1e} m"})
     cols = ["case", "ours_s", "peer", "peer_s", "ratio_peer_over_ours", "agreement"]
     md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:

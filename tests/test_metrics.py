@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from kiss_imu.errors import InputError
-from kiss_imu.eval.deadreckon import so3_exp
+from deadreckon_reference import so3_exp
 from kiss_imu.eval.metrics import (Trajectory, ape, ape_errors, associate, cut_intervals,
                                    ground_truth_states, interval_errors, umeyama_se3)
 
@@ -175,10 +175,10 @@ def test_bad_trajectories_are_named():
         ape_errors(gt, far)
 
 
-def test_dead_reckoning_agrees_with_the_preintegration_module():
-    # Two independent implementations of eq. 3 + 4: the evaluator's world-frame steps and
+def test_preintegration_module_agrees_with_an_independent_integrator():
+    # Two independent implementations of eq. 3 + 4: a step-by-step world-frame reference and
     # kiss_imu.imu's preintegrate + propagate, on random IMU data and start states.
-    from kiss_imu.eval.deadreckon import dead_reckon
+    from deadreckon_reference import dead_reckon
     from kiss_imu.imu import cut_intervals as imu_cut, preintegrate, propagate
     rng = np.random.default_rng(9)
     n = 400

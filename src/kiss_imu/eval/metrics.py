@@ -19,7 +19,6 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from kiss_imu.errors import InputError
-from kiss_imu.eval.deadreckon import dead_reckon
 
 log = logging.getLogger(__name__)
 
@@ -273,6 +272,26 @@ def interval_errors(t_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, gt: Tra
         return IntervalErrors(np.zeros(0, np.int64), np.zeros(0), iv, interval_s)
     s0 = ground_truth_states(gt, t[iv.start], gt_velocity)
     s1 = ground_truth_states(gt, t[iv.end], gt_velocity)
-    g = np.array([0.0, 0.0, -gravity_mps2])
-    _, _, p_end = dead_reckon(t, gyro, acc, iv.start, iv.end, s0.R, s0.v, s0.p, g)
+    p_end = integrate_from(t, gyro, acc, t[iv.start], t[iv.end], s0, gravity_mps2)
     return IntervalErrors(t[iv.start], np.linalg.norm(p_end - s1.p, axis=1), iv, interval_s)
+
+
+def integrate_from(t: np.ndarray, gyro: np.ndarray, acc: np.ndarray, t_start_ns: np.ndarray,
+                   t_end_ns: np.ndarray, s0: "GroundTruthStates", gravity_mps2: float) -> np.ndarray:
+    """End positions of IMU-only integration over each [t_start, t_end] from states s0.
+
+    Uses the method's own preintegration (eq. 3) and propagation (eq. 4), the one IMU
+    implementation of the project; tests/test_metrics.py checks it against an
+    independent step-by-step integrator and closed forms.
+    """
+    import torch
+
+    from kiss_imu.imu import cut_intervals as cut_steps
+    from kiss_imu.imu import preintegrate, propagate
+
+    steps = cut_steps(t, t_start_ns, t_end_ns)
+    with torch.no_grad():
+        pre = preintegrate(steps.gather(gyro), steps.gather(acc), steps.dt, steps.mask)
+        _, _, p_end = propagate(torch.as_tensor(s0.R), torch.as_tensor(s0.v), torch.as_tensor(s0.p), pre,
+                                g=(0.0, 0.0, -gravity_mps2))
+    return p_end.numpy()

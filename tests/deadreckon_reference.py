@@ -1,7 +1,7 @@
 """IMU dead reckoning from a given start state, batched over many intervals.
 
-The evaluation integrates on its own (numpy, float64) rather than through the method's
-preintegration, so the metric does not trust the code it measures. World-frame Euler
+An independent integrator (numpy, float64, step by step) used as a test oracle for the
+method's preintegration that the metrics use. World-frame Euler
 steps with gravity removed using the rotation at the start of each step:
 
     R_{k+1} = R_k Exp(w_k dt),  v_{k+1} = v_k + (R_k a_k + g) dt,
