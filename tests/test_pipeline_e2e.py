@@ -90,6 +90,21 @@ def test_second_repro_is_noop_and_seed_edit_is_local(project):
     assert not any(name.startswith("train@") for name in changed), changed
 
 
+def test_evaluation_param_dirties_only_evaluate_and_report(project):
+    params_path = project / "params.yaml"
+    original = params_path.read_text()
+    params = yaml.safe_load(original)
+    params["evaluate"]["kappa_p"] *= 2
+    params_path.write_text(yaml.safe_dump(params, sort_keys=False))
+    try:
+        status = yaml.safe_load(_run(["dvc", "status", "--json"], project) or "{}") or {}
+    finally:
+        params_path.write_text(original)
+    names = {name.split("@")[0] for name in status}
+    assert names == {"evaluate", "report"}, sorted(status)
+    assert sum(name.startswith("evaluate@") for name in status) == len(params["sequences"])
+
+
 def test_forced_rerun_is_byte_identical(project):
     before = _lock_outs(project)
     params = yaml.safe_load((project / "params.yaml").read_text())

@@ -192,9 +192,13 @@ def dataset_section(d: DatasetInputs, sequences: list[SequenceInputs], variants:
         if d.bic is None:
             raise KeyError(d.problems.get("BIC curve", "not loaded"))
         b = d.bic.sort_values("k")
+        # The gmm stage marks the K it used: the BIC minimum among the eligible fits (too-small
+        # components are not eligible), which need not be the overall minimum of the curve.
+        chosen = b.loc[b["chosen"].astype(bool), "k"] if "chosen" in b else b.loc[[b["bic"].idxmin()], "k"]
+        label = ", ".join(str(int(k)) for k in chosen) or "?"
         return svg.line_chart([svg.Series("BIC", b["k"].to_numpy(), b["bic"].to_numpy())],
-                              f"{d.name}: BIC over the number of components (chosen: "
-                              f"{int(b.loc[b['bic'].idxmin(), 'k'])})", "components G", "BIC", f"gmm-bic-{d.name}")
+                              f"{d.name}: BIC over the number of components (chosen: {label})",
+                              "components G", "BIC", f"gmm-bic-{d.name}")
 
     def motion() -> str:
         if d.motion is None:
