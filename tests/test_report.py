@@ -229,3 +229,34 @@ def test_svg_maps_data_to_pixels():
     y0 = svg.MARGIN["top"] + h - 0.5 / 11 * h
     assert f'points="{x0:.2f},{y0:.2f} ' in out
     assert len(svg.decimate(10_000, 100)) == 100 and svg.decimate(10_000, 100)[-1] == 9999
+
+
+def test_edge_error_rows_measure_each_candidate_against_ground_truth():
+    from kiss_imu.eval.metrics import Trajectory
+    from kiss_imu.report.build import edge_error_rows
+    from kiss_imu.report.inputs import SequenceInputs
+
+    # Ground truth: straight line along x at 1 m/s, identity attitude, sampled at 100 Hz.
+    t = np.arange(0, 2_000_000_001, 10_000_000, dtype=np.int64)
+    xyz = np.stack([t * 1e-9, np.zeros(len(t)), np.zeros(len(t))], axis=1)
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (len(t), 1))
+    gt = Trajectory(t, xyz, quat, "gt")
+    ti = np.arange(0, 1_900_000_000, 100_000_000, dtype=np.int64)
+    n = len(ti)
+    lab = {"edge": np.arange(n), "t_i_ns": ti, "t_j_ns": ti + 100_000_000, "valid": np.ones(n, bool),
+           "source": np.where(np.arange(n) % 4 == 0, "pgo", "icp")}
+    # ICP: 2 cm too long; PGO: exact; the label is whichever source was chosen.
+    for prefix, dx in (("icp_", 0.12), ("pgo_", 0.10)):
+        lab.update({prefix + "x": np.full(n, dx), prefix + "y": np.zeros(n), prefix + "z": np.zeros(n),
+                    prefix + "qx": np.zeros(n), prefix + "qy": np.zeros(n), prefix + "qz": np.zeros(n),
+                    prefix + "qw": np.ones(n)})
+    chosen = np.where(lab["source"] == "pgo", 0.10, 0.12)
+    lab.update({"x": chosen, "y": np.zeros(n), "z": np.zeros(n), "qx": np.zeros(n), "qy": np.zeros(n),
+                "qz": np.zeros(n), "qw": np.ones(n)})
+    s = SequenceInputs(key="s", dataset="d", role="test", gt=gt, labels=pd.DataFrame(lab))
+    rows = {(r["variant"], r["metric"]): r["value"] for r in edge_error_rows(s)}
+    assert rows[("icp_edges", "edge_trans_median_m")] == pytest.approx(0.02, abs=1e-9)
+    assert rows[("pgo_edges", "edge_trans_p95_m")] == pytest.approx(0.0, abs=1e-9)
+    assert rows[("pseudo_labels", "edge_trans_median_m")] == pytest.approx(0.02, abs=1e-9)
+    assert rows[("pseudo_labels", "pgo_share")] == pytest.approx(np.mean(lab["source"] == "pgo"))
+    assert rows[("icp_edges", "edge_rot_median_rad")] == pytest.approx(0.0, abs=1e-9)

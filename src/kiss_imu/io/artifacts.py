@@ -107,8 +107,10 @@ def _json_default(value: Any) -> Any:
 
 
 def read_table_checked(path: str | os.PathLike, columns: Sequence[str] | None = None,
-                       what: str = "artifact") -> pa.Table:
-    """Read a Parquet file, failing with the file and the missing columns named."""
+                       what: str = "artifact", all_columns: bool = False) -> pa.Table:
+    """Read a Parquet file, failing with the file and the missing columns named.
+
+    Reads only `columns` unless `all_columns` (then they are required, the rest optional)."""
     path = Path(path)
     if not path.exists():
         raise ArtifactError(f"{what} {path} does not exist (run the stage that writes it: `dvc repro`)")
@@ -122,13 +124,14 @@ def read_table_checked(path: str | os.PathLike, columns: Sequence[str] | None = 
             raise ArtifactError(
                 f"{what} {path} lacks column(s) {missing}; it has {schema.names}. "
                 "It was written by an older or different stage: rerun it with `dvc repro`.")
-    return pq.read_table(path, columns=list(columns) if columns is not None else None)
+    subset = list(columns) if columns is not None and not all_columns else None
+    return pq.read_table(path, columns=subset)
 
 
 def read_frame_checked(path: str | os.PathLike, columns: Sequence[str] | None = None,
-                       what: str = "artifact"):
+                       what: str = "artifact", all_columns: bool = False):
     """Like read_table_checked but returns a pandas DataFrame."""
-    return read_table_checked(path, columns, what).to_pandas()
+    return read_table_checked(path, columns, what, all_columns).to_pandas()
 
 
 def read_json_checked(path: str | os.PathLike, keys: Sequence[str] = (), what: str = "artifact") -> dict:

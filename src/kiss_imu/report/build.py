@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from html import escape
 
 import numpy as np
+import pandas as pd
 
 from kiss_imu.config.evaluate import ReportParams
 from kiss_imu.eval.metrics import aligned_positions
@@ -298,6 +299,41 @@ def long_rows(sequences: list[SequenceInputs]) -> list[dict]:
                 rows.append({"sequence": s.key, "role": s.role, "variant": v, "metric": m, "value": val})
             for m, val in sorted(((entry.get("outage") or {}).get("metrics") or {}).items()):
                 rows.append({"sequence": s.key, "role": s.role, "variant": v, "metric": f"outage_{m}", "value": val})
+        rows.extend(edge_error_rows(s))
+    return rows
+
+
+EDGE_SOURCES = {"icp": "icp_edges", "pgo": "pgo_edges", "label": "pseudo_labels"}
+
+
+def edge_error_rows(s: SequenceInputs) -> list[dict]:
+    """Per-edge error of the ICP, PGO and selected relative poses against ground truth
+    (median and 95th percentile), and the share of labels taken from PGO."""
+    from kiss_imu.labels import label_errors as candidate_errors
+
+    candidates = [p + c for p in ("icp_", "pgo_") for c in ("x", "y", "z", "qx", "qy", "qz", "qw")]
+    if s.labels is None or s.gt is None or s.labels.empty or not set(candidates) <= set(s.labels.columns):
+        return []
+    lab = s.labels[s.labels["valid"].astype(bool)]
+    lab = lab[(lab["t_i_ns"] >= s.gt.t_ns[0]) & (lab["t_j_ns"] <= s.gt.t_ns[-1])]
+    if lab.empty:
+        return []
+    gt = pd.DataFrame({"t_ns": s.gt.t_ns, **{c: s.gt.xyz[:, i] for i, c in enumerate("xyz")},
+                       **{c: s.gt.quat[:, i] for i, c in enumerate(("qx", "qy", "qz", "qw"))}})
+    err = candidate_errors(lab, gt)
+    rows = []
+    for name, variant in EDGE_SOURCES.items():
+        for kind, unit in (("t", "m"), ("r", "rad")):
+            e = err[f"err_{kind}_{name}"].to_numpy(np.float64)
+            e = e[np.isfinite(e)]
+            if len(e) == 0:
+                continue
+            what = "trans" if kind == "t" else "rot"
+            for stat, val in (("median", np.median(e)), ("p95", np.percentile(e, 95))):
+                rows.append({"sequence": s.key, "role": s.role, "variant": variant,
+                             "metric": f"edge_{what}_{stat}_{unit}", "value": float(val)})
+    rows.append({"sequence": s.key, "role": s.role, "variant": "pseudo_labels", "metric": "pgo_share",
+                 "value": float((lab["source"].astype(str) == "pgo").mean())})
     return rows
 
 

@@ -113,7 +113,7 @@ def load_sequence(key: str, dataset: str, role: str, paper_name: str, eval_dir: 
     if labels_path is not None:
         s.labels = _try(s.problems, "labels", lambda: read_frame_checked(
             labels_path, ["t_i_ns", "t_j_ns", "source", "valid", "x", "y", "z", "qx", "qy", "qz", "qw"],
-            what="pseudo-labels"))
+            what="pseudo-labels", all_columns=True))
     return s
 
 
