@@ -17,7 +17,7 @@ simulation:
       kerbs: true
       clearance_m: 2.5
       degenerate_radius_m: 10.0
-      open_radius_m: 20.0
+      open_radius_m: 30.0
     forest:
       kind: forest
       ground_spacing_m: 1.0
@@ -66,7 +66,7 @@ simulation:
       T_imu_lidar: [0.1, 0.0, 0.3, 0.004476995, -0.008668593, 0.013127046, 0.999866237]
     quadruped:
       kind: quadruped
-      speed_mps: 0.8
+      speed_mps: 1.0
       body_height_m: 0.45
       ramp_s: 1.5
       turns_per_min: 4.0
@@ -178,7 +178,7 @@ simulation:
       format: sqlite3
       motion:
         turns_per_min: 1.0
-      degenerate_s: [24.0, 40.0]
+      degenerate_s: [30.0, 40.0]
     quadruped_train:
       scene: forest
       platform: quadruped
@@ -209,7 +209,7 @@ simulation:
       format: mcap
       motion:
         turns_per_min: 1.0
-      degenerate_s: [30.0, 40.0]
+      degenerate_s: [34.0, 40.0]
 icp:
   backend: kiss_icp
   max_range: 100.0

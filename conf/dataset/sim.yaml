@@ -38,8 +38,8 @@ simulation:
       format: sqlite3
       motion:
         turns_per_min: 1.0
-      degenerate_s:
-      - 24.0
+      degenerate_s:  # 30 m open radius + thinning (docs/simulator.md, realism): 69 % of samples degenerate
+      - 30.0
       - 40.0
     quadruped_train:
       scene: forest
@@ -73,8 +73,8 @@ simulation:
       format: mcap
       motion:
         turns_per_min: 1.0
-      degenerate_s:
-      - 30.0
+      degenerate_s:  # 68 % of samples degenerate
+      - 34.0
       - 40.0
 sequences:
   wheeled_train:

@@ -1,20 +1,22 @@
 # Shared simulator definitions (the `simulation` section). Dataset presets (conf/dataset/*.yaml)
 # add `simulation.sequences`. Keys and ranges: src/kiss_imu/config/sim.py; docs/simulator.md.
 scenes:
-  garden:   # Botanic-Garden-like: uneven ground, trees, bushes, kerbed paths, a few walls
+  garden:   # Botanic-Garden-like: uneven ground, dense trees and bushes, kerbed paths, a few walls
     kind: garden
     ground_spacing_m: 1.0
     margin_m: 30.0
     relief_m: 0.4
     relief_wavelength_m: 40.0
     roughness_m: 0.05
-    trees_per_ha: 40.0
-    bushes_per_ha: 60.0
+    # Dense enough that objects, not the ground rings (which move with the sensor), dominate
+    # KISS-ICP: at 40/60 per ha wheeled pairs came out 3-18 % short (docs/simulator.md, realism).
+    trees_per_ha: 200.0
+    bushes_per_ha: 600.0
     walls: 4
     kerbs: true
     clearance_m: 2.5
     degenerate_radius_m: 10.0
-    open_radius_m: 20.0
+    open_radius_m: 30.0      # cleared within, thinned over a second 30 m: the dense garden must not anchor ICP there
   forest:   # DiTer-like: rough ground, dense trees and undergrowth
     kind: forest
     ground_spacing_m: 1.0
@@ -22,8 +24,8 @@ scenes:
     relief_m: 0.8
     relief_wavelength_m: 25.0
     roughness_m: 0.12
-    trees_per_ha: 250.0
-    bushes_per_ha: 150.0
+    trees_per_ha: 500.0
+    bushes_per_ha: 600.0
     walls: 0
     kerbs: false
     clearance_m: 2.0
@@ -61,9 +63,9 @@ platforms:
     vibration_acc: 0.15
     vibration_gyro: 0.003
     T_imu_lidar: [0.1, 0.0, 0.3, 0.004476995, -0.008668593, 0.013127046, 0.999866237]
-  quadruped:  # trot: 2 Hz stride, touchdown impacts, 0.2 deg sway, sudden yaw turns
+  quadruped:  # trot: 2 Hz stride, touchdown impacts, 0.2 deg total sway, sudden yaw turns
     kind: quadruped
-    speed_mps: 0.8
+    speed_mps: 1.0           # Spot-class trot; at 0.8 m/s per-pair noise inflated |t_icp| by 10-24 %
     body_height_m: 0.45
     ramp_s: 1.5
     turns_per_min: 4.0
@@ -73,7 +75,7 @@ platforms:
     meander_deg: 3.0
     gait_hz: 2.0
     bounce_peak_mps2: 8.0
-    sway_deg: 0.2
+    sway_deg: 0.13           # roll, pitch 0.13 + yaw 0.065 deg std: 0.2 deg total, as a real trot log (RECIPES.md)
     vibration_hz: 13.0
     vibration_acc: 0.8
     vibration_gyro: 0.02

@@ -43,7 +43,8 @@ class SceneParams(Section):
     degenerate_radius_m: float = Field(10.0, gt=0.0, le=200.0,
                                        description="no object within this radius -> sample labelled degenerate")
     open_radius_m: float = Field(20.0, gt=0.0, le=200.0,
-                                 description="objects removed within this distance of a degenerate stretch")
+                                 description="objects removed within this distance of a degenerate stretch "
+                                             "and thinned linearly over the next as much")
 
 
 class PlatformParams(Section):

@@ -2,9 +2,9 @@
 
 Objects (trees, bushes, walls, kerbs) are placed at random with a clearance from the
 path, so the robot never drives through them, and are left out near a chosen stretch
-of the path to make LiDAR registration degenerate there. The mesh is assembled from a
-few primitive templates (open3d TriangleMesh) with numpy, then put into one Open3D
-RaycastingScene.
+of the path (and thinned over a second open radius beyond) to make LiDAR registration
+degenerate there. The mesh is assembled from a few primitive templates (open3d
+TriangleMesh) with numpy, then put into one Open3D RaycastingScene.
 """
 
 from __future__ import annotations
@@ -140,7 +140,14 @@ def build_scene(params: SceneParams, terrain: Terrain, path_xy: np.ndarray,
 
     def sample(n: int, radius: np.ndarray) -> np.ndarray:
         xy = rng.uniform(lo, hi, (n, 2))
-        return xy, free(xy, radius)
+        keep = rng.random(n)  # drawn even without an open stretch: the stream does not depend on it
+        ok = free(xy, radius)
+        if open_tree is not None:
+            # Thin the vegetation over a second open radius: a dense garden seen across the
+            # field would make the open stretch well-posed again (docs/simulator.md, realism).
+            r = params.open_radius_m
+            ok &= keep < np.clip((open_tree.query(xy)[0] - r) / r, 0.0, 1.0)
+        return xy, ok
 
     def place(tname: str, xy: np.ndarray, scale: np.ndarray, z0: np.ndarray, yaw=None) -> None:
         v0, f0 = tpl[tname]
