@@ -16,6 +16,9 @@ import layout
 
 log = logging.getLogger("kiss_imu.stage")
 
+# Scripts whose file name differs from their DVC stage name (select.py would shadow a module).
+SCRIPT_STAGES = {"select_labels": "select"}
+
 
 def one_key(argv: list[str], choices, what: str) -> str:
     """The stage's single argument, checked against the params keys it must name."""
@@ -30,6 +33,7 @@ def run(main: Callable[[Params, list[str]], None]) -> None:
     logging.basicConfig(level=os.environ.get("KISS_IMU_LOG", "INFO"),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     name = os.path.basename(sys.argv[0]).removesuffix(".py")
+    name = SCRIPT_STAGES.get(name, name)
     start = time.perf_counter()
     try:
         params = load_params(layout.ROOT / "params.yaml")
@@ -41,5 +45,5 @@ def run(main: Callable[[Params, list[str]], None]) -> None:
     log.info("%s %s done in %.1f s", name, " ".join(sys.argv[1:]), elapsed)
     # Timings stay out of the artifacts (they would break byte-identical outputs); the
     # report reads these untracked side files.
-    tag = "@".join([name] + sys.argv[1:2])
+    tag = f"{name}@{'-'.join(sys.argv[1:])}" if len(sys.argv) > 1 else name
     write_json({"stage": tag, "seconds": round(elapsed, 3)}, layout.REPORTS / "timings" / f"{tag}.json")
