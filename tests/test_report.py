@@ -13,7 +13,7 @@ from kiss_imu.eval.metrics import Trajectory, ape
 from kiss_imu.io.artifacts import write_json, write_table, write_text
 from kiss_imu.io.tum import write_tum
 from kiss_imu.report import svg
-from kiss_imu.report.analysis import check_claims, label_errors, paired_ttest, per_pose_ape
+from kiss_imu.report.analysis import check_claims, paired_ttest, per_pose_ape
 from kiss_imu.report.build import build_report
 from kiss_imu.report.csvs import METRICS_COLUMNS, csv_text
 from kiss_imu.report.inputs import load_dataset, load_run, load_sequence
@@ -163,10 +163,11 @@ def test_paired_ttest_matches_textbook_formula(synthetic):
 def test_label_errors_recover_the_known_offset(synthetic):
     _, sequences, report = synthetic
     s = sequences[0]
-    e = label_errors(s.labels, s.gt)
-    np.testing.assert_allclose(e.loc[e.source == "icp", "trans_err_m"], 0.0, atol=1e-6)
-    np.testing.assert_allclose(e.loc[e.source == "pgo", "trans_err_m"], 0.1, atol=1e-6)
-    assert e["rot_err_rad"].max() < 1e-7
+    from kiss_imu.report.build import sequence_label_errors
+    e = sequence_label_errors(s)
+    np.testing.assert_allclose(e.loc[e.source == "icp", "err_t_label"], 0.0, atol=1e-6)
+    np.testing.assert_allclose(e.loc[e.source == "pgo", "err_t_label"], 0.1, atol=1e-6)
+    assert e["err_r_label"].max() < 1e-7
     assert re.search(r"<td class=\"name\">seq_a</td><td>seen</td><td>199</td><td>0.7487", report.html)
 
 
@@ -177,7 +178,15 @@ def test_long_csv_has_every_metric(synthetic):
     df = pd.read_csv(root / "metrics.csv")
     assert list(df.columns) == list(METRICS_COLUMNS)
     # 2 sequences x 6 variants x 2 metrics + 6 variants x 2 outage metrics on seq_b
-    assert len(df) == 2 * 6 * 2 + 6 * 2
+    # + per sequence the selected labels' edge errors (4) and PGO share (the synthetic labels
+    # carry no ICP/PGO candidate columns, so only the selected label is scored)
+    assert len(df) == 2 * 6 * 2 + 6 * 2 + 2 * 5
+    labels = df[df.variant == "pseudo_labels"]
+    assert set(labels.metric) == {"edge_trans_median_m", "edge_trans_p95_m", "edge_rot_median_rad",
+                                  "edge_rot_p95_rad", "pgo_share"}
+    # pgo-sourced labels are 0.1 m off, icp-sourced ones exact: the p95 sees the offset
+    p95 = labels[(labels.sequence == "seq_a") & (labels.metric == "edge_trans_p95_m")].value.item()
+    assert p95 == pytest.approx(0.1, abs=1e-6)
     row = df[(df.sequence == "seq_b") & (df.variant == "full") & (df.metric == "ape_m")]
     assert row.value.item() == pytest.approx(sequences[1].metrics["variants"]["full"]["metrics"]["ape_m"], rel=1e-15)
     assert set(df[df.sequence == "seq_b"].role) == {"test"}

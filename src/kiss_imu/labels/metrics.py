@@ -51,14 +51,19 @@ def _poses(df: pd.DataFrame, prefix: str) -> np.ndarray:
 
 def label_errors(labels_df: pd.DataFrame, gt: pd.DataFrame) -> pd.DataFrame:
     """Per edge: translation (m) and rotation (rad) error of the ICP, PGO and selected
-    relative poses against the ground-truth relative pose (IMU frame j in frame i)."""
+    relative poses against the ground-truth relative pose (IMU frame j in frame i).
+
+    The selected pose (`x..qw`) is required; the candidates (`icp_*`, `pgo_*`) are scored
+    when the artifact has them."""
     ti = labels_df["t_i_ns"].to_numpy(np.int64)
     tj = labels_df["t_j_ns"].to_numpy(np.int64)
     Ti, Tj = interpolate_poses(gt, ti), interpolate_poses(gt, tj)
     Tg = np.linalg.inv(Ti) @ Tj
-    out = {"edge": labels_df["edge"].to_numpy(), "t_i_ns": ti, "t_j_ns": tj,
-           "source": labels_df["source"].to_numpy()}
+    edge = labels_df["edge"].to_numpy() if "edge" in labels_df else np.arange(len(labels_df))
+    out = {"edge": edge, "t_i_ns": ti, "t_j_ns": tj, "source": labels_df["source"].to_numpy()}
     for name, prefix in (("icp", "icp_"), ("pgo", "pgo_"), ("label", "")):
+        if prefix and f"{prefix}qw" not in labels_df:
+            continue
         T = _poses(labels_df, prefix)
         out[f"err_t_{name}"] = np.linalg.norm(T[:, :3, 3] - Tg[:, :3, 3], axis=1)
         dR = np.swapaxes(Tg[:, :3, :3], 1, 2) @ np.nan_to_num(T[:, :3, :3])

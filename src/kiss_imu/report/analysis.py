@@ -1,15 +1,15 @@
-"""Numbers the report derives: per-pose APE, paired t-tests, pseudo-label error, the paper's claims."""
+"""Numbers the report derives: per-pose APE, paired t-tests, the paper's claims.
+
+Pseudo-label errors come from kiss_imu.labels.label_errors (one implementation)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
 from scipy import stats
-from scipy.spatial.transform import Rotation
 
-from kiss_imu.eval.metrics import PoseErrors, Trajectory, ape_errors, ground_truth_states
+from kiss_imu.eval.metrics import PoseErrors, Trajectory, ape_errors
 
 PAPER_NAMES = {"baseline": "Baseline*", "plain": "Ours\u2021", "gmm": "Ours\u2020",
                "adaptive": "Ours\u2020\u2020", "full": "Ours", "supervised": "AirIMU*-style upper bound"}
@@ -51,26 +51,6 @@ def paired_ttest(errors: dict[str, PoseErrors], a: str, b: str) -> PairedTest | 
         return PairedTest(a, b, len(common), 0.0, 1.0)
     res = stats.ttest_rel(xa, xb)
     return PairedTest(a, b, len(common), float(d.mean()), float(res.pvalue))
-
-
-def label_errors(labels: pd.DataFrame, gt: Trajectory) -> pd.DataFrame:
-    """Error of each chosen relative pose against the ground truth's relative pose.
-
-    Columns: source, trans_err_m, rot_err_rad; only valid labels within the ground truth's span.
-    """
-    df = labels[labels["valid"].astype(bool)]
-    df = df[(df["t_i_ns"] >= gt.t_ns[0]) & (df["t_j_ns"] <= gt.t_ns[-1])]
-    if df.empty:
-        return pd.DataFrame({"source": [], "trans_err_m": [], "rot_err_rad": []})
-    si = ground_truth_states(gt, df["t_i_ns"].to_numpy(np.int64))
-    sj = ground_truth_states(gt, df["t_j_ns"].to_numpy(np.int64))
-    dR_gt = np.swapaxes(si.R, 1, 2) @ sj.R
-    dp_gt = np.einsum("nji,nj->ni", si.R, sj.p - si.p)  # R_i^T (p_j - p_i)
-    dp = df[["x", "y", "z"]].to_numpy(np.float64)
-    dR = Rotation.from_quat(df[["qx", "qy", "qz", "qw"]].to_numpy(np.float64)).as_matrix()
-    rot_err = Rotation.from_matrix(np.swapaxes(dR_gt, 1, 2) @ dR).magnitude()
-    return pd.DataFrame({"source": df["source"].astype(str).to_numpy(),
-                         "trans_err_m": np.linalg.norm(dp - dp_gt, axis=1), "rot_err_rad": rot_err})
 
 
 @dataclass(frozen=True)

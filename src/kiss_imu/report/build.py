@@ -17,7 +17,7 @@ import pandas as pd
 from kiss_imu.config.evaluate import ReportParams
 from kiss_imu.eval.metrics import aligned_positions
 from kiss_imu.report import svg
-from kiss_imu.report.analysis import (PAPER_NAMES, check_claims, label_errors, metric, paired_ttest,
+from kiss_imu.report.analysis import (PAPER_NAMES, check_claims, metric, paired_ttest,
                                       per_pose_ape)
 from kiss_imu.report.html import Raw, missing, page, section, table
 from kiss_imu.report.inputs import LOAD_ERRORS, DatasetInputs, RunInputs, SequenceInputs
@@ -252,10 +252,11 @@ def labels_section(sequences: list[SequenceInputs]) -> str:
         note = ""
         if s.gt is not None:
             try:
-                e = label_errors(lab, s.gt)
-                err_icp = float(e.loc[e["source"] == "icp", "trans_err_m"].mean())
-                err_pgo = float(e.loc[e["source"] == "pgo", "trans_err_m"].mean())
-                rot = float(np.degrees(e["rot_err_rad"].mean()))
+                e = sequence_label_errors(s)
+                src = e["source"].astype(str)
+                err_icp = float(e.loc[src == "icp", "err_t_label"].mean())
+                err_pgo = float(e.loc[src == "pgo", "err_t_label"].mean())
+                rot = float(np.degrees(e["err_r_label"].mean()))
             except LOAD_ERRORS as exc:
                 note = f"label error: {exc}"
         else:
@@ -306,24 +307,30 @@ def long_rows(sequences: list[SequenceInputs]) -> list[dict]:
 EDGE_SOURCES = {"icp": "icp_edges", "pgo": "pgo_edges", "label": "pseudo_labels"}
 
 
+def sequence_label_errors(s: SequenceInputs) -> pd.DataFrame:
+    """kiss_imu.labels.label_errors on the sequence's valid labels inside the ground truth's span."""
+    from kiss_imu.labels import label_errors
+
+    lab = s.labels[s.labels["valid"].astype(bool)]
+    lab = lab[(lab["t_i_ns"] >= s.gt.t_ns[0]) & (lab["t_j_ns"] <= s.gt.t_ns[-1])]
+    gt = pd.DataFrame({"t_ns": s.gt.t_ns, **{c: s.gt.xyz[:, i] for i, c in enumerate("xyz")},
+                       **{c: s.gt.quat[:, i] for i, c in enumerate(("qx", "qy", "qz", "qw"))}})
+    return label_errors(lab, gt) if len(lab) else pd.DataFrame({"source": []})
+
+
 def edge_error_rows(s: SequenceInputs) -> list[dict]:
     """Per-edge error of the ICP, PGO and selected relative poses against ground truth
     (median and 95th percentile), and the share of labels taken from PGO."""
-    from kiss_imu.labels import label_errors as candidate_errors
-
-    candidates = [p + c for p in ("icp_", "pgo_") for c in ("x", "y", "z", "qx", "qy", "qz", "qw")]
-    if s.labels is None or s.gt is None or s.labels.empty or not set(candidates) <= set(s.labels.columns):
+    if s.labels is None or s.gt is None or s.labels.empty:
         return []
-    lab = s.labels[s.labels["valid"].astype(bool)]
-    lab = lab[(lab["t_i_ns"] >= s.gt.t_ns[0]) & (lab["t_j_ns"] <= s.gt.t_ns[-1])]
-    if lab.empty:
+    err = sequence_label_errors(s)
+    if err.empty:
         return []
-    gt = pd.DataFrame({"t_ns": s.gt.t_ns, **{c: s.gt.xyz[:, i] for i, c in enumerate("xyz")},
-                       **{c: s.gt.quat[:, i] for i, c in enumerate(("qx", "qy", "qz", "qw"))}})
-    err = candidate_errors(lab, gt)
     rows = []
     for name, variant in EDGE_SOURCES.items():
         for kind, unit in (("t", "m"), ("r", "rad")):
+            if f"err_{kind}_{name}" not in err:
+                continue
             e = err[f"err_{kind}_{name}"].to_numpy(np.float64)
             e = e[np.isfinite(e)]
             if len(e) == 0:
@@ -333,7 +340,7 @@ def edge_error_rows(s: SequenceInputs) -> list[dict]:
                 rows.append({"sequence": s.key, "role": s.role, "variant": variant,
                              "metric": f"edge_{what}_{stat}_{unit}", "value": float(val)})
     rows.append({"sequence": s.key, "role": s.role, "variant": "pseudo_labels", "metric": "pgo_share",
-                 "value": float((lab["source"].astype(str) == "pgo").mean())})
+                 "value": float((err["source"].astype(str) == "pgo").mean())})
     return rows
 
 
