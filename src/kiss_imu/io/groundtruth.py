@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from kiss_imu.errors import InputError
 from kiss_imu.io.tum import _seconds_to_ns, read_tum
@@ -145,3 +145,28 @@ def _matrix_to_quat(R: np.ndarray, path: Path) -> np.ndarray:
         i = int(np.argmax(err))
         raise InputError(f"{path}: pose {i} has a rotation that is not orthonormal (error {err[i]:.2e})")
     return Rotation.from_matrix(R).as_quat()
+
+
+GT_COLUMNS = ["t_ns", "x", "y", "z", "qx", "qy", "qz", "qw"]
+
+
+def interpolate_poses(gt: pd.DataFrame, t_ns: np.ndarray, what: str = "queries") -> np.ndarray:
+    """Ground truth (gt.parquet columns) at times t_ns: position linear, rotation slerp -> (M, 4, 4).
+
+    `what` names the query times in the error raised when they leave the ground truth's span."""
+    missing = [c for c in GT_COLUMNS if c not in gt.columns]
+    if missing:
+        raise InputError(f"ground truth lacks column(s) {missing}; expected {GT_COLUMNS}")
+    t = gt["t_ns"].to_numpy(np.int64)
+    if np.any(np.diff(t) <= 0):
+        raise InputError("ground truth: t_ns must increase strictly")
+    q = np.asarray(t_ns, dtype=np.int64)
+    if len(q) and (q.min() < t[0] or q.max() > t[-1]):
+        raise InputError(f"ground truth spans [{t[0]}, {t[-1]}] ns but {what} need [{q.min()}, {q.max()}] ns")
+    ts = (t - t[0]) * 1e-9
+    qs = (q - t[0]) * 1e-9
+    T = np.tile(np.eye(4), (len(q), 1, 1))
+    T[:, :3, :3] = Slerp(ts, Rotation.from_quat(gt[["qx", "qy", "qz", "qw"]].to_numpy(np.float64)))(qs).as_matrix()
+    for k, c in enumerate("xyz"):
+        T[:, k, 3] = np.interp(qs, ts, gt[c].to_numpy(np.float64))
+    return T

@@ -5,34 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-from scipy.spatial.transform import Rotation, Slerp
 
 from kiss_imu import lie
 from kiss_imu.errors import InputError
+from kiss_imu.io.groundtruth import interpolate_poses
 
 __all__ = ["interpolate_poses", "label_errors", "summarize_label_errors", "edge_flags"]
-
-GT_COLUMNS = ["t_ns", "x", "y", "z", "qx", "qy", "qz", "qw"]
-
-
-def interpolate_poses(gt: pd.DataFrame, t_ns: np.ndarray) -> np.ndarray:
-    """(T,4,4) ground-truth poses at t_ns: linear in position, slerp in rotation."""
-    missing = [c for c in GT_COLUMNS if c not in gt.columns]
-    if missing:
-        raise InputError(f"ground truth lacks column(s) {missing}; expected {GT_COLUMNS}")
-    tg = gt["t_ns"].to_numpy(np.int64)
-    t = np.asarray(t_ns, dtype=np.int64)
-    if t.min() < tg[0] or t.max() > tg[-1]:
-        raise InputError(f"label times [{t.min()}, {t.max()}] ns fall outside the ground truth "
-                         f"[{tg[0]}, {tg[-1]}] ns")
-    rel = (tg - tg[0]).astype(np.float64)
-    x = (t - tg[0]).astype(np.float64)
-    T = np.tile(np.eye(4), (len(t), 1, 1))
-    for k, c in enumerate("xyz"):
-        T[:, k, 3] = np.interp(x, rel, gt[c].to_numpy(np.float64))
-    slerp = Slerp(rel, Rotation.from_quat(gt[["qx", "qy", "qz", "qw"]].to_numpy(np.float64)))
-    T[:, :3, :3] = slerp(x).as_matrix()
-    return T
 
 
 def _poses(df: pd.DataFrame, prefix: str) -> np.ndarray:
@@ -57,7 +35,7 @@ def label_errors(labels_df: pd.DataFrame, gt: pd.DataFrame) -> pd.DataFrame:
     when the artifact has them."""
     ti = labels_df["t_i_ns"].to_numpy(np.int64)
     tj = labels_df["t_j_ns"].to_numpy(np.int64)
-    Ti, Tj = interpolate_poses(gt, ti), interpolate_poses(gt, tj)
+    Ti, Tj = interpolate_poses(gt, ti, "labels"), interpolate_poses(gt, tj, "labels")
     Tg = np.linalg.inv(Ti) @ Tj
     edge = labels_df["edge"].to_numpy() if "edge" in labels_df else np.arange(len(labels_df))
     out = {"edge": edge, "t_i_ns": ti, "t_j_ns": tj, "source": labels_df["source"].to_numpy()}

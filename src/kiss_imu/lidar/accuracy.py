@@ -4,30 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-from scipy.spatial.transform import Rotation, Slerp
 
-from kiss_imu.errors import InputError
+from kiss_imu.io.groundtruth import interpolate_poses
 from kiss_imu.lidar.transforms import invert, pose_to_matrix, rotation_angle
 
 POSE = ["x", "y", "z", "qx", "qy", "qz", "qw"]
-
-
-def interpolate_poses(gt: pd.DataFrame, t_ns: np.ndarray) -> np.ndarray:
-    """Ground truth (t_ns, x..qw) at times t_ns: position linear, rotation slerp -> (M, 4, 4)."""
-    t = gt["t_ns"].to_numpy(np.int64)
-    if np.any(np.diff(t) <= 0):
-        raise InputError("ground truth: t_ns must increase strictly")
-    q = np.asarray(t_ns, dtype=np.int64)
-    if q.min() < t[0] or q.max() > t[-1]:
-        raise InputError(f"ground truth spans [{t[0]}, {t[-1]}] ns but edges need [{q.min()}, {q.max()}] ns")
-    ts = (t - t[0]) * 1e-9
-    qs = (q - t[0]) * 1e-9
-    R = Slerp(ts, Rotation.from_quat(gt[["qx", "qy", "qz", "qw"]].to_numpy(np.float64)))(qs)
-    T = np.tile(np.eye(4), (len(q), 1, 1))
-    T[:, :3, :3] = R.as_matrix()
-    for k, c in enumerate("xyz"):
-        T[:, k, 3] = np.interp(qs, ts, gt[c].to_numpy(np.float64))
-    return T
 
 
 def edge_errors(edges_df: pd.DataFrame, gt: pd.DataFrame) -> pd.DataFrame:
@@ -36,8 +17,8 @@ def edge_errors(edges_df: pd.DataFrame, gt: pd.DataFrame) -> pd.DataFrame:
     `edges_df` has the icp artifact's columns (edge, t_i_ns, t_j_ns, x..qw, ok), `gt` the
     gt.parquet columns (t_ns, x..qw: IMU frame in world).
     """
-    Ti = interpolate_poses(gt, edges_df["t_i_ns"].to_numpy())
-    Tj = interpolate_poses(gt, edges_df["t_j_ns"].to_numpy())
+    Ti = interpolate_poses(gt, edges_df["t_i_ns"].to_numpy(), "edges")
+    Tj = interpolate_poses(gt, edges_df["t_j_ns"].to_numpy(), "edges")
     T_gt = invert(Ti) @ Tj
     T_est = pose_to_matrix(edges_df[POSE].to_numpy(np.float64))
     E = invert(T_gt) @ T_est
