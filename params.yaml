@@ -249,11 +249,13 @@ pgo:
   robust: none
   robust_scale: 3.0
   max_iterations: 20
+  rel_tol: 1.0e-06
   window: 0
   window_prior: 100000000.0
   gravity: 9.81
   init_duration: 1.0
   deskew_overlap: true
+  selection_z: 2.0
 gmm:
   window_s: 0.2
   features: [gyro_mean_z, gyro_norm_mean, gyro_norm_std, acc_lin_norm_mean, acc_lin_norm_std]

@@ -81,7 +81,7 @@ def _prior_cov():
     return np.diag([1e-8] * 3 + [1e-8] * 3 + [1e-8] * 3)
 
 
-def run_ours(n: int):
+def run_ours(n: int, tol: float):
     from kiss_imu.graph import ImuFactors, PoseFactors, Prior, solve_chain
 
     truth, pims, pre, Z, icp_cov, init = make_problem(n)
@@ -101,7 +101,7 @@ def run_ours(n: int):
     prior = Prior(truth.R[0], truth.p[0], truth.v[0], np.linalg.inv(_prior_cov()))
     t1 = time.perf_counter()
     res = solve_chain(np.arange(n, dtype=np.int64) * int(STEPS * H * 1e9), init, pose, imu, prior,
-                      gravity=(0, 0, -9.81), max_iterations=50, rel_tol=1e-10)
+                      gravity=(0, 0, -9.81), max_iterations=50, rel_tol=tol)
     t2 = time.perf_counter()
     return dict(build_s=t1 - t0, solve_s=t2 - t1, iterations=res.iterations, cost=res.cost,
                 peak_mb=_peak_mb() - rss0, p=_rel_t(res.states.R, res.states.p),
@@ -113,7 +113,7 @@ def _rel_t(R, p):
     return np.einsum("kji,kj->ki", R[:-1], p[1:] - p[:-1])
 
 
-def run_gtsam(n: int):
+def run_gtsam(n: int, tol: float):
     import gtsam
     from gtsam.symbol_shorthand import B, V, X
 
@@ -137,8 +137,8 @@ def run_gtsam(n: int):
     values.insert(B(0), gtsam.imuBias.ConstantBias())
     lm = gtsam.LevenbergMarquardtParams()
     lm.setMaxIterations(50)
-    lm.setRelativeErrorTol(1e-10)  # as tight as ours (its default 1e-5 stops in a drift valley)
-    lm.setAbsoluteErrorTol(1e-10)
+    lm.setRelativeErrorTol(tol)  # the same stopping rule as ours
+    lm.setAbsoluteErrorTol(0.0)
     t1 = time.perf_counter()
     opt = gtsam.LevenbergMarquardtOptimizer(graph, values, lm)
     res = opt.optimize()
@@ -182,14 +182,19 @@ def preintegration_throughput(B=5000, K=20, repeats=3):
     return rows
 
 
-def _child(fn, n):
-    return globals()[fn](n)
+def _child(fn, n, tol):
+    return globals()[fn](n, tol)
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
+    ap.add_argument("--rel-tol", type=float, default=None,
+                    help="relative cost-decrease tolerance of both solvers (default: params' pgo.rel_tol default)")
     args = ap.parse_args()
+    sys.path.insert(0, str(ROOT / "src"))
+    from kiss_imu.config.pgo import PgoParams
+    tol = PgoParams().rel_tol if args.rel_tol is None else args.rel_tol
     ctx = mp.get_context("spawn")
     results = []
     thr = preintegration_throughput()
@@ -198,7 +203,7 @@ def main():
         for name in ("ours", "gtsam"):
             with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as ex:
                 try:
-                    row[name] = ex.submit(_child, f"run_{name}", n).result()
+                    row[name] = ex.submit(_child, f"run_{name}", n, tol).result()
                 except cf.process.BrokenProcessPool:  # e.g. gtsam segfaulting on a 100k chain
                     row[name] = dict(build_s=np.nan, solve_s=np.nan, iterations=0, cost=np.nan,
                                      peak_mb=np.nan, p=None, pos_err=np.nan, crashed=True)
@@ -206,16 +211,16 @@ def main():
         row["agree_m"] = float(np.abs(row["ours"]["p"] - row["gtsam"]["p"]).max()) if ok else float("nan")
         results.append(row)
         print(f"n={n}: ours {row['ours']['solve_s']:.2f} s, gtsam {row['gtsam']['solve_s']:.2f} s", flush=True)
-        write_report(results, thr)  # after every size: a long 100k gtsam run leaves the rest on disk
+        write_report(results, thr, tol)  # after every size: a long 100k gtsam run leaves the rest on disk
 
 
-def write_report(results, thr):
+def write_report(results, thr, tol):
     lines = ["# bench_pgo: pose-graph solver and preintegration", "",
              f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared), "
              f"Python {sys.version.split()[0]}. Command: `.venv/bin/python benchmarks/bench_pgo.py`.", "",
              "Chains of n nodes: ICP between-pose + IMU factor per edge, prior on node 0, same graphs and "
-             "initial values for both; LM to convergence (relative cost decrease tolerance 1e-10 for both; "
-             "cap 50 iterations). The gap column compares per-edge relative translations (a long "
+             "initial values for both; LM to convergence (relative cost decrease "
+             f"tolerance {tol:g} for both, the pipeline's pgo.rel_tol; cap 50 iterations). The gap column compares per-edge relative translations (a long "
              "chain's far end drifts along a nearly flat valley, where second-order differences "
              "between gtsam's IMU error and eq. 6 move the argmin). Times exclude problem "
              "generation; gtsam's 'build' is constructing its factor graph from Python.", "",

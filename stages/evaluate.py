@@ -42,7 +42,7 @@ def solver_for(params) -> Solver:
     """The training-time PGO's solver settings (pgo section), so fixed-weight variants match it."""
     p = params.pgo
     return Solver(prior_rot=p.prior_rot, prior_vel=p.prior_vel, prior_pos=p.prior_pos, robust=p.robust,
-                  robust_scale=p.robust_scale, max_iterations=p.max_iterations, window=p.window,
+                  robust_scale=p.robust_scale, max_iterations=p.max_iterations, rel_tol=p.rel_tol, window=p.window,
                   window_prior=p.window_prior, gravity=p.gravity, init_duration=p.init_duration)
 
 

@@ -130,7 +130,8 @@ def make_refresher(params, seqs, imus, weight_fns):
     """fit()'s refresh callback: new labels for every training sequence from the network."""
     p, g = params.train, params.pgo
     settings = label_refresh.RefreshSettings(w_icp=g.w_icp, overlap_distance=params.overlap.distance,
-                                             max_iterations=g.max_iterations,
+                                             max_iterations=g.max_iterations, rel_tol=g.rel_tol,
+                                             selection_z=g.selection_z,
                                              prior_information=(g.prior_rot, g.prior_vel, g.prior_pos),
                                              gravity=g.gravity, label_anchor=p.label_anchor)
     inputs = {seq: refresh_inputs(params, seq, imus[seq]) for seq in imus}

@@ -10,7 +10,9 @@ from kiss_imu.graph.sequence import nodes_frame
 from kiss_imu.graph.factors import States
 from kiss_imu.io.scans import ScanReader, ScanWriter
 from kiss_imu.labels import choose, label_errors, summarize_label_errors, supervisory_states
-from kiss_imu.labels.selection import score_edge
+from kiss_imu.errors import InputError
+from kiss_imu.labels.selection import score_edge, score_margin
+from kiss_imu.lidar.overlap import prepare
 from kiss_imu.labels.sequence import select_sequence
 
 XI = np.array([0.0, 0.0, 1.5, 2.0, 0.0, 0.0])  # constant body twist of the IMU [rot, trans]
@@ -96,9 +98,10 @@ def test_overlap_prefers_the_true_pose_and_needs_deskewing(scene):
     a, b = _scan(reader, 2), _scan(reader, 3)
     T_true = lie.se3_exp(PERIOD * XI)
     kw = dict(voxel_size=0.05, distance=0.1, max_range=50.0)
-    s_true = score_edge(a, b, T_true, T_IMU_LIDAR, deskew=True, **kw)
-    s_off = score_edge(a, b, T_true @ lie.se3_exp(np.array([0, 0, 0.01, 0.1, 0, 0])), T_IMU_LIDAR, deskew=True, **kw)
-    s_raw = score_edge(a, b, T_true, T_IMU_LIDAR, deskew=False, **kw)
+    s_true, _ = score_edge(a, b, T_true, T_IMU_LIDAR, deskew=True, **kw)
+    s_off, _ = score_edge(a, b, T_true @ lie.se3_exp(np.array([0, 0, 0.01, 0.1, 0, 0])), T_IMU_LIDAR, deskew=True, **kw)
+    s_raw, n_raw = score_edge(a, b, T_true, T_IMU_LIDAR, deskew=False, **kw)
+    assert n_raw == sum(prepare(x[0], kw["voxel_size"], kw["max_range"]).n for x in (a, b))  # both scans' voxels
     assert s_true > 0.9          # the same surfaces, sampled independently
     assert s_off < s_true - 0.1  # 10 cm / 0.6 deg off is visible at 10 cm distance
     assert s_raw < s_true - 0.05  # a 20 cm / 9 deg sweep smears raw points
@@ -142,13 +145,32 @@ def test_supervisory_states_chain_the_chosen_poses():
 
 
 def test_choose_handles_failures_and_ties():
-    s_icp = np.array([0.8, 0.5, 0.7, np.nan, 0.6])
-    s_pgo = np.array([0.7, 0.6, 0.7, 0.2, np.nan])
-    icp_ok = np.array([True, True, True, True, False])
-    pgo_ok = np.array([True, True, True, True, True])
-    np.testing.assert_array_equal(choose(s_icp, s_pgo, icp_ok, pgo_ok), ["icp", "pgo", "icp", "pgo", "icp"])
-    # a failed ICP edge never wins, even against a NaN PGO score, unless PGO is missing too
+    s_icp = np.array([0.8, 0.5, 0.7, np.nan, 0.6, 0.9])
+    s_pgo = np.array([0.7, 0.6, 0.7, 0.2, np.nan, 0.8])
+    icp_ok = np.array([True, True, True, True, False, True])
+    pgo_ok = np.array([True, True, True, True, True, False])
+    # no margin: an exact tie keeps ICP; NaN ICP score -> PGO; failed ICP vs NaN PGO -> ICP's pose is
+    # kept; missing PGO -> ICP
+    np.testing.assert_array_equal(choose(s_icp, s_pgo, icp_ok, pgo_ok), ["icp", "pgo", "icp", "pgo", "icp", "icp"])
+    # a failed ICP edge never wins while PGO is usable
     np.testing.assert_array_equal(choose(np.array([0.9]), np.array([0.1]), np.array([False]), np.array([True])), ["pgo"])
+    # a lead inside the margin is a tie (PGO); beyond it ICP wins
+    np.testing.assert_array_equal(choose(np.array([0.705, 0.72]), np.array([0.7, 0.7]), np.ones(2, bool),
+                                         np.ones(2, bool), margin=0.01), ["pgo", "icp"])
+
+
+def test_score_margin_is_z_standard_errors_of_the_score_difference():
+    """Closed form, and the empirical spread of the symmetric score over resampled point flags."""
+    np.testing.assert_allclose(score_margin(0.9, 1000, 0.8, 2000, 2.0), 2 * np.sqrt(0.09 / 1000 + 0.16 / 2000))
+    rng = np.random.default_rng(0)
+    n_a = n_b = 3000
+    p = 0.95
+    s = 0.5 * (rng.binomial(n_b, p, 20000) / n_b + rng.binomial(n_a, p, 20000) / n_a)
+    d = s[:10000] - s[10000:]  # two independent scores of the same edge
+    np.testing.assert_allclose(d.std(), score_margin(p, n_a + n_b, p, n_a + n_b, 1.0), rtol=0.03)
+    assert score_margin(1.0, 10, 1.0, 10, 3.0) == 0.0
+    with pytest.raises(InputError, match="selection z"):
+        score_margin(0.5, 10, 0.5, 10, -1.0)
 
 
 def test_edge_flags_mark_edges_touching_a_flagged_sample():

@@ -67,8 +67,12 @@ def test_refresh_switches_corrupted_icp_edges_to_pgo_and_counts_switches():
     with torch.no_grad():  # an exact IMU: the network must not change it
         for q in (net.sigma_head.weight, net.sigma_head.bias, net.sigma_skip.weight):
             q.zero_()
-    res = refresh_sequence(net, inp, RefreshSettings(w_icp=1.0, overlap_distance=0.3))
+    # z = 0: the paper's plain comparison; ICP is exact here off the corrupted edges, so it must win there
+    res = refresh_sequence(net, inp, RefreshSettings(w_icp=1.0, overlap_distance=0.3, selection_z=0.0))
     assert set(np.flatnonzero(res.sources == "pgo")) >= set(bad)
+    # with a margin, ties go to PGO: a superset of those edges, the corrupted ones included
+    res_z = refresh_sequence(net, inp, RefreshSettings(w_icp=1.0, overlap_distance=0.3, selection_z=2.0))
+    assert set(np.flatnonzero(res_z.sources == "pgo")) >= set(np.flatnonzero(res.sources == "pgo"))
     assert (res.s_pgo[bad] > s_icp[bad] + 0.05).all()
     assert res.switched == int((res.sources != old).sum())
     assert res.switched >= len(bad)
@@ -106,6 +110,9 @@ def test_train_stage_refreshes_labels_and_records_the_switch_share(tree):
 
     _, labels, ext = tree
     params = _params(refresh_every=1)
+    # The plain comparison (z = 0): these ICP edges are exact off the corrupted ones, so with a
+    # margin every tie would go to PGO and the count below would not tell the corrupted edges apart.
+    params = params.model_copy(update={"pgo": params.pgo.model_copy(update={"selection_z": 0.0})})
     seq, _ = simulate(duration_s=6.0, acc_bias=(0.05, 0, 0), name="s1")
     st = seq.states
     t = np.r_[st.t_i_ns, st.t_j_ns[-1]]

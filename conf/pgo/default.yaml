@@ -10,8 +10,10 @@ prior_pos: 1000000.0 # first node's position [1/m^2]
 robust: none         # none | huber | cauchy
 robust_scale: 3.0    # kernel scale in sigmas
 max_iterations: 20   # LM iterations (per window)
+rel_tol: 1.0e-6      # LM stops when an iteration lowers the cost by less than this fraction
 window: 0            # N_node; 0 = the whole sequence in one solve
 window_prior: 100000000.0  # ties each window to the previous one
 gravity: 9.81        # m/s^2, world z up
 init_duration: 1.0   # s of the start used for gravity alignment
 deskew_overlap: true # select: deskew scans with each candidate's motion before scoring
+selection_z: 2.0     # select: ICP must lead PGO's overlap by this many standard errors (0 = plain comparison)

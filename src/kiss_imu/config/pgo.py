@@ -22,6 +22,9 @@ class PgoParams(Section):
     robust: Literal["none", "huber", "cauchy"] = Field("none", description="robust kernel on ICP and IMU factors")
     robust_scale: float = Field(3.0, gt=0, le=1e3, description="robust kernel scale, in whitened residual units (sigmas)")
     max_iterations: int = Field(20, ge=1, le=1000, description="Levenberg-Marquardt iteration cap (per window)")
+    # 1e-6: per-edge relative poses within ~1e-6 m of the fully converged graph (bench_pgo);
+    # a long chain's far end keeps creeping along its drift valley below that.
+    rel_tol: float = Field(1e-6, gt=0, lt=1, description="LM stops once an iteration lowers the cost by less than this fraction")
     window: int = Field(0, ge=0, le=10_000_000,
                         description="N_node: solve windows of this many nodes sharing a boundary node; 0 = whole sequence")
     window_prior: float = Field(1e8, gt=0, le=1e14,
@@ -30,6 +33,8 @@ class PgoParams(Section):
     init_duration: float = Field(1.0, gt=0, le=60, description="seconds at the start used to align the attitude with gravity")
     # select stage
     deskew_overlap: bool = Field(True, description="select: deskew both scans with each candidate's motion before scoring overlap")
+    selection_z: float = Field(2.0, ge=0, le=10, description="select: ICP's overlap must beat PGO's by this many standard "
+                               "errors, else PGO is chosen (0 = the paper's plain comparison)")
 
     @field_validator("window")
     @classmethod

@@ -81,6 +81,7 @@ class Solver:
     robust: str = "none"
     robust_scale: float = 3.0
     max_iterations: int = 20
+    rel_tol: float = 1e-6
     window: int = 0  # 0: the whole sequence at once
     window_prior: float = 1e8
     gravity: float = 9.81
@@ -137,6 +138,7 @@ def fuse(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, eta: np.ndarra
                   np.diag([solver.prior_rot] * 3 + [solver.prior_vel] * 3 + [solver.prior_pos] * 3), 0)
     res = solve_chain(t_nodes, init, pose if len(pose) else None, imu, prior, robust=solver.robust,
                       robust_scale=solver.robust_scale, gravity=gravity, max_iterations=solver.max_iterations,
+                      rel_tol=solver.rel_tol,
                       window=solver.window or None, window_prior_info=np.eye(9) * solver.window_prior)
     log.info("PGO (%s): %d nodes, %d ICP factors (%d withheld), cost %.4g -> %.4g in %d iterations",
              weights.mode, len(t_nodes), int(usable.sum()), int(withheld.sum()), res.cost_initial, res.cost,

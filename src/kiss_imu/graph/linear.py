@@ -37,14 +37,15 @@ class SingularSystem(InputError):
 D = 9          # node tangent dimension
 U = 2 * D - 1  # half-bandwidth of a block-tridiagonal matrix
 
-_A, _B = np.triu_indices(D)              # upper triangle of a diagonal block
-_OA, _OB = np.divmod(np.arange(D * D), D)  # every entry of an off-diagonal block
 
 
 def _scatter_add(target: np.ndarray, idx: np.ndarray, vals: np.ndarray) -> None:
     """target[idx] += vals with repeated indices summed (bincount: ~10x faster than np.add.at)."""
     idx = np.asarray(idx)
-    if idx.size < 2 or np.all(idx[1:] > idx[:-1]):  # unique (a chain): plain fancy-index add
+    if idx.size and idx[-1] - idx[0] == idx.size - 1 and np.all(np.diff(idx) == 1):
+        target[idx[0]:idx[-1] + 1] += vals  # consecutive nodes (a chain): a slice, no gather
+        return
+    if idx.size < 2 or np.all(idx[1:] > idx[:-1]):  # unique: plain fancy-index add
         target[idx] += vals
         return
     width = int(np.prod(target.shape[1:]))
@@ -53,75 +54,85 @@ def _scatter_add(target: np.ndarray, idx: np.ndarray, vals: np.ndarray) -> None:
 
 
 class NormalEquations:
-    """H dx = -g accumulated from whitened factor Jacobians."""
+    """H dx = -g accumulated from whitened factor Jacobians.
+
+    Off-diagonal blocks between consecutive nodes (every factor of a chain) accumulate in
+    one (N-1,9,9) array, so several factor types on the same edges add up in place; other
+    node pairs are kept as lists and make the system general sparse.
+    """
 
     def __init__(self, n_nodes: int):
         self.n = n_nodes
         self.diag = np.zeros((n_nodes, D, D))
         self.grad = np.zeros((n_nodes, D))
+        self.chain = np.zeros((max(n_nodes - 1, 0), D, D))  # block (k, k+1)
         self.off_i: list[np.ndarray] = []
         self.off_j: list[np.ndarray] = []
         self.off_H: list[np.ndarray] = []
 
     def add(self, i, j, r, Ji, Jj=None) -> None:
         """Add factors with whitened residuals r (E,d) and Jacobians (E,d,9); Jj None for unary."""
+        i = np.asarray(i)
         _scatter_add(self.diag, i, np.swapaxes(Ji, 1, 2) @ Ji)
         _scatter_add(self.grad, i, np.einsum("edk,ed->ek", Ji, r))
         if Jj is None:
             return
+        j = np.asarray(j)
         _scatter_add(self.diag, j, np.swapaxes(Jj, 1, 2) @ Jj)
         _scatter_add(self.grad, j, np.einsum("edk,ed->ek", Jj, r))
-        self.off_i.append(np.asarray(i))
-        self.off_j.append(np.asarray(j))
-        self.off_H.append(np.swapaxes(Ji, 1, 2) @ Jj)  # block (i, j)
-        self._off_cache = None
+        Hij = np.swapaxes(Ji, 1, 2) @ Jj  # block (i, j)
+        fwd, bwd = j - i == 1, i - j == 1
+        if fwd.all():
+            _scatter_add(self.chain, i, Hij)
+            return
+        if fwd.any():
+            _scatter_add(self.chain, i[fwd], Hij[fwd])
+        if bwd.any():  # block (j, j+1) is H_ij^T
+            _scatter_add(self.chain, j[bwd], np.swapaxes(Hij[bwd], 1, 2))
+        rest = ~(fwd | bwd)
+        if rest.any():
+            i, j, Hij = i[rest], j[rest], Hij[rest]
+            swap = i > j  # store upper blocks only: H_ji = H_ij^T
+            self.off_i.append(np.minimum(i, j))
+            self.off_j.append(np.maximum(i, j))
+            self.off_H.append(np.where(swap[:, None, None], np.swapaxes(Hij, 1, 2), Hij))
 
     def _offdiag(self):
-        if getattr(self, "_off_cache", None) is not None:
-            return self._off_cache
-        self._off_cache = self._build_offdiag()
-        return self._off_cache
-
-    def _build_offdiag(self):
-        if not self.off_i:
-            return np.zeros(0, int), np.zeros(0, int), np.zeros((0, D, D))
-        i, j, H = np.concatenate(self.off_i), np.concatenate(self.off_j), np.concatenate(self.off_H)
-        swap = i > j  # store upper blocks only: H_ji = H_ij^T
-        H = np.where(swap[:, None, None], np.swapaxes(H, 1, 2), H)
-        return np.minimum(i, j), np.maximum(i, j), H
+        """All upper off-diagonal blocks as (i, j, H_ij), chain blocks first."""
+        k = np.arange(self.n - 1)
+        return (np.concatenate([k, *self.off_i]), np.concatenate([k + 1, *self.off_j]),
+                np.concatenate([self.chain, *self.off_H]))
 
     def model_decrease(self, dx: np.ndarray) -> float:
         """Decrease of the quadratic model, -(g.dx + dx.H.dx / 2), for a step dx (N,9)."""
         Hdx = np.einsum("nab,nb->na", self.diag, dx)
-        i, j, H = self._offdiag()
-        if i.size:
+        Hdx[:-1] += np.einsum("eab,eb->ea", self.chain, dx[1:])
+        Hdx[1:] += np.einsum("eba,eb->ea", self.chain, dx[:-1])
+        for i, j, H in zip(self.off_i, self.off_j, self.off_H):
             _scatter_add(Hdx, i, np.einsum("eab,eb->ea", H, dx[j]))
             _scatter_add(Hdx, j, np.einsum("eba,eb->ea", H, dx[i]))
         return float(-(self.grad * dx).sum() - 0.5 * (dx * Hdx).sum())
 
     def solve(self, lam: float) -> np.ndarray:
         """Solve (H + lam diag(H)) dx = -g; returns dx (N,9)."""
-        i, j, H = self._offdiag()
         diag = self.diag.copy()
         dvals = np.einsum("nkk->nk", diag)
         floor = 1e-12 * max(float(dvals.max()), 1e-300)
         diag[:, np.arange(D), np.arange(D)] += lam * np.maximum(dvals, floor)
         rhs = -self.grad.reshape(-1)
-        if np.all(j - i == 1):
-            return self._solve_banded(diag, i, H, rhs).reshape(self.n, D)
+        if not self.off_i:
+            return self._solve_banded(diag, rhs).reshape(self.n, D)
+        i, j, H = self._offdiag()
         return self._solve_sparse(diag, i, j, H, rhs).reshape(self.n, D)
 
-    def _solve_banded(self, diag, i, H, rhs):
-        n = self.n * D
-        ab = np.zeros((U + 1, n))
-        k = np.arange(self.n)
-        ab[U + _A - _B, (D * k[:, None] + _B[None, :])] = diag[:, _A, _B]
-        if i.size:
-            off = np.zeros((self.n, D, D))
-            _scatter_add(off, i, H)
-            kk = np.arange(self.n - 1)
-            ab[(U + _OA - D - _OB)[None, :].repeat(kk.size, 0),
-               D * (kk[:, None] + 1) + _OB[None, :]] = off[kk][:, _OA, _OB]
+    def _solve_banded(self, diag, rhs):
+        # LAPACK's upper band storage ab[U + r - c, c] = A[r, c], built column block by column
+        # block: cols[k, b, q] holds ab[q, D k + b], one slice per in-block column b.
+        cols = np.zeros((self.n, D, U + 1))
+        for b in range(D):
+            cols[:, b, U - b:U + 1] = diag[:, :b + 1, b]
+            cols[1:, b, U - D - b:U - b] = self.chain[:, :, b]
+        ab = cols.reshape(self.n * D, U + 1).T  # Fortran-ordered, as LAPACK wants it
         try:
             with _one_blas_thread():
                 return scipy.linalg.solveh_banded(ab, rhs, lower=False, check_finite=False)

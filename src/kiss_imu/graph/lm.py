@@ -84,16 +84,25 @@ class _Problem:
         return out
 
     def cost(self, X: States) -> tuple[float, dict]:
+        return self._cost(self._terms(X, False))
+
+    def _cost(self, terms) -> tuple[float, dict]:
         costs = {}
-        for name, _, _, r, _, _ in self._terms(X, False):
+        for name, _, _, r, _, _ in terms:
             # The prior is never robustified: it fixes the gauge.
             rho, _ = _rho((r * r).sum(1), "none" if name == "prior" else self.kernel, self.kscale)
             costs[name] = 0.5 * float(rho.sum())
         return sum(costs.values()), costs
 
-    def normal_equations(self, X: States) -> NormalEquations:
+    def linearise(self, X: States):
+        """Terms with Jacobians at X and their cost: a trial point that is accepted is then
+        linearised without evaluating its residuals a second time."""
+        terms = self._terms(X, True)
+        return terms, self._cost(terms)[0]
+
+    def normal_equations(self, terms) -> NormalEquations:
         ne = NormalEquations(self.n)
-        for name, i, j, r, Ji, Jj in self._terms(X, True):
+        for name, i, j, r, Ji, Jj in terms:
             _, w = _rho((r * r).sum(1), "none" if name == "prior" else self.kernel, self.kscale)
             sw = np.sqrt(w)
             ne.add(i, j, r * sw[:, None], Ji * sw[:, None, None], None if Jj is None else Jj * sw[:, None, None])
@@ -107,10 +116,10 @@ def _retract(X: States, dx: np.ndarray) -> States:
 
 
 def _lm(problem: _Problem, X: States, max_iterations: int, rel_tol: float, lam0: float):
-    cost, _ = problem.cost(X)
+    terms, cost = problem.linearise(X)
     cost0, lam, it, converged = cost, lam0, 0, False
     for it in range(1, max_iterations + 1):
-        ne = problem.normal_equations(X)
+        ne = problem.normal_equations(terms)
         improved = False
         while lam < 1e12:
             try:
@@ -125,7 +134,7 @@ def _lm(problem: _Problem, X: States, max_iterations: int, rel_tol: float, lam0:
             if ne.model_decrease(dx) <= rel_tol * max(cost, 1e-300):
                 break  # the model promises nothing measurable: at the optimum
             Xn = _retract(X, dx)
-            cn, _ = problem.cost(Xn)
+            terms_n, cn = problem.linearise(Xn)
             if np.isfinite(cn) and cn <= cost:
                 improved = True
                 break
@@ -134,7 +143,7 @@ def _lm(problem: _Problem, X: States, max_iterations: int, rel_tol: float, lam0:
             converged = True
             break
         dcost = cost - cn
-        X, cost = Xn, cn
+        X, cost, terms = Xn, cn, terms_n
         # No floor worth the name: long chains have drift modes whose curvature is ~1e-12 of
         # the largest diagonal, and any damping there turns Gauss-Newton into slow descent.
         lam = max(lam / 10.0, 1e-30)

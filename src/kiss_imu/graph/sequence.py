@@ -121,6 +121,7 @@ def run_pgo(imu: pd.DataFrame, edges: pd.DataFrame, params, source: str = "ICP e
     window = params.window or None
     res = solve_chain(t_nodes, init, pose_f, imu_f, prior, robust=params.robust,
                       robust_scale=params.robust_scale, gravity=g, max_iterations=params.max_iterations,
+                      rel_tol=params.rel_tol,
                       window=window, window_prior_info=np.eye(9) * params.window_prior)
     log.info("pgo: %d nodes, %d ICP + %d IMU factors, cost %.6g -> %.6g in %d iterations (%s)",
              len(t_nodes), n_ok, len(e), res.cost_initial, res.cost, res.iterations,

@@ -4,7 +4,14 @@ with the higher symmetric overlap score, and the supervisory states chained from
 Scores come from ``kiss_imu.lidar.overlap``. Scans are not deskewed in the extract
 artifact, so each scan pair is deskewed with the candidate's own motion (constant
 velocity over the pair, the model KISS-ICP uses) before scoring: a hypothesis is
-judged with the geometry it implies. Ties keep ICP (the measurement).
+judged with the geometry it implies.
+
+"Higher" means resolvably higher: ICP wins only if its score leads PGO's by at least
+``z`` standard errors of the difference (``score_margin``); a difference inside the score's
+sampling noise is a tie and goes to PGO, the estimate that fuses both sensors. z = 0 is the
+paper's plain comparison. Why: on the simulator the two candidates' scores differ by about
+0.001 (the noise of a 0.97 score over ~13k voxels is 0.002) while PGO's pose is the more
+accurate on almost every edge; the plain comparison then picks ICP on 40-60 % of edges by chance.
 """
 
 from __future__ import annotations
@@ -21,18 +28,33 @@ from kiss_imu.graph.factors import States
 
 log = logging.getLogger(__name__)
 
-__all__ = ["choose", "supervisory_states", "score_edge", "LABEL_COLUMNS"]
+__all__ = ["choose", "score_margin", "supervisory_states", "score_edge", "LABEL_COLUMNS"]
 
-LABEL_COLUMNS = ["edge", "t_i_ns", "t_j_ns", "s_icp", "s_pgo", "source",
+LABEL_COLUMNS = ["edge", "t_i_ns", "t_j_ns", "s_icp", "s_pgo", "s_margin", "source",
                  "x", "y", "z", "qx", "qy", "qz", "qw",
                  "px", "py", "pz", "rqx", "rqy", "rqz", "rqw", "vx", "vy", "vz", "valid"]
 
 
-def choose(s_icp: np.ndarray, s_pgo: np.ndarray, icp_ok: np.ndarray, pgo_ok: np.ndarray) -> np.ndarray:
-    """Source per edge: 'pgo' when its score is higher (NaN scores lose) or ICP failed, else 'icp'."""
-    s_icp = np.where(icp_ok & np.isfinite(s_icp), s_icp, -np.inf)
-    s_pgo = np.where(pgo_ok & np.isfinite(s_pgo), s_pgo, -np.inf)
-    return np.where(s_pgo > s_icp, "pgo", "icp")
+def score_margin(s_icp, n_icp, s_pgo, n_pgo, z: float) -> np.ndarray:
+    """z standard errors of s_icp - s_pgo. A symmetric score averages two proportions over the
+    voxels of both scans (n = n_a + n_b in all), so its variance is about s (1 - s) / n; the two
+    candidates' scores are treated as independent (conservative: they share the scans)."""
+    if z < 0:
+        raise InputError(f"selection z = {z}: expected >= 0 standard errors")
+    s_icp, s_pgo = np.nan_to_num(np.asarray(s_icp, np.float64)), np.nan_to_num(np.asarray(s_pgo, np.float64))
+    var = (s_icp * (1 - s_icp) / np.maximum(np.asarray(n_icp, np.float64), 1.0)
+           + s_pgo * (1 - s_pgo) / np.maximum(np.asarray(n_pgo, np.float64), 1.0))
+    return z * np.sqrt(np.clip(var, 0.0, None))
+
+
+def choose(s_icp: np.ndarray, s_pgo: np.ndarray, icp_ok: np.ndarray, pgo_ok: np.ndarray,
+           margin: np.ndarray | float = 0.0) -> np.ndarray:
+    """Source per edge: 'icp' when its score leads PGO's by at least ``margin`` (so with no margin
+    an exact tie keeps the measurement; NaN scores lose), else 'pgo'; a failed candidate never wins unless both failed (then ICP's pose is kept)."""
+    icp_usable = icp_ok & np.isfinite(s_icp)
+    pgo_usable = pgo_ok & np.isfinite(s_pgo)
+    icp_wins = np.where(icp_usable & pgo_usable, np.nan_to_num(s_icp) >= np.nan_to_num(s_pgo) + margin, ~pgo_usable)
+    return np.where(icp_wins, "icp", "pgo")
 
 
 def supervisory_states(t_i_ns, t_j_ns, T_rel: np.ndarray, valid: np.ndarray, anchors: States):
@@ -61,8 +83,9 @@ def supervisory_states(t_i_ns, t_j_ns, T_rel: np.ndarray, valid: np.ndarray, anc
 
 
 def score_edge(scan_i, scan_j, T_imu_ij: np.ndarray, T_imu_lidar: np.ndarray, voxel_size: float,
-               distance: float, max_range: float, deskew: bool) -> float:
-    """Symmetric overlap of scans i, j under an IMU-frame relative pose.
+               distance: float, max_range: float, deskew: bool) -> tuple[float, int]:
+    """Symmetric overlap of scans i, j under an IMU-frame relative pose, and the number of
+    voxels it was computed over (both scans; for ``score_margin``).
 
     scan_*: (xyz LiDAR frame (N,3), point times in ns (N,) absolute, scan end time ns).
     """
@@ -81,15 +104,16 @@ def score_edge(scan_i, scan_j, T_imu_ij: np.ndarray, T_imu_lidar: np.ndarray, vo
         pts = [scan_i[0], scan_j[0]]
     a, b = prepare(pts[0], voxel_size, max_range), prepare(pts[1], voxel_size, max_range)
     if a.n == 0 or b.n == 0:
-        return float("nan")
-    return overlap(a, b, T_l, distance)
+        return float("nan"), 0
+    return overlap(a, b, T_l, distance), a.n + b.n
 
 
 def label_table(edges: pd.DataFrame, T_icp: np.ndarray, icp_ok: np.ndarray, T_pgo: np.ndarray,
-                pgo_ok: np.ndarray, s_icp: np.ndarray, s_pgo: np.ndarray, anchors: States) -> pd.DataFrame:
+                pgo_ok: np.ndarray, s_icp: np.ndarray, s_pgo: np.ndarray, margin: np.ndarray,
+                anchors: States) -> pd.DataFrame:
     """The labels artifact (docs/architecture.md), plus both candidates' poses (icp_*, pgo_*)
     so that label errors can be computed from the artifact alone."""
-    source = choose(s_icp, s_pgo, icp_ok, pgo_ok)
+    source = choose(s_icp, s_pgo, icp_ok, pgo_ok, margin)
     T = np.where((source == "pgo")[:, None, None], T_pgo, T_icp)
     valid = np.where(source == "pgo", pgo_ok, icp_ok) & np.isfinite(T).all(axis=(1, 2))
     ti, tj = edges["t_i_ns"].to_numpy(np.int64), edges["t_j_ns"].to_numpy(np.int64)
@@ -97,7 +121,8 @@ def label_table(edges: pd.DataFrame, T_icp: np.ndarray, icp_ok: np.ndarray, T_pg
     q = _quat(T[:, :3, :3])
     rq = _quat(R)
     out = {"edge": edges["edge"].to_numpy(np.int32), "t_i_ns": ti, "t_j_ns": tj,
-           "s_icp": s_icp.astype(np.float64), "s_pgo": s_pgo.astype(np.float64), "source": source.astype(object)}
+           "s_icp": s_icp.astype(np.float64), "s_pgo": s_pgo.astype(np.float64),
+           "s_margin": np.broadcast_to(np.asarray(margin, np.float64), s_icp.shape).copy(), "source": source.astype(object)}
     for k, c in enumerate("xyz"):
         out[c] = T[:, k, 3]
     for k, c in enumerate(["qx", "qy", "qz", "qw"]):

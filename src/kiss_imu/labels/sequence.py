@@ -9,7 +9,7 @@ import pandas as pd
 
 from kiss_imu.errors import InputError
 from kiss_imu.graph.sequence import edges_to_poses
-from kiss_imu.labels.selection import label_table, pgo_relative_poses, score_edge
+from kiss_imu.labels.selection import label_table, pgo_relative_poses, score_edge, score_margin
 
 log = logging.getLogger(__name__)
 
@@ -17,9 +17,10 @@ __all__ = ["select_sequence"]
 
 
 def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lidar: np.ndarray,
-                    voxel_size: float, distance: float, max_range: float, deskew: bool,
+                    voxel_size: float, distance: float, max_range: float, deskew: bool, z: float = 2.0,
                     progress: callable = lambda it, **kw: it) -> tuple[pd.DataFrame, dict]:
-    """reader: ``ScanReader``-like (``index`` with t_start_ns/t_end_ns, ``scan(i)`` -> (xyz, dt_s))."""
+    """reader: ``ScanReader``-like (``index`` with t_start_ns/t_end_ns, ``scan(i)`` -> (xyz, dt_s));
+    z: standard errors ICP's score must lead by (``selection.score_margin``)."""
     t_end = reader.index["t_end_ns"].to_numpy(np.int64)
     t_start = reader.index["t_start_ns"].to_numpy(np.int64)
     ti, tj = edges["t_i_ns"].to_numpy(np.int64), edges["t_j_ns"].to_numpy(np.int64)
@@ -36,6 +37,8 @@ def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lida
     T_pgo, pgo_ok, anchors = pgo_relative_poses(nodes, ti, tj)
     s_icp = np.full(len(edges), np.nan)
     s_pgo = np.full(len(edges), np.nan)
+    n_icp = np.zeros(len(edges), np.int64)
+    n_pgo = np.zeros(len(edges), np.int64)
     cache: dict[int, tuple] = {}
 
     def get(k):
@@ -49,15 +52,17 @@ def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lida
     for e in progress(range(len(edges)), total=len(edges), desc="select", unit="edge"):
         a, b = get(si[e]), get(sj[e])
         if icp_ok[e]:
-            s_icp[e] = score_edge(a, b, T_icp[e], T_imu_lidar, voxel_size, distance, max_range, deskew)
+            s_icp[e], n_icp[e] = score_edge(a, b, T_icp[e], T_imu_lidar, voxel_size, distance, max_range, deskew)
         if pgo_ok[e]:
-            s_pgo[e] = score_edge(a, b, T_pgo[e], T_imu_lidar, voxel_size, distance, max_range, deskew)
-    labels = label_table(edges, T_icp, icp_ok, T_pgo, pgo_ok, s_icp, s_pgo, anchors)
+            s_pgo[e], n_pgo[e] = score_edge(a, b, T_pgo[e], T_imu_lidar, voxel_size, distance, max_range, deskew)
+    margin = score_margin(s_icp, n_icp, s_pgo, n_pgo, z)
+    labels = label_table(edges, T_icp, icp_ok, T_pgo, pgo_ok, s_icp, s_pgo, margin, anchors)
     summary = {"edges": int(len(labels)), "valid": int(labels["valid"].sum()),
                "pgo_selected": int((labels["source"] == "pgo").sum()),
                "icp_failed": int((~icp_ok).sum()), "pgo_missing": int((~pgo_ok).sum()),
                "mean_s_icp": float(np.nanmean(s_icp)) if np.isfinite(s_icp).any() else None,
-               "mean_s_pgo": float(np.nanmean(s_pgo)) if np.isfinite(s_pgo).any() else None}
+               "mean_s_pgo": float(np.nanmean(s_pgo)) if np.isfinite(s_pgo).any() else None,
+               "median_s_margin": float(np.median(margin)) if len(margin) else None, "z": float(z)}
     log.info("select: %d edges, PGO chosen on %d, %d valid", summary["edges"], summary["pgo_selected"],
              summary["valid"])
     return labels, summary

@@ -30,7 +30,7 @@ import torch
 
 from kiss_imu import graph
 from kiss_imu import imu as imu_math
-from kiss_imu.labels.selection import choose, supervisory_states
+from kiss_imu.labels.selection import choose, score_margin, supervisory_states
 from kiss_imu.lidar import PreparedScan, lidar_pose_from_imu, overlap
 from kiss_imu.lie import matrix_to_quat
 from kiss_imu.model.network import ImuNet, infer_stream
@@ -61,6 +61,8 @@ class RefreshSettings:
     w_icp: float  # ICP factor information (paper's w1), per dimension
     overlap_distance: float  # eq. 7 neighbour distance, m
     max_iterations: int = 20
+    rel_tol: float = 1e-6
+    selection_z: float = 2.0  # as pgo.selection_z
     prior_information: tuple[float, float, float] = (1e8, 1e8, 1e8)  # node-0 prior [rot, vel, pos]
     gravity: float = 9.81
     label_anchor: str = "chain"  # as train.label_anchor: how training states are formed
@@ -97,13 +99,15 @@ def refresh_sequence(net: ImuNet, inp: RefreshInputs, s: RefreshSettings) -> Ref
     prior = graph.Prior(inp.pgo.R[0].copy(), inp.pgo.p[0].copy(), inp.pgo.v[0].copy(),
                         np.diag(np.repeat(np.asarray(s.prior_information, np.float64), 3)))
     res = graph.solve_chain(t, inp.pgo, pose_f, imu_f, prior, gravity=(0.0, 0.0, -s.gravity),
-                            max_iterations=s.max_iterations)
+                            max_iterations=s.max_iterations, rel_tol=s.rel_tol)
     rel_pgo = graph.relative_poses(res.states)
     s_pgo = np.array([overlap(inp.scans[k], inp.scans[k + 1], lidar_pose_from_imu(rel_pgo[k], inp.T_imu_lidar),
                               s.overlap_distance) for k in range(n_edges)])
     icp_ok = np.asarray(inp.icp_ok, bool)
     pgo_ok = np.isfinite(rel_pgo).all((1, 2))
-    sources = choose(np.asarray(inp.s_icp, np.float64), s_pgo, icp_ok, pgo_ok)
+    n_vox = np.array([inp.scans[k].n + inp.scans[k + 1].n for k in range(n_edges)])
+    margin = score_margin(np.asarray(inp.s_icp, np.float64), n_vox, s_pgo, n_vox, s.selection_z)
+    sources = choose(np.asarray(inp.s_icp, np.float64), s_pgo, icp_ok, pgo_ok, margin)
     use_pgo = sources == "pgo"
     rel = np.where(use_pgo[:, None, None], rel_pgo, np.asarray(inp.icp_T))
     valid = np.where(use_pgo, pgo_ok, icp_ok) & np.isfinite(rel).all((1, 2))

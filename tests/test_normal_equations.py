@@ -1,0 +1,54 @@
+"""Normal-equation assembly and solves against a dense reference built from the same Jacobians."""
+
+import numpy as np
+import pytest
+
+from kiss_imu.graph.linear import D, NormalEquations
+
+
+def _random_factors(rng, n, pairs, d):
+    i, j = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
+    return i, j, rng.normal(size=(len(pairs), d)), rng.normal(size=(len(pairs), d, D)), rng.normal(size=(len(pairs), d, D))
+
+
+def _dense(n, groups, unary):
+    """H = sum J^T J and g = sum J^T r over factors, with J the factor's full (d, 9n) row block."""
+    H, g = np.zeros((n * D, n * D)), np.zeros(n * D)
+    for i, j, r, Ji, Jj in groups:
+        for e in range(len(i)):
+            J = np.zeros((r.shape[1], n * D))
+            J[:, D * i[e]:D * i[e] + D] += Ji[e]
+            J[:, D * j[e]:D * j[e] + D] += Jj[e]
+            H += J.T @ J
+            g += J.T @ r[e]
+    for k, r, J1 in unary:
+        J = np.zeros((r.shape[1], n * D))
+        J[:, D * k:D * k + D] = J1[0]
+        H += J.T @ J
+        g += J.T @ r[0]
+    return H, g
+
+
+@pytest.mark.parametrize("shape", ["chain", "chain_backward", "loop"])
+def test_assembly_solve_and_model_decrease_match_dense(shape):
+    rng = np.random.default_rng({"chain": 1, "chain_backward": 2, "loop": 3}[shape])
+    n = 7
+    fwd = [(k, k + 1) for k in range(n - 1)]
+    second = {"chain": fwd, "chain_backward": [(k + 1, k) for k in range(n - 1)],
+              "loop": fwd[:3] + [(0, 4), (6, 2)] + fwd[3:]}[shape]
+    groups = [_random_factors(rng, n, fwd, 6), _random_factors(rng, n, second, 9)]
+    unary = [(0, rng.normal(size=(1, 9)), rng.normal(size=(1, 9, D)))]
+    ne = NormalEquations(n)
+    for i, j, r, Ji, Jj in groups:
+        ne.add(i, j, r, Ji, Jj)
+    ne.add(np.array([0]), None, unary[0][1], unary[0][2])
+    H, g = _dense(n, groups, unary)
+    lam = 1e-3
+    A = H + lam * np.diag(np.diag(H))
+    dx_ref = np.linalg.solve(A, -g)
+    dx = ne.solve(lam)
+    assert (not ne.off_i) == (shape != "loop")  # the banded path unless an edge leaves the band
+    np.testing.assert_allclose(dx.reshape(-1), dx_ref, rtol=1e-9, atol=1e-12)
+    step = rng.normal(size=(n, D))
+    s = step.reshape(-1)
+    np.testing.assert_allclose(ne.model_decrease(step), -(g @ s) - 0.5 * s @ H @ s, rtol=1e-12)
