@@ -222,3 +222,43 @@ def test_agrees_with_gtsam_preintegration():
         pre = preintegrate(wg[None], ag[None], np.full((1, n), h), np.ones((1, n), bool)).numpy()
         gaps.append(np.abs(pre.dR[0] - pim.deltaRij().matrix()).max())
     assert gaps[0] < 1e-4 and gaps[1] < gaps[0] and gaps[2] < gaps[1]
+
+
+def _sequential_reference(gyro, acc, dt, mask, gvar, avar):
+    """The step recursion of the module docstring, one step at a time (numpy; covariance by
+    kiss_imu.imu.covariance.propagate_covariance_step), as the vectorised scan must reproduce."""
+    from kiss_imu.imu.covariance import propagate_covariance_step
+    B, K, _ = gyro.shape
+    dt = np.where(mask, dt, 0.0)
+    out = []
+    for b in range(B):
+        R, v, p, cov = np.eye(3), np.zeros(3), np.zeros(3), torch.zeros(1, 9, 9, dtype=torch.float64)
+        for k in range(K):
+            h = dt[b, k]
+            cov = propagate_covariance_step(cov, torch.tensor(R[None]), torch.tensor(gyro[b, k][None]),
+                                            torch.tensor(acc[b, k][None]), torch.tensor([h]),
+                                            torch.tensor(gvar[b, k][None] * mask[b, k]),
+                                            torch.tensor(avar[b, k][None] * mask[b, k]))
+            Ra = R @ acc[b, k]
+            p = p + v * h + 0.5 * Ra * h * h
+            v = v + Ra * h
+            R = R @ lie.so3_exp(gyro[b, k] * h)
+        out.append((R, v, p, cov[0].numpy()))
+    return out
+
+
+@pytest.mark.parametrize("K", [1, 7, 64])
+def test_vectorised_scan_equals_the_step_recursion(K):
+    rng = np.random.default_rng(K)
+    B = 3
+    gyro, acc = rng.normal(size=(B, K, 3)) * 2.0, rng.normal(size=(B, K, 3)) * 5.0
+    dt = rng.uniform(0.002, 0.01, (B, K))
+    mask = np.ones((B, K), bool)
+    mask[1, K // 2:] = False  # padded tail
+    gvar, avar = rng.uniform(1e-6, 1e-4, (B, K, 3)), rng.uniform(1e-4, 1e-2, (B, K, 3))
+    pre = preintegrate(gyro, acc, dt, mask, gvar, avar).numpy()
+    for b, (R, v, p, cov) in enumerate(_sequential_reference(gyro, acc, dt, mask, gvar, avar)):
+        np.testing.assert_allclose(pre.dR[b], R, atol=1e-13)
+        np.testing.assert_allclose(pre.dv[b], v, atol=1e-12)
+        np.testing.assert_allclose(pre.dp[b], p, atol=1e-12)
+        np.testing.assert_allclose(pre.cov[b], cov, rtol=1e-10, atol=1e-18)

@@ -20,7 +20,7 @@ import torch
 
 from kiss_imu import lie
 from kiss_imu.errors import InputError
-from kiss_imu.imu.covariance import propagate_covariance_step
+from kiss_imu.imu.covariance import step_matrices
 
 __all__ = ["Preintegrated", "preintegrate", "propagate", "GRAVITY"]
 
@@ -84,25 +84,59 @@ def preintegrate(gyro, acc, dt, mask, gyro_var=None, acc_var=None, cov0=None) ->
     for name, v in (("gyro_var", gvar), ("acc_var", avar)):
         if v.shape != gyro.shape:
             raise InputError(f"preintegrate: {name} has shape {tuple(v.shape)}; expected {(B, K, 3)}")
-    R = torch.eye(3, dtype=torch.float64).expand(B, 3, 3).clone()
-    v = torch.zeros(B, 3, dtype=torch.float64)
-    p = torch.zeros(B, 3, dtype=torch.float64)
     cov = None
     if want_cov:
         cov = torch.zeros(B, 9, 9, dtype=torch.float64)
         if cov0 is not None:
             cov = cov + _t(cov0, "cov0")
-    for k in range(K):
-        h = dt[:, k]
-        a = acc[:, k]
-        w = gyro[:, k]
-        if cov is not None:
-            cov = propagate_covariance_step(cov, R, w, a, h, gvar[:, k], avar[:, k])
-        Ra = (R @ a[..., None])[..., 0]
-        p = p + v * h[:, None] + 0.5 * Ra * (h * h)[:, None]
-        v = v + Ra * h[:, None]
-        R = R @ lie.so3_exp(w * h[:, None])
-    return Preintegrated(R, v, p, dt.sum(1), cov)
+    if K == 0:
+        eye = torch.eye(3, dtype=torch.float64).expand(B, 3, 3).clone()
+        return Preintegrated(eye, torch.zeros(B, 3, dtype=torch.float64), torch.zeros(B, 3, dtype=torch.float64),
+                             dt.sum(1), cov)
+    # All K steps at once instead of a Python loop over them (10 s at 400 Hz is 4000 steps):
+    # step rotations, their prefix products by a parallel scan, then sums.
+    h = dt[..., None]
+    E = lie.so3_exp(gyro * h)                                  # (B,K,3,3) Exp(w dt)
+    P = _prefix_products(E)                                    # dR at each step's end
+    eye = torch.eye(3, dtype=torch.float64).expand(B, 1, 3, 3)
+    R_start = torch.cat([eye, P[:, :-1]], 1)                   # dR at each step's start
+    Ra = (R_start @ acc[..., None])[..., 0]                    # (B,K,3)
+    dv_steps = Ra * h
+    v_start = torch.cumsum(dv_steps, 1) - dv_steps             # dv at each step's start
+    v = dv_steps.sum(1)
+    p = (v_start * h + 0.5 * Ra * h * h).sum(1)
+    if cov is not None:
+        A, Bw, Ba = step_matrices(R_start.reshape(-1, 3, 3), gyro.reshape(-1, 3), acc.reshape(-1, 3), dt.reshape(-1))
+        Q = ((Bw * gvar.reshape(-1, 1, 3)) @ Bw.transpose(-1, -2)
+             + (Ba * avar.reshape(-1, 1, 3)) @ Ba.transpose(-1, -2))
+        A_all, Q_all = _compose_affine(A.reshape(B, K, 9, 9), Q.reshape(B, K, 9, 9))
+        cov = A_all @ cov @ A_all.transpose(-1, -2) + Q_all
+    return Preintegrated(P[:, -1], v, p, dt.sum(1), cov)
+
+
+def _prefix_products(E: torch.Tensor) -> torch.Tensor:
+    """Inclusive prefix products E_0 E_1 ... E_k along dim 1 (Hillis-Steele scan, log2 K matmuls)."""
+    P, off, K = E, 1, E.shape[1]
+    while off < K:
+        P = torch.cat([P[:, :off], P[:, :-off] @ P[:, off:]], 1)
+        off *= 2
+    return P
+
+
+def _compose_affine(A: torch.Tensor, Q: torch.Tensor):
+    """The covariance steps S -> A_k S A_k^T + Q_k (k = 0..K-1, in order) as one map (A, Q).
+
+    Composition is associative -- (A1, Q1) then (A2, Q2) is (A2 A1, A2 Q1 A2^T + Q2) -- so
+    adjacent pairs are merged until one map is left (log2 K rounds). Padding steps are identities.
+    """
+    while A.shape[1] > 1:
+        if A.shape[1] % 2:
+            eye = torch.eye(A.shape[-1], dtype=A.dtype).expand(A.shape[0], 1, *A.shape[2:])
+            A = torch.cat([A, eye], 1)
+            Q = torch.cat([Q, torch.zeros_like(Q[:, :1])], 1)
+        A1, A2, Q1, Q2 = A[:, 0::2], A[:, 1::2], Q[:, 0::2], Q[:, 1::2]
+        A, Q = A2 @ A1, A2 @ Q1 @ A2.transpose(-1, -2) + Q2
+    return A[:, 0], Q[:, 0]
 
 
 def propagate(R_i, v_i, p_i, pre: Preintegrated, g=GRAVITY):
