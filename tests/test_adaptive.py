@@ -166,3 +166,27 @@ def test_outage_withholds_edges_and_imu_carries_through():
     assert res.icp_withheld == 20 and res.icp_used == len(t_i) - 20
     # With a 0.01 rad/s gyro bias and no ICP for 2 s, the error stays near the bias' drift scale.
     assert _ape(res, gt) < 0.2
+
+
+def test_per_sensor_overrides_swap_one_half_of_the_weights():
+    """Constant overlap s0 and kappa_r = kappa_p = k make eq. 11's ICP information s0 k I6, i.e.
+    fixed weights with w_icp = s0 k: the ICP override must reproduce the all-adaptive solution."""
+    from kiss_imu.eval.fusion import Edges, Weights, fuse
+    t, gyro, acc, gt, t_i, t_j, T_rel = _circle()
+    rng = np.random.default_rng(5)
+    T_noisy = T_rel.copy()
+    T_noisy[:, :3, 3] += rng.normal(scale=0.02, size=(len(t_i), 3))
+    edges = Edges(t_i, t_j, T_noisy, np.full(len(t_i), 0.8), np.ones(len(t_i), bool))
+    eta = np.tile([1e-6] * 3 + [1e-4] * 3, (len(t), 1))
+    both = fuse(t, gyro, acc, eta, edges, Weights("adaptive", kappa_r=2e3, kappa_p=2e3))
+    icp_fixed = fuse(t, gyro, acc, eta, edges, Weights("adaptive", icp="fixed", w_icp=0.8 * 2e3))
+    np.testing.assert_allclose(icp_fixed.p, both.p, atol=1e-9)
+    # the IMU override: adaptive IMU under a 'fixed' mode is the same graph as the ICP override above
+    imu_adaptive = fuse(t, gyro, acc, eta, edges, Weights("fixed", imu="adaptive", w_icp=0.8 * 2e3))
+    np.testing.assert_allclose(imu_adaptive.p, icp_fixed.p, atol=1e-12)
+    # and a fixed IMU half really changes the solution
+    imu_fixed = fuse(t, gyro, acc, eta, edges, Weights("adaptive", imu="fixed", kappa_r=2e3, kappa_p=2e3,
+                                                       w_rot=1e2, w_vel=1.0, w_pos=1e2))
+    assert np.abs(imu_fixed.p - both.p).max() > 1e-3
+    with pytest.raises(ValueError, match="weights.icp"):
+        fuse(t, gyro, acc, eta, edges, Weights("adaptive", icp="learned"))

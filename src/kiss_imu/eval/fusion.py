@@ -55,7 +55,11 @@ class Edges:
 
 @dataclass(frozen=True)
 class Weights:
-    """How information is built: 'fixed' uses w_*; 'adaptive' eq. 11 with kappa/tau."""
+    """How information is built: 'fixed' uses w_*; 'adaptive' eq. 11 with kappa/tau.
+
+    icp / imu override the mode for one sensor (None: as mode), e.g. adaptive IMU information
+    with fixed ICP weights, to tell which half of eq. 11 helps (benchmarks/weights_ablation.py).
+    """
 
     mode: Literal["fixed", "adaptive"]
     w_icp: float = 1.0
@@ -69,6 +73,8 @@ class Weights:
     tau_p: float = 1.0
     imu_information: Literal["block", "full"] = "block"
     min_variance: float = 1e-12
+    icp: Literal["fixed", "adaptive"] | None = None
+    imu: Literal["fixed", "adaptive"] | None = None
 
 
 @dataclass(frozen=True)
@@ -107,8 +113,12 @@ def fuse(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, eta: np.ndarra
     withheld = np.zeros(len(edges.t_i_ns), bool) if withheld is None else np.asarray(withheld, bool)
     iv = cut_intervals(t_imu_ns, edges.t_i_ns, edges.t_j_ns)
     g_steps, a_steps = iv.gather(gyro), iv.gather(acc)
-    repairs = Repairs()
-    if weights.mode == "adaptive":
+    icp_mode, imu_mode = weights.icp or weights.mode, weights.imu or weights.mode
+    for name, m in (("mode", weights.mode), ("icp", icp_mode), ("imu", imu_mode)):
+        if m not in ("fixed", "adaptive"):
+            raise ValueError(f"weights.{name} = {m!r}: expected 'fixed' or 'adaptive'")
+    r_icp, r_imu = Repairs(), Repairs()
+    if imu_mode == "adaptive":
         if eta is None:
             raise InputError("adaptive weights need the network's noise densities eta; got none")
         e_steps = iv.gather(eta)
@@ -117,14 +127,14 @@ def fuse(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, eta: np.ndarra
         pre = pre.numpy()
         imu_info, r_imu = adaptive_imu_information(pre.cov, weights.tau_R, weights.tau_v, weights.tau_p,
                                                    weights.imu_information, weights.min_variance)
-        icp_info, r_icp = adaptive_icp_information(edges.overlap, weights.kappa_r, weights.kappa_p)
-        repairs = Repairs(r_icp.nan_overlap, r_imu.floored_covariances)
-    elif weights.mode == "fixed":
+    else:
         pre = preintegrate(g_steps, a_steps, iv.dt, iv.mask).numpy()
         imu_info = fixed_imu_information(len(edges.t_i_ns), weights.w_rot, weights.w_vel, weights.w_pos)
-        icp_info = fixed_icp_information(len(edges.t_i_ns), weights.w_icp)
+    if icp_mode == "adaptive":
+        icp_info, r_icp = adaptive_icp_information(edges.overlap, weights.kappa_r, weights.kappa_p)
     else:
-        raise ValueError(f"weights.mode = {weights.mode!r}: expected 'fixed' or 'adaptive'")
+        icp_info = fixed_icp_information(len(edges.t_i_ns), weights.w_icp)
+    repairs = Repairs(r_icp.nan_overlap, r_imu.floored_covariances)
     n_edges = len(edges.t_i_ns)
     idx = np.arange(n_edges)
     usable = edges.ok & ~withheld & (np.linalg.eigvalsh(icp_info)[:, 0] > 0)
