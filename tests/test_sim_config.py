@@ -38,7 +38,8 @@ def test_presets_validate_and_match_their_recordings(preset):
         np.testing.assert_allclose(seq.extrinsic.T_imu_lidar, plat.T_imu_lidar, atol=0)
     for name in p.dataset_names:
         roles = sorted(p.sequences[k].role for k in p.sequences_of(name))
-        assert roles == ["test", "test", "train"]
+        # the default mirrors the paper (one seen, two unseen); tiny keeps one of each
+        assert roles == (["test", "test", "train"] if preset == "sim" else ["test", "train"])
         assert any(sim.sequences[k].degenerate_s for k in p.sequences_of(name, "test"))
 
 

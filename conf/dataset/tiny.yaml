@@ -1,6 +1,7 @@
 # @package _global_
-# Tiny: the default's structure with 15-20 s sequences, so the whole graph runs in about two minutes.
-# Its open stretches cover the short test sequences almost entirely (all samples degenerate).
+# Tiny: one training and one test sequence (with an open, degenerate stretch) per dataset, 15-20 s
+# each, so the whole graph runs in a few minutes; the tests use it. The open stretches cover
+# the short test sequences almost entirely (all samples degenerate).
 simulation:
   sequences:
     wheeled_train:
@@ -13,22 +14,6 @@ simulation:
       format: ros1
       motion:
         turns_per_min: 4.0
-    wheeled_turns:
-      scene: garden
-      platform: wheeled
-      unit: xsens
-      lidar: vlp16
-      seed: 12
-      duration_s: 15.0
-      format: mcap
-      motion:
-        turns_per_min: 5.0
-        turn_angle_deg:
-        - 80.0
-        - 130.0
-        turn_duration_s:
-        - 2.0
-        - 3.0
     wheeled_open:
       scene: garden
       platform: wheeled
@@ -50,20 +35,6 @@ simulation:
       seed: 21
       duration_s: 20.0
       format: mcap
-    quadruped_aggressive:
-      scene: forest
-      platform: quadruped
-      unit: ouster_imu
-      lidar: os1_32
-      seed: 22
-      duration_s: 15.0
-      format: mcap
-      motion:
-        gait_scale: 1.6
-        turns_per_min: 8.0
-        turn_duration_s:
-        - 0.8
-        - 1.2
     quadruped_terrain:
       scene: garden
       platform: quadruped
@@ -83,32 +54,6 @@ sequences:
     role: train
     root: data/raw/wheeled_train
     bag: recording.bag
-    lidar:
-      topic: /velodyne_points
-      time_field: time
-      time_unit: s
-      time_reference: relative
-      stamp: end
-    imu:
-      topic: /imu/data
-    extrinsic:
-      T_imu_lidar:
-      - 0.1
-      - 0.0
-      - 0.3
-      - 0.004476995
-      - -0.008668593
-      - 0.013127046
-      - 0.999866237
-    ground_truth:
-      path: gt.tum
-      format: tum
-      frame: imu
-  wheeled_turns:
-    dataset: wheeled
-    role: test
-    root: data/raw/wheeled_turns
-    bag: recording
     lidar:
       topic: /velodyne_points
       time_field: time
@@ -160,32 +105,6 @@ sequences:
     dataset: quadruped
     role: train
     root: data/raw/quadruped_train
-    bag: recording
-    lidar:
-      topic: /ouster/points
-      time_field: t
-      time_unit: ns
-      time_reference: relative
-      stamp: start
-    imu:
-      topic: /ouster/imu
-    extrinsic:
-      T_imu_lidar:
-      - 0.15
-      - 0.0
-      - 0.12
-      - -0.01745224
-      - -0.004362645
-      - 0.999838177
-      - -7.615e-05
-    ground_truth:
-      path: gt.tum
-      format: tum
-      frame: imu
-  quadruped_aggressive:
-    dataset: quadruped
-    role: test
-    root: data/raw/quadruped_aggressive
     bag: recording
     lidar:
       topic: /ouster/points
