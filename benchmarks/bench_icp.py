@@ -7,8 +7,9 @@
 Speed: one simulated VLP-16-class sequence (conf/dataset/<preset>.yaml, default tiny/wheeled_train)
 is written as a ROS1 bag and extracted; then, in one run, on the same machine, each as its own
 process: our icp stage's work (ScanReader over the extracted scans + run_odometry, edges with
-overlap and degeneracy) and `kiss_icp_pipeline BAG --topic T` (which also decodes the bag),
-each with its default threads and with the other's thread count. Writes reports/bench_icp.md/.csv.
+overlap and degeneracy; by default in one forked worker process beside the registration, and
+in-process) and `kiss_icp_pipeline BAG --topic T` (which also decodes the bag), with 1
+registration thread and with 2 / automatic threads. Writes reports/bench_icp.md/.csv.
 
 Accuracy: for every sequence of params.yaml with an icp artifact and ground truth
 (data/extract/.../gt.parquet), per-edge translation/rotation errors (kiss_imu.lidar.edge_errors)
@@ -44,15 +45,18 @@ def _table(rows: list[dict], name: str, title: str) -> None:
     write_text(df.to_csv(index=False), REPORTS / f"{name}.csv")
 
 
-def _worker(extract_dir: str, threads: int) -> None:
-    """Our stage's work on an extracted sequence, in a fresh process (timed by the parent)."""
+def _worker(extract_dir: str, threads: int, workers: int) -> None:
+    """Our stage's work on an extracted sequence, in a fresh process (timed by the parent).
+
+    `workers` 1 = the stage's default (overlap + degeneracy in one forked worker process), 0 = in-process.
+    """
     from kiss_imu.config.icp import IcpParams, OverlapParams
     from kiss_imu.io.scans import ScanReader, read_extrinsic
     from kiss_imu.lidar.odometry import run_odometry
 
     reader = ScanReader(extract_dir)
     res = run_odometry(iter(reader), reader.index["t_end_ns"].to_numpy(), read_extrinsic(extract_dir),
-                       IcpParams(num_threads=threads), OverlapParams())
+                       IcpParams(num_threads=threads), OverlapParams(), workers=workers)
     print(json.dumps({"edges": res.edges.num_rows, "failed": res.summary()["failed"]}))
 
 
@@ -64,6 +68,11 @@ def _timed(cmd: list[str], cwd: Path) -> float:
 
 
 def speed(preset: str, key: str, n_overlap: int) -> None:
+    with tempfile.TemporaryDirectory(prefix="bench_icp.") as tmp:  # the bag and extracted scans: ~100 MB
+        _speed(Path(tmp), preset, key, n_overlap)
+
+
+def _speed(work: Path, preset: str, key: str, n_overlap: int) -> None:
     from kiss_imu.config.compose import compose_params
     from kiss_imu.config.params import validate_params
     from kiss_imu.io.extract import extract_sequence
@@ -73,7 +82,6 @@ def speed(preset: str, key: str, n_overlap: int) -> None:
 
     params = validate_params(compose_params(ROOT / "conf", [f"dataset={preset}"]), source=f"dataset={preset}")
     seq = params.sequences[key]
-    work = Path(tempfile.mkdtemp(prefix="bench_icp."))
     raw = work / "raw"
     raw.mkdir()
     sim = params.simulation.model_copy(update={"sequences": {key: params.simulation.sequences[key]
@@ -92,19 +100,26 @@ def speed(preset: str, key: str, n_overlap: int) -> None:
     if not (Path(sys.executable).parent / "kiss_icp_pipeline").exists():
         raise SystemExit("kiss_icp_pipeline not found next to this Python")
     kiss[0] = str(Path(sys.executable).parent / "kiss_icp_pipeline")
-    runs = [("icp stage (ours)", "1", me + ["--threads", "1"]),
-            ("kiss_icp_pipeline", "1", kiss + ["--config", str(cfg1)]),
-            ("icp stage (ours)", "2", me + ["--threads", "2"]),
-            ("kiss_icp_pipeline", "auto (2 cores)", kiss)]
+    k1, kauto = ("kiss_icp_pipeline", "1 thread"), ("kiss_icp_pipeline", "auto (2 cores)")
+    # (what, threads/processes, command, the kiss_icp_pipeline run it is compared with)
+    runs = [(("icp stage (ours, stage default)", "1 registration thread + 1 extras process"),
+             me + ["--threads", "1", "--workers", "1"], k1),
+            (k1, kiss + ["--config", str(cfg1)], k1),
+            (("icp stage (ours, in-process)", "1 thread"), me + ["--threads", "1", "--workers", "0"], k1),
+            (("icp stage (ours)", "2 registration threads + 1 extras process"),
+             me + ["--threads", "2", "--workers", "1"], kauto),
+            (kauto, kiss, kauto)]
     walls: dict = {}
+    load0 = os.getloadavg()[0]
     for _ in range(3):  # interleaved repeats, best of three: the machine is shared
-        for name, threads, cmd in runs:
-            walls[(name, threads)] = min(walls.get((name, threads), np.inf), _timed(cmd, work))
+        for run, cmd, _peer in runs:
+            walls[run] = min(walls.get(run, np.inf), _timed(cmd, work))
     rows = []
-    for (name, threads), wall in walls.items():
-        peer = walls[("kiss_icp_pipeline", "1" if threads == "1" else "auto (2 cores)")]
-        rows.append({"what": name, "threads": threads, "scans": n, "wall_s": wall, "scans_per_s": n / wall,
-                     "x_real_time": n / wall / rate, "wall_vs_kiss_icp_pipeline": wall / peer})
+    for run, _cmd, peer in runs:
+        wall = walls[run]
+        rows.append({"what": run[0], "threads": run[1], "scans": n, "wall_s": wall, "scans_per_s": n / wall,
+                     "x_real_time": n / wall / rate, "vs": f"{peer[0]} {peer[1]}",
+                     "wall_vs_kiss_icp_pipeline": wall / walls[peer]})
     # Overlap evaluations per second: consecutive pairs, KD-trees prepared once, 0.3 m perturbations.
     from kiss_imu.config.icp import OverlapParams
     ov = OverlapParams()
@@ -122,12 +137,13 @@ def speed(preset: str, key: str, n_overlap: int) -> None:
     per = (time.perf_counter() - t0) / n_overlap
     rows.append({"what": f"overlap eval (voxel {ov.voxel_size} m, {prepared[0].n} pts)", "threads": "1",
                  "scans": n_overlap, "wall_s": per * n_overlap, "scans_per_s": 1.0 / per,
-                 "x_real_time": float("nan"), "wall_vs_kiss_icp_pipeline": float("nan")})
+                 "x_real_time": float("nan"), "vs": "", "wall_vs_kiss_icp_pipeline": float("nan")})
     rows.append({"what": "overlap prepare (voxelise + KD-tree)", "threads": "1", "scans": len(prepared),
                  "wall_s": t_prep * len(prepared), "scans_per_s": 1.0 / t_prep,
-                 "x_real_time": float("nan"), "wall_vs_kiss_icp_pipeline": float("nan")})
+                 "x_real_time": float("nan"), "vs": "", "wall_vs_kiss_icp_pipeline": float("nan")})
     title = (f"icp stage vs kiss_icp_pipeline: {preset}/{key}, {lp.beams} beams x {lp.columns} columns "
-             f"at {rate:g} Hz, {os.cpu_count()} cores (scans_per_s for overlap rows = evaluations/s)")
+             f"at {rate:g} Hz, {os.cpu_count()} cores, load average {load0:.1f} -> {os.getloadavg()[0]:.1f} "
+             "(scans_per_s for overlap rows = evaluations/s)")
     _table(rows, "bench_icp", title)
 
 
@@ -246,9 +262,10 @@ def main() -> None:
     ap.add_argument("--overlap-evals", type=int, default=300)
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--threads", type=int, default=1, help=argparse.SUPPRESS)
+    ap.add_argument("--workers", type=int, default=1, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.worker:
-        _worker(a.worker, a.threads)
+        _worker(a.worker, a.threads, a.workers)
     elif a.accuracy:
         accuracy()
     elif a.sim_accuracy is not None:

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from kiss_imu.errors import InputError
-from kiss_imu.lidar.overlap import lidar_pose_from_imu, overlap, prepare, voxel_downsample
+from kiss_imu.lidar.overlap import lidar_pose_from_imu, overlap, prepare, voxel_downsample, voxel_set
 from kiss_imu.lidar.transforms import invert, lidar_to_imu, pose_to_matrix
 from test_icp_scene import build_scene, sweep, trajectory
 
@@ -44,6 +46,22 @@ def test_voxel_downsample_matches_dict_reference():
     np.testing.assert_array_equal(voxel_downsample(far, 0.7), _brute_voxels(far, 0.7))
 
 
+def _rows(x):
+    return x[np.lexsort(x.T[::-1])]
+
+
+def test_voxel_set_is_the_same_points_as_the_dict_reference():
+    # The C++ path (KISS-ICP's voxeliser) returns the same first-per-voxel points in another order;
+    # negative coordinates and points on voxel faces check its floor convention.
+    rng = np.random.default_rng(4)
+    xyz = np.r_[rng.uniform(-5, 5, size=(3000, 3)), np.round(rng.uniform(-5, 5, size=(500, 3)) / 0.5) * 0.5]
+    got = voxel_set(xyz, 0.5)
+    assert len(got) == len(_brute_voxels(xyz, 0.5)) < len(xyz)
+    np.testing.assert_array_equal(_rows(got), _rows(_brute_voxels(xyz, 0.5)))
+    far = np.r_[xyz, [[1e17, -1e17, 3e16]]]  # beyond int32 voxel keys: numpy path
+    np.testing.assert_array_equal(_rows(voxel_set(far, 0.5)), _rows(_brute_voxels(far, 0.5)))
+
+
 @pytest.mark.parametrize("seed", range(5))
 def test_overlap_equals_brute_force_on_small_clouds(seed):
     rng = np.random.default_rng(seed)
@@ -58,6 +76,9 @@ def test_overlap_equals_brute_force_on_small_clouds(seed):
         want = _brute_force(pa.points, pb.points, T, d)
         assert got == pytest.approx(want, abs=1e-12)
     assert 0.0 < overlap(pa, pb, T, 0.15) < 1.0
+    qa, qb = pickle.loads(pickle.dumps(pa)), pickle.loads(pickle.dumps(pb))  # the KD-tree is rebuilt
+    np.testing.assert_array_equal(qa.points, pa.points)
+    assert overlap(qa, qb, T, 0.15) == overlap(pa, pb, T, 0.15)
 
 
 @pytest.mark.parametrize("seed", range(5))

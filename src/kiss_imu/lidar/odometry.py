@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -23,8 +23,7 @@ import pyarrow as pa
 from kiss_imu.config.icp import IcpParams, OverlapParams
 from kiss_imu.errors import InputError
 from kiss_imu.lidar.backend import Backend
-from kiss_imu.lidar.degeneracy import degeneracy
-from kiss_imu.lidar.overlap import overlap, prepare
+from kiss_imu.lidar.edge_extras import EdgeExtras, ExtrasProcess, WorkerError
 from kiss_imu.lidar.transforms import invert, lidar_to_imu, matrix_to_pose, rotation_angle
 
 log = logging.getLogger(__name__)
@@ -73,81 +72,130 @@ class OdometryResult:
 
 def run_odometry(scans: Iterable[tuple[int, np.ndarray, np.ndarray]], t_ns: np.ndarray, T_imu_lidar: np.ndarray,
                  icp: IcpParams, ov: OverlapParams, backend: Backend | None = None,
-                 source: str = "scans") -> OdometryResult:
+                 source: str = "scans", workers: int = 1) -> OdometryResult:
     """Register scans in order; `t_ns[i]` is scan i's time (its last point), `T_imu_lidar` the extrinsic.
 
     `scans` yields (i, xyz (N, 3) LiDAR frame, dt_s (N,) seconds from the scan start), as
-    kiss_imu.io.scans.ScanReader does. `source` names the input in error messages.
+    kiss_imu.io.scans.ScanReader does. `source` names the input in error messages. `workers`:
+    1 computes overlap and degeneracy in one worker process beside the registration, 0 in-process
+    (same edges, bit for bit).
     """
     t_ns = np.asarray(t_ns, dtype=np.int64)
     if np.any(np.diff(t_ns) <= 0):
         k = int(np.argmax(np.diff(t_ns) <= 0))
         raise InputError(f"{source}: scan times must increase; scan {k + 1} at {t_ns[k + 1]} ns "
                          f"follows scan {k} at {t_ns[k]} ns")
+    if workers not in (0, 1):
+        raise InputError(f"run_odometry workers = {workers}: expected 0 (in-process) or 1 (one worker process)")
     T_imu_lidar = np.asarray(T_imu_lidar, dtype=np.float64)
     backend = backend if backend is not None else make_backend(icp)
-    failures, repairs = Counter(), Counter()
-    rows: dict[str, list] = {f.name: [] for f in EDGE_SCHEMA}
-    times: list[float] = []
-    prev_pose = prev_prep = None
+    out = _Edges(source)
+    # Overlap and degeneracy of scan i run in a worker process while this one registers scan i + 1
+    # (edge_extras.py: threads do not overlap here, the GIL). Results are collected in scan order
+    # and are the in-process bits (workers=0).
+    extras = ExtrasProcess(icp, ov) if workers else EdgeExtras(icp, ov)
+    pending: deque = deque()  # (edge fields, scan index of its result) in scan order
+    prev_pose = None
     prev_scan_reasons: list[str] = []  # a scan not registered taints both of its edges
-    n_warned = 0
     expected = 0
-    for i, xyz, dt_s in scans:
-        if i != expected:
-            raise InputError(f"{source}: expected scan {expected}, got scan {i} (scans must come in order)")
-        expected += 1
-        if i >= len(t_ns):
-            raise InputError(f"{source}: scan {i} has no time (index has {len(t_ns)} scans)")
-        xyz, dt_s = _clean(xyz, dt_s, i, repairs, source)
-        scan_reasons: list[str] = []
-        r2 = np.einsum("ij,ij->i", xyz, xyz)
-        n_in_range = int(np.count_nonzero((r2 <= icp.max_range**2) & (r2 >= icp.min_range**2)))
-        start = time.perf_counter()
-        edge_reasons: list[str] = []
-        if n_in_range < icp.min_points:
-            scan_reasons.append(TOO_FEW_POINTS)
-            pose = backend.predict() if prev_pose is not None else np.eye(4)
-            points, n_used, iterations = np.empty((0, 3)), n_in_range, 0
-        else:
-            reg = backend.register(xyz, dt_s)
-            pose, points, n_used, iterations = reg.pose, reg.points, reg.n_points, reg.iterations
-            if not reg.converged:
-                edge_reasons.append(NOT_CONVERGED)
-            if not np.isfinite(pose).all():
-                scan_reasons.append(DIVERGED)
+    failed = True
+    try:
+        for i, xyz, dt_s in scans:
+            if i != expected:
+                raise InputError(f"{source}: expected scan {expected}, got scan {i} (scans must come in order)")
+            expected += 1
+            if i >= len(t_ns):
+                raise InputError(f"{source}: scan {i} has no time (index has {len(t_ns)} scans)")
+            xyz, dt_s = _clean(xyz, dt_s, i, out.repairs, source)
+            scan_reasons: list[str] = []
+            r2 = np.einsum("ij,ij->i", xyz, xyz)
+            n_in_range = int(np.count_nonzero((r2 <= icp.max_range**2) & (r2 >= icp.min_range**2)))
+            start = time.perf_counter()
+            edge_reasons: list[str] = []
+            if n_in_range < icp.min_points:
+                scan_reasons.append(TOO_FEW_POINTS)
                 pose = backend.predict() if prev_pose is not None else np.eye(4)
+                points, n_used, iterations = np.empty((0, 3)), n_in_range, 0
+            else:
+                reg = backend.register(xyz, dt_s)
+                pose, points, n_used, iterations = reg.pose, reg.points, reg.n_points, reg.iterations
+                if not reg.converged:
+                    edge_reasons.append(NOT_CONVERGED)
                 if not np.isfinite(pose).all():
-                    pose = prev_pose if prev_pose is not None else np.eye(4)
-        prep = prepare(points, ov.voxel_size, ov.max_range)
-        if prev_pose is not None:
-            reasons = list(dict.fromkeys(prev_scan_reasons + scan_reasons + edge_reasons))
-            T_l = invert(prev_pose) @ pose
-            dt = (t_ns[i] - t_ns[i - 1]) * 1e-9
-            if np.linalg.norm(T_l[:3, 3]) > icp.max_speed * dt:
-                reasons.append(TOO_FAST)
-            if rotation_angle(T_l[:3, :3]) > icp.max_rotation_rate * dt:
-                reasons.append(TOO_FAST_ROT)
-            score = overlap(prev_prep, prep, T_l, ov.distance) if prep.n and prev_prep.n else 0.0
-            deg = degeneracy(points, icp.degeneracy_voxel, icp.degeneracy_neighbors) if len(points) else np.nan
-            if deg < icp.min_degeneracy:  # NaN (too few points) is already flagged as such
-                reasons.append(DEGENERATE)
-            times.append(time.perf_counter() - start)
-            pose7 = matrix_to_pose(lidar_to_imu(T_l, T_imu_lidar))
-            for r in reasons:
-                failures[r] += 1
-            _append(rows, i - 1, t_ns[i - 1], t_ns[i], pose7, score, n_used, iterations, deg, reasons)
-            if reasons:
-                n_warned += 1
-                level = logging.WARNING if n_warned <= 10 else logging.DEBUG  # the total is logged below
-                log.log(level, "%s: edge %d (scans %d-%d) flagged: %s", source, i - 1, i - 1, i, ";".join(reasons))
-        prev_pose, prev_prep, prev_scan_reasons = pose, prep, scan_reasons
+                    scan_reasons.append(DIVERGED)
+                    pose = backend.predict() if prev_pose is not None else np.eye(4)
+                    if not np.isfinite(pose).all():
+                        pose = prev_pose if prev_pose is not None else np.eye(4)
+            out.times.append(time.perf_counter() - start)  # registration only (extras run beside it)
+            T_l = None if prev_pose is None else invert(prev_pose) @ pose
+            if workers:
+                extras.submit(points, T_l)
+                task = i
+            else:
+                task = extras.step(points, T_l)
+            if prev_pose is not None:
+                reasons = list(dict.fromkeys(prev_scan_reasons + scan_reasons + edge_reasons))
+                dt = (t_ns[i] - t_ns[i - 1]) * 1e-9
+                if np.linalg.norm(T_l[:3, 3]) > icp.max_speed * dt:
+                    reasons.append(TOO_FAST)
+                if rotation_angle(T_l[:3, :3]) > icp.max_rotation_rate * dt:
+                    reasons.append(TOO_FAST_ROT)
+                pose7 = matrix_to_pose(lidar_to_imu(T_l, T_imu_lidar))
+                pending.append(((i - 1, t_ns[i - 1], t_ns[i], pose7, n_used, iterations, reasons, icp), task))
+            while pending and (len(pending) > _MAX_PENDING or not workers or extras.ready(pending[0][1])):
+                out.add(*pending.popleft(), extras)
+            prev_pose, prev_scan_reasons = pose, scan_reasons
+        while pending:
+            out.add(*pending.popleft(), extras)
+        failed = False
+    finally:
+        if workers:
+            extras.close(timeout=2.0 if failed else 60.0)  # the child is always reaped
     if expected < len(t_ns):
         raise InputError(f"{source}: index has {len(t_ns)} scans but only {expected} were read")
-    table = pa.table(rows, schema=EDGE_SCHEMA)
-    log.info("%s: %d edges, %d flagged %s", source, table.num_rows, sum(1 for ok in rows["ok"] if not ok),
-             dict(failures))
-    return OdometryResult(edges=table, failures=failures, repairs=repairs, reg_time_s=np.asarray(times))
+    return out.result()
+
+
+_MAX_PENDING = 64  # edges kept waiting for their worker result before the main loop waits for the oldest
+
+
+class _Edges:
+    """Edge rows in order, with failure counts and the flagged-edge log."""
+
+    def __init__(self, source: str):
+        self.source = source
+        self.failures, self.repairs = Counter(), Counter()
+        self.rows: dict[str, list] = {f.name: [] for f in EDGE_SCHEMA}
+        self.times: list[float] = []
+        self.n_warned = 0
+
+    def add(self, fields, task, extras) -> None:
+        edge, t_i, t_j, pose7, n_used, iterations, reasons, icp = fields
+        if isinstance(task, tuple):
+            score, deg = task
+        else:
+            try:
+                score, deg = extras.result(task)
+            except WorkerError as e:  # name the edge and the input; the worker's traceback follows
+                raise WorkerError(f"{self.source}: overlap/degeneracy of edge {edge} (scans {edge}-{edge + 1}): "
+                                  f"{e}") from None
+        if deg < icp.min_degeneracy:  # NaN (too few points) is already flagged as such
+            reasons = reasons + [DEGENERATE]
+        for r in reasons:
+            self.failures[r] += 1
+        _append(self.rows, edge, t_i, t_j, pose7, score, n_used, iterations, deg, reasons)
+        if reasons:
+            self.n_warned += 1
+            level = logging.WARNING if self.n_warned <= 10 else logging.DEBUG  # the total is logged below
+            log.log(level, "%s: edge %d (scans %d-%d) flagged: %s", self.source, edge, edge, edge + 1,
+                    ";".join(reasons))
+
+    def result(self) -> OdometryResult:
+        table = pa.table(self.rows, schema=EDGE_SCHEMA)
+        log.info("%s: %d edges, %d flagged %s", self.source, table.num_rows,
+                 sum(1 for ok in self.rows["ok"] if not ok), dict(self.failures))
+        return OdometryResult(edges=table, failures=self.failures, repairs=self.repairs,
+                              reg_time_s=np.asarray(self.times[1:]))
 
 
 def _clean(xyz: np.ndarray, dt_s: np.ndarray, i: int, repairs: Counter, source: str):

@@ -10,8 +10,8 @@ an IMU-frame relative pose must first go through `transforms.imu_to_lidar` (or
 `lidar_pose_from_imu`).
 
 Each scan is voxelised and gets one KD-tree once (`prepare`); that tree is reused for every
-pose scored against the scan, and a query stops at `distance` (distance_upper_bound), so one
-evaluation costs two bounded nearest-neighbour queries.
+pose scored against the scan, so one evaluation costs two exact nearest-neighbour queries
+(small_gicp's KD-tree: about twice as fast as scipy's bounded query here, same neighbours).
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from kiss_imu.errors import InputError
 from kiss_imu.lidar.transforms import apply, imu_to_lidar, invert
@@ -30,15 +29,18 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class PreparedScan:
-    """A voxelised scan (LiDAR frame, float64) and its KD-tree."""
+    """A voxelised scan (LiDAR frame, float64) and its KD-tree (small_gicp.KdTree)."""
 
     points: np.ndarray
-    tree: cKDTree
+    tree: object
     voxel_size: float
 
     @property
     def n(self) -> int:
         return len(self.points)
+
+    def __reduce__(self):  # small_gicp's KdTree does not pickle: rebuild it from the points
+        return _with_tree, (self.points, self.voxel_size)
 
 
 def voxel_downsample(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
@@ -63,6 +65,22 @@ def voxel_downsample(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
     return xyz[np.sort(first)]
 
 
+# kiss_icp's C++ voxeliser keys voxels by int32; beyond this many voxels from the origin use numpy.
+_MAX_C_VOXEL = 2.0**30
+
+
+def voxel_set(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
+    """The same points as `voxel_downsample` (first point per voxel), in an unspecified but
+    deterministic order: KISS-ICP's C++ voxeliser, about twice as fast. For uses the order does not
+    change (overlap; the degeneracy indicator up to rounding)."""
+    if voxel_size <= 0:
+        raise InputError(f"voxel_size = {voxel_size}: expected > 0 (m)")
+    if len(xyz) == 0 or np.abs(xyz).max() / voxel_size >= _MAX_C_VOXEL:
+        return voxel_downsample(xyz, voxel_size)
+    from kiss_icp.voxelization import voxel_down_sample
+    return np.asarray(voxel_down_sample(np.ascontiguousarray(xyz, dtype=np.float64), float(voxel_size)))
+
+
 def prepare(xyz: np.ndarray, voxel_size: float, max_range: float = np.inf) -> PreparedScan:
     """Voxelise a scan (N, 3, LiDAR frame) and build its KD-tree; non-finite points are dropped."""
     xyz = np.asarray(xyz, dtype=np.float64)
@@ -73,9 +91,13 @@ def prepare(xyz: np.ndarray, voxel_size: float, max_range: float = np.inf) -> Pr
         keep &= np.einsum("ij,ij->i", xyz, xyz) <= max_range * max_range
     if not keep.all():
         log.debug("overlap: dropped %d non-finite or out-of-range points", int((~keep).sum()))
-    pts = voxel_downsample(xyz[keep], voxel_size)
-    # Unbalanced, non-compact trees build about twice as fast and query as fast on scan-like data.
-    tree = cKDTree(pts, balanced_tree=False, compact_nodes=False)
+    return _with_tree(voxel_set(xyz[keep], voxel_size), voxel_size)
+
+
+def _with_tree(pts: np.ndarray, voxel_size: float) -> PreparedScan:
+    import small_gicp
+
+    tree = small_gicp.KdTree(pts, num_threads=1) if len(pts) else None
     return PreparedScan(points=pts, tree=tree, voxel_size=float(voxel_size))
 
 
@@ -83,10 +105,10 @@ def overlap_ratio(target: PreparedScan, source_in_target: np.ndarray, distance: 
     """O(X, Y'): fraction of the points `source_in_target` (already in X's frame) with a neighbour in X within `distance`."""
     if len(source_in_target) == 0 or target.n == 0:
         return 0.0
-    # Neighbours beyond the bound come back as inf; the bound is nudged up one ulp so that a
-    # neighbour at exactly `distance` counts, as in the definition ('<= d').
-    d, _ = target.tree.query(source_in_target, k=1, distance_upper_bound=np.nextafter(distance, np.inf))
-    return float(np.count_nonzero(d <= distance)) / len(source_in_target)
+    # Exact nearest neighbour (squared distance); compared as a distance so that '<= d' holds
+    # exactly as in the definition (and as scipy / the brute-force reference compute it).
+    _, sq = target.tree.batch_knn_search(np.ascontiguousarray(source_in_target, dtype=np.float64), 1, num_threads=1)
+    return float(np.count_nonzero(np.sqrt(sq[:, 0]) <= distance)) / len(source_in_target)
 
 
 def overlap(a: PreparedScan, b: PreparedScan, T_a_b: np.ndarray, distance: float) -> float:

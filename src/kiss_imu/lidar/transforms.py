@@ -9,8 +9,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from kiss_imu import lie
-
 
 def pose_to_matrix(xyz_q: np.ndarray) -> np.ndarray:
     """(..., 7) rows x y z qx qy qz qw -> (..., 4, 4) matrices (quaternions are normalised)."""
@@ -80,6 +78,8 @@ def deskew(xyz: np.ndarray, s: np.ndarray, delta: np.ndarray) -> np.ndarray:
     and the SE(3) left Jacobian as scalar functions of tau) instead of one 4x4 exponential per
     point: about 10x faster on a 14k-point sweep, same result to rounding.
     """
+    from kiss_imu import lie  # here, not at the top: the icp stage's default path then never imports torch
+
     xyz = np.asarray(xyz, dtype=np.float64)
     xi = np.asarray(lie.se3_log(np.asarray(delta, dtype=np.float64)), dtype=np.float64)
     tau = (np.asarray(s, dtype=np.float64) - 1.0)[:, None]
