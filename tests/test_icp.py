@@ -112,20 +112,28 @@ def test_degeneracy_indicator_separates_a_corridor_from_a_rich_scene(rich):
 
 
 def test_degeneracy_closed_forms():
+    # lambda_min of (1/N) sum n n^T: 0 when a translation keeps every point on its plane, 1/3 for
+    # normals spread evenly over directions (a sphere, a box's six equal faces).
     rng = np.random.default_rng(6)
     plane = np.c_[rng.uniform(-20, 20, (4000, 2)), np.full(4000, -1.0)]
     u = rng.normal(size=(4000, 3))
-    sphere = 10.0 * u / np.linalg.norm(u, axis=1, keepdims=True)  # rotations about the centre are free
+    sphere = 10.0 * u / np.linalg.norm(u, axis=1, keepdims=True)  # rotations are free, translations are not
     faces = []
     for axis in range(3):
         for sign in (-1.0, 1.0):
             f = rng.uniform(-4, 4, (1500, 3))
-            f[:, axis] = sign * 4.0 + (0.5 if axis == 0 else 0.0)  # off-centre box: all 6 dof constrained
+            f[:, axis] = sign * 4.0 + (0.5 if axis == 0 else 0.0)
             faces.append(f)
     room = np.concatenate(faces)
+    # A corridor along x: walls y = +-2, floor and ceiling; nothing stops sliding along x.
+    corridor = np.concatenate([np.c_[rng.uniform(-20, 20, 2000), np.full(2000, s), rng.uniform(-1, 1.5, 2000)]
+                               for s in (-2.0, 2.0)]
+                              + [np.c_[rng.uniform(-20, 20, 2000), rng.uniform(-2, 2, 2000), np.full(2000, z)]
+                                 for z in (-1.0, 1.5)])
     assert degeneracy(plane, 0.5, 10) < 1e-6
-    assert degeneracy(sphere, 0.5, 10) < 1e-3
-    assert degeneracy(room, 0.5, 10) > 0.02
+    assert degeneracy(corridor, 0.5, 10) < 0.01  # PCA noise only (threshold 0.15)
+    assert degeneracy(sphere, 0.5, 10) == pytest.approx(1 / 3, abs=0.02)
+    assert degeneracy(room, 0.5, 10) == pytest.approx(1 / 3, abs=0.03)
 
 
 def test_fast_normals_equal_the_numpy_pca_reference():

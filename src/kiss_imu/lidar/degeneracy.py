@@ -5,11 +5,15 @@ so that both blocks are dimensionless:
 
     H = (1/N) sum_k J_k^T J_k,   J_k = [ n_k^T, (p_k x n_k)^T / r ]
 
-`degeneracy` is the smallest eigenvalue of H (0 = some motion leaves every point on its plane:
-a corridor along its axis, an open field along the ground; larger = better constrained).
-Point-to-point normal equations cannot show this: their translation block is N*I for every
-scene. small_gicp's own Hessian mixes rotation and translation units and scales with the
-inlier count, so the same indicator is used for both backends, which makes them comparable.
+`degeneracy` is the smallest eigenvalue of its translational block H_tt = (1/N) sum n_k n_k^T,
+in [0, 1/3]: 0 when some translation leaves every point on its plane (a corridor along its
+axis, an open field along the ground), 1/3 for normals spread evenly over all directions.
+Translation is what slides on the open stretches (the ground fixes z, roll and pitch; a few far
+objects fix yaw), and there the full 6x6 lambda_min did not separate (docs/icp.md: 0.07 against
+0.11 elsewhere, with the rotation block setting the minimum on every scan), while H_tt reads
+0.13 against 0.26. Point-to-point normal equations cannot show degeneracy: their translation
+block is N*I for every scene. small_gicp's own Hessian mixes units and scales with the inlier
+count, so the same indicator serves both backends, which makes them comparable.
 Normals come from PCA of each point's k nearest neighbours in the voxelised scan (small_gicp's
 C++ estimator; `normals` below is the numpy reference it is tested against).
 """
@@ -19,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from kiss_imu.lidar.overlap import voxel_downsample
+from kiss_imu.lidar.overlap import voxel_set
 
 
 def normals(xyz: np.ndarray, k: int) -> np.ndarray:
@@ -50,13 +54,12 @@ def point_to_plane_information(xyz: np.ndarray, n: np.ndarray) -> np.ndarray:
 
 
 def degeneracy(xyz: np.ndarray, voxel_size: float, k: int) -> float:
-    """Smallest eigenvalue of H for a scan (LiDAR frame); NaN if fewer than k + 1 voxels remain."""
-    pts = voxel_downsample(np.asarray(xyz, dtype=np.float64), voxel_size)
+    """lambda_min(H_tt) of a scan (LiDAR frame) voxelised at `voxel_size`; NaN if k + 1 voxels with normals do not remain."""
+    pts = voxel_set(np.asarray(xyz, dtype=np.float64), voxel_size)
     if len(pts) <= k:
         return float("nan")
     n = fast_normals(pts, k)
-    good = np.einsum("ij,ij->i", n, n) > 0.5
-    if good.sum() <= k:
+    n = n[np.einsum("ij,ij->i", n, n) > 0.5]
+    if len(n) <= k:
         return float("nan")
-    H = point_to_plane_information(pts[good], n[good])
-    return float(np.linalg.eigvalsh(H)[0])
+    return float(np.linalg.eigvalsh(n.T @ n / len(n))[0])  # = point_to_plane_information(...)[:3, :3]
