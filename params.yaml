@@ -233,7 +233,7 @@ icp:
   gicp_max_iterations: 30
   degeneracy_voxel: 1.0
   degeneracy_neighbors: 10
-  min_degeneracy: 0.15
+  min_degeneracy: 0.08
 overlap:
   voxel_size: 0.2
   distance: 0.3

@@ -24,4 +24,4 @@ gicp_max_iterations: 30      # iteration cap; not converged -> edge flagged
 # degeneracy indicator (both backends)
 degeneracy_voxel: 1.0        # voxel of the points the indicator uses [m]
 degeneracy_neighbors: 10     # neighbours per normal
-min_degeneracy: 0.15          # lower -> edge flagged 'degenerate' (open stretches 0.11-0.16, rich 0.21-0.30); 0 = off
+min_degeneracy: 0.08         # lower -> edge flagged 'degenerate' (open field 0.045, open stretches of the default 0.11-0.16, rich 0.21-0.30); 0 = off

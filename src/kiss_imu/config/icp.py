@@ -40,7 +40,7 @@ class IcpParams(Section):
     # degeneracy indicator (both backends)
     degeneracy_voxel: float = Field(1.0, gt=0, le=10, description="voxel (m) of the points the degeneracy indicator uses")
     degeneracy_neighbors: int = Field(10, ge=5, le=100, description="neighbours per normal for the degeneracy indicator")
-    min_degeneracy: float = Field(0.15, ge=0, le=0.34,
+    min_degeneracy: float = Field(0.08, ge=0, le=0.34,
                                   description="edges whose degeneracy indicator is below are flagged 'degenerate' (0: off)")
 
     @model_validator(mode="after")
