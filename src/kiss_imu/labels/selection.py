@@ -50,7 +50,8 @@ def score_margin(s_icp, n_icp, s_pgo, n_pgo, z: float) -> np.ndarray:
 def choose(s_icp: np.ndarray, s_pgo: np.ndarray, icp_ok: np.ndarray, pgo_ok: np.ndarray,
            margin: np.ndarray | float = 0.0) -> np.ndarray:
     """Source per edge: 'icp' when its score leads PGO's by at least ``margin`` (so with no margin
-    an exact tie keeps the measurement; NaN scores lose), else 'pgo'; a failed candidate never wins unless both failed (then ICP's pose is kept)."""
+    an exact tie keeps the measurement; NaN scores lose), else 'pgo'. A failed candidate never
+    wins unless both failed (then ICP's pose is kept)."""
     icp_usable = icp_ok & np.isfinite(s_icp)
     pgo_usable = pgo_ok & np.isfinite(s_pgo)
     icp_wins = np.where(icp_usable & pgo_usable, np.nan_to_num(s_icp) >= np.nan_to_num(s_pgo) + margin, ~pgo_usable)
