@@ -25,18 +25,13 @@ sys.path.insert(0, str(ROOT / "stages"))
 
 def unseen_rpe_mm(params, dataset: str, variant: str) -> dict[str, float]:
     import evaluate as ev
-    import layout
-    from kiss_imu.eval.metrics import Trajectory, interval_errors
+    from kiss_imu.eval.metrics import interval_errors
 
     out = {}
     for seq in params.sequences_of(dataset, "test"):
-        ext = layout.extract_dir(params, seq)
-        imu_df = pd.read_parquet(ext / "imu.parquet")
-        t_imu = imu_df["t_ns"].to_numpy(np.int64)
-        imu = imu_df[["gx", "gy", "gz", "ax", "ay", "az"]].to_numpy(np.float64)
-        g = pd.read_parquet(ext / "gt.parquet")
-        gt = Trajectory(g["t_ns"].to_numpy(np.int64), g[["x", "y", "z"]].to_numpy(),
-                        g[["qx", "qy", "qz", "qw"]].to_numpy(), str(ext / "gt.parquet"))
+        t_imu, imu, _, gt = ev.sequence_inputs(params, seq)
+        if gt is None:
+            continue
         gyro, acc, _ = ev.corrected_imu(dataset, variant, imu, {})
         e = params.evaluate
         out[seq] = 1e3 * interval_errors(t_imu, gyro, acc, gt, e.rpe_interval_s, params.pgo.gravity, e.max_imu_gap_s).mean

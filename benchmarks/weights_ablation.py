@@ -53,24 +53,17 @@ def calibration(pre, states, edges, gravity: float, skip: int = 20) -> dict:
 def sequence_rows(params, seq: str, network: str) -> dict | None:
     import evaluate as ev
     import layout
-    from kiss_imu.eval.fusion import Edges, fuse
+    from kiss_imu.eval.fusion import fuse
     from kiss_imu.eval.metrics import Trajectory, ape_errors, ground_truth_states
     from kiss_imu.imu import cut_intervals, density_to_variance, preintegrate
-    from kiss_imu.io.artifacts import read_frame_checked
     from scipy.spatial.transform import Rotation
 
     info = params.sequences[seq]
-    ext = layout.extract_dir(params, seq)
-    model = layout.model_dir(info.dataset, network) / "model.pt"
-    if not (ext / "gt.parquet").exists() or not model.exists():
+    if not (layout.model_dir(info.dataset, network) / "model.pt").exists():
         return None
-    imu_df = pd.read_parquet(ext / "imu.parquet")
-    t_imu = imu_df["t_ns"].to_numpy(np.int64)
-    imu = imu_df[["gx", "gy", "gz", "ax", "ay", "az"]].to_numpy(np.float64)
-    edges = Edges.from_table(read_frame_checked(layout.icp_path(params, seq), ev.EDGE_COLUMNS, what="ICP edges"))
-    g = pd.read_parquet(ext / "gt.parquet")
-    gt = Trajectory(g["t_ns"].to_numpy(np.int64), g[["x", "y", "z"]].to_numpy(), g[["qx", "qy", "qz", "qw"]].to_numpy(),
-                    str(ext / "gt.parquet"))
+    t_imu, imu, edges, gt = ev.sequence_inputs(params, seq)
+    if gt is None:
+        return None
     gyro, acc, eta = ev.corrected_imu(info.dataset, network, imu, {})
     base = ev.weights_for("adaptive", params)
     fixed = ev.weights_for("fixed", params)

@@ -98,6 +98,21 @@ def _json_safe(obj):
     return obj
 
 
+def sequence_inputs(params, seq: str):
+    """(t_imu ns, raw IMU (N, 6), ICP Edges, ground truth Trajectory or None) of one sequence."""
+    ext = layout.extract_dir(params, seq)
+    imu_df = read_frame_checked(ext / "imu.parquet", IMU_COLUMNS, what="IMU")
+    icp_file = layout.icp_path(params, seq)
+    edges = Edges.from_table(read_frame_checked(icp_file, EDGE_COLUMNS, what="ICP edges"), str(icp_file))
+    gt_file = ext / "gt.parquet"
+    gt = None
+    if gt_file.exists():
+        g = read_frame_checked(gt_file, POSE_COLUMNS, what="ground truth")
+        gt = Trajectory(g["t_ns"].to_numpy(np.int64), g[["x", "y", "z"]].to_numpy(), g[["qx", "qy", "qz", "qw"]].to_numpy(),
+                        str(gt_file))
+    return imu_df["t_ns"].to_numpy(np.int64), imu_df[IMU_COLUMNS[1:]].to_numpy(np.float64), edges, gt
+
+
 def main(params, argv):
     seq = _stage.one_key(argv, params.sequences, "sequences")
     e = params.evaluate
@@ -110,18 +125,7 @@ def main(params, argv):
                 raise ParamsError(f"evaluate.outages.{key}: span start_s = {span.start_s}; expected >= "
                                   f"pgo.init_duration = {params.pgo.init_duration} s (the gravity window needs ICP)")
     info = params.sequences[seq]
-    ext = layout.extract_dir(params, seq)
-    imu_df = read_frame_checked(ext / "imu.parquet", IMU_COLUMNS, what="IMU")
-    t_imu = imu_df["t_ns"].to_numpy(np.int64)
-    imu = imu_df[IMU_COLUMNS[1:]].to_numpy(np.float64)
-    icp_file = layout.icp_path(params, seq)
-    edges = Edges.from_table(read_frame_checked(icp_file, EDGE_COLUMNS, what="ICP edges"), str(icp_file))
-    gt_file = ext / "gt.parquet"
-    gt = None
-    if gt_file.exists():
-        g = read_frame_checked(gt_file, POSE_COLUMNS, what="ground truth")
-        gt = Trajectory(g["t_ns"].to_numpy(np.int64), g[["x", "y", "z"]].to_numpy(), g[["qx", "qy", "qz", "qw"]].to_numpy(),
-                        str(gt_file))
+    t_imu, imu, edges, gt = sequence_inputs(params, seq)
     spans = spans_ns([(s.start_s, s.duration_s) for s in e.outages.get(seq, [])], int(t_imu[0]))
     withheld = withheld_edges(edges.t_i_ns, edges.t_j_ns, spans)
     solver = solver_for(params)

@@ -62,15 +62,21 @@ def _run_with(scans, backend, workers=1):
                         backend=backend, workers=workers)
 
 
-def test_a_worker_error_names_the_edge_and_its_traceback(scans, monkeypatch):
-    procs = []
+@pytest.fixture
+def procs(monkeypatch):
+    """The worker processes run_odometry starts, recorded (to check how they were reaped)."""
+    started = []
 
     class Recorded(odometry.ExtrasProcess):
         def __init__(self, *a):
             super().__init__(*a)
-            procs.append(self)
+            started.append(self)
 
     monkeypatch.setattr(odometry, "ExtrasProcess", Recorded)
+    return started
+
+
+def test_a_worker_error_names_the_edge_and_its_traceback(scans, procs):
     with pytest.raises(InputError, match=r"expected shape \(N, 3\)"):  # in-process: the error itself
         _run_with(scans, _Backend(bad=4), workers=0)
     with pytest.raises(WorkerError, match=r"(?s)edge 2 \(scans 2-3\): edge extras worker failed:.*"
@@ -79,19 +85,11 @@ def test_a_worker_error_names_the_edge_and_its_traceback(scans, monkeypatch):
     assert procs[-1].exitcode == 1  # reaped, with the worker's own exit code (it reported, then exited)
 
 
-def test_a_worker_that_dies_is_reported_and_reaped(scans, monkeypatch):
-    procs = []
-
-    class Recorded(odometry.ExtrasProcess):
-        def __init__(self, *a):
-            super().__init__(*a)
-            procs.append(self)
-
+def test_a_worker_that_dies_is_reported_and_reaped(scans, procs):
     def kill_worker(k):
         if k == 5:
             procs[-1].kill()
 
-    monkeypatch.setattr(odometry, "ExtrasProcess", Recorded)
     with pytest.raises(WorkerError, match=r"exited with code -9"):
         _run_with(scans, _Backend(on_register=kill_worker))
     assert procs[-1].exitcode == -9

@@ -225,9 +225,15 @@ def test_agrees_with_gtsam_preintegration():
 
 
 def _sequential_reference(gyro, acc, dt, mask, gvar, avar):
-    """The step recursion of the module docstring, one step at a time (numpy; covariance by
-    kiss_imu.imu.covariance.propagate_covariance_step), as the vectorised scan must reproduce."""
-    from kiss_imu.imu.covariance import propagate_covariance_step
+    """The step recursion of the module docstrings, one step at a time (deltas in numpy, the
+    covariance step Sigma' = A Sigma A^T + B_w Q_w B_w^T + B_a Q_a B_a^T with covariance.step_matrices),
+    as the vectorised scan must reproduce."""
+    from kiss_imu.imu.covariance import step_matrices
+
+    def propagate_covariance_step(cov, R, w, a, h, gvar, avar):
+        A, Bw, Ba = step_matrices(R, w, a, h)
+        return (A @ cov @ A.transpose(-1, -2) + (Bw * gvar[:, None, :]) @ Bw.transpose(-1, -2)
+                + (Ba * avar[:, None, :]) @ Ba.transpose(-1, -2))
     B, K, _ = gyro.shape
     dt = np.where(mask, dt, 0.0)
     out = []

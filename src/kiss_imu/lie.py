@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 __all__ = [
-    "hat", "vee", "so3_exp", "so3_log", "so3_jr", "so3_jr_inv",
+    "hat", "vee", "exp_coefficients", "so3_exp", "so3_log", "so3_jr", "so3_jr_inv",
     "se3_exp", "se3_log", "se3_jr_inv", "se3_adjoint", "se3_inverse", "se3_compose",
     "make_se3", "quat_to_matrix", "matrix_to_quat", "normalize_rotation", "torch_threads",
 ]
@@ -104,6 +104,14 @@ def _coeffs(phi: torch.Tensor):
     d = torch.where(small, 1.0 / 12 + t2 / 720 + t2 * t2 / 30240,
                     1 / t2s - (1 + c) / (2 * t * torch.where(small, torch.ones_like(s), s)))
     return a, b, cc, d
+
+
+@_numpy_friendly
+def exp_coefficients(phi: torch.Tensor):
+    """sin(t)/t, (1 - cos t)/t^2, (t - sin t)/t^3 of t = |phi| (...,3), series-safe at 0:
+    Exp(phi) = I + a K + b K^2 and its left Jacobian I + b K + c K^2, K = hat(phi)."""
+    a, b, c, _ = _coeffs(phi)
+    return a, b, c
 
 
 @_numpy_friendly

@@ -20,7 +20,7 @@ import torch
 
 from kiss_imu import lie
 
-__all__ = ["density_to_variance", "step_matrices", "propagate_covariance_step"]
+__all__ = ["density_to_variance", "step_matrices"]
 
 
 def density_to_variance(eta, dt):
@@ -51,9 +51,3 @@ def step_matrices(R: torch.Tensor, gyro: torch.Tensor, acc: torch.Tensor, dt: to
     Ba = torch.cat([zero, R * dtm, 0.5 * R * dtm * dtm], -2)
     return A, Bw, Ba
 
-
-def propagate_covariance_step(cov, R, gyro, acc, dt, gyro_var, acc_var):
-    A, Bw, Ba = step_matrices(R, gyro, acc, dt)
-    return (A @ cov @ A.transpose(-1, -2)
-            + (Bw * gyro_var[:, None, :]) @ Bw.transpose(-1, -2)
-            + (Ba * acc_var[:, None, :]) @ Ba.transpose(-1, -2))

@@ -85,20 +85,10 @@ def deskew(xyz: np.ndarray, s: np.ndarray, delta: np.ndarray) -> np.ndarray:
     tau = (np.asarray(s, dtype=np.float64) - 1.0)[:, None]
     K = np.array(lie.hat(xi[:3]))
     KK = K @ K
-    a, b, c = _exp_coeffs(np.abs(tau) * np.linalg.norm(xi[:3]))
+    # The coefficients are even in tau's sign; the odd powers of tau below carry it.
+    a, b, c = (x[:, None] for x in lie.exp_coefficients(tau * xi[:3]))
     rho = xi[3:]
     rotated = xyz + a * tau * (xyz @ K.T) + b * tau * tau * (xyz @ KK.T)   # R(tau) x
     t = tau * rho + b * tau * tau * (K @ rho) + c * tau ** 3 * (KK @ rho)  # V(tau) tau rho
     return rotated + t
 
-
-def _exp_coeffs(phi: np.ndarray):
-    """sin(phi)/phi, (1 - cos phi)/phi^2, (phi - sin phi)/phi^3, with Taylor series below 1e-2
-    (where the closed forms lose digits to cancellation)."""
-    small = phi < 1e-2
-    p = np.where(small, 1.0, phi)
-    p2 = phi * phi
-    a = np.where(small, 1 - p2 / 6 + p2 * p2 / 120 - p2 ** 3 / 5040, np.sin(p) / p)
-    b = np.where(small, 0.5 - p2 / 24 + p2 * p2 / 720 - p2 ** 3 / 40320, (1 - np.cos(p)) / (p * p))
-    c = np.where(small, 1 / 6 - p2 / 120 + p2 * p2 / 5040 - p2 ** 3 / 362880, (p - np.sin(p)) / p ** 3)
-    return a, b, c
