@@ -68,7 +68,7 @@ def main() -> None:
     summary = df.groupby("dataset").agg(plain_min=("plain_mean_mm", "min"), plain_max=("plain_mean_mm", "max"),
                                         gmm_min=("gmm_mean_mm", "min"), gmm_max=("gmm_mean_mm", "max"),
                                         gmm_better=("gmm_minus_plain_pct", lambda x: int((x < 0).sum())))
-    summary["gmm_better"] = summary["gmm_better"].astype(int)
+    summary["gmm_better"] = summary["gmm_better"].astype(str)  # a count: keep it out of floatfmt
     md = ("# plain vs gmm across training seeds (mean IMU-only RPE over unseen sequences, mm)\n\n"
           + df[["dataset", "seed", "plain_mean_mm", "gmm_mean_mm", "gmm_minus_plain_pct"]].to_markdown(index=False, floatfmt=".3f")
           + "\n\nSpread per dataset (gmm_better: seeds where gmm < plain):\n\n" + summary.to_markdown(floatfmt=".3f")
