@@ -178,3 +178,27 @@ def test_edge_flags_mark_edges_touching_a_flagged_sample():
     truth = pd.DataFrame({"t_ns": np.arange(0, 100, 10), "degenerate": [0, 0, 0, 1, 1, 0, 0, 0, 0, 0]})
     flags = edge_flags(truth, np.array([0, 15, 45, 35]), np.array([15, 30, 60, 45]))  # flagged at 30, 40
     np.testing.assert_array_equal(flags, [False, True, False, True])
+
+
+def test_resolution_scores_the_truth_beside_both_candidates(scene):
+    from kiss_imu.labels.resolution import score_candidates, summarize_resolution
+
+    reader, edges, nodes, gt = scene
+    kw = dict(voxel_size=0.05, distance=0.1, max_range=50.0, deskew=True)
+    labels, _ = select_sequence(reader, edges, nodes, T_IMU_LIDAR, kw["voxel_size"], kw["distance"],
+                                kw["max_range"], kw["deskew"])
+    df = score_candidates(reader, labels, gt, T_IMU_LIDAR, np.arange(len(labels)), **kw)
+    # The candidates' scores are the select stage's own, bit for bit; the truth's is score_edge's.
+    np.testing.assert_array_equal(df["s_icp"], labels["s_icp"])
+    np.testing.assert_array_equal(df["s_pgo"], labels["s_pgo"])
+    s_true, _ = score_edge(_scan(reader, 2), _scan(reader, 3), lie.se3_exp(PERIOD * XI), T_IMU_LIDAR, **kw)
+    assert df["s_gt"][2] == s_true
+    err = label_errors(labels, gt)
+    np.testing.assert_allclose(df["err_t_icp"], err["err_t_icp"], atol=1e-12)
+    # ICP's injected 25 cm on the stretch and PGO's ~7 cm node noise are both visible to the score.
+    assert (df["s_gt"][DEGENERATE] > df["s_icp"][DEGENERATE]).all()
+    s = summarize_resolution(df, z=2.0)
+    assert s["edges"] == len(labels) and s["truth_beats_pgo"] >= 0.8
+    assert s["mean_err_t_label_z2"] == pytest.approx(float(err["err_t_label"].mean()), abs=1e-12)
+    assert s["picks_closer_z0"] >= 0.8 and s["mean_err_t_label_z0"] < min(s["mean_err_t_icp"], s["mean_err_t_pgo"])
+    assert s["icp_closer"] == pytest.approx(float(np.mean(err["err_t_icp"] < err["err_t_pgo"])))

@@ -10,10 +10,11 @@ from kiss_imu import lie
 from kiss_imu.errors import InputError
 from kiss_imu.io.groundtruth import interpolate_poses
 
-__all__ = ["interpolate_poses", "label_errors", "summarize_label_errors", "edge_flags"]
+__all__ = ["interpolate_poses", "label_poses", "label_errors", "summarize_label_errors", "edge_flags"]
 
 
-def _poses(df: pd.DataFrame, prefix: str) -> np.ndarray:
+def label_poses(df: pd.DataFrame, prefix: str) -> np.ndarray:
+    """(E, 4, 4) relative poses from a labels table's `<prefix>x..qw` columns (NaN rows stay NaN)."""
     cols = [prefix + c for c in ["x", "y", "z", "qx", "qy", "qz", "qw"]]
     missing = [c for c in cols if c not in df.columns]
     if missing:
@@ -42,7 +43,7 @@ def label_errors(labels_df: pd.DataFrame, gt: pd.DataFrame) -> pd.DataFrame:
     for name, prefix in (("icp", "icp_"), ("pgo", "pgo_"), ("label", "")):
         if prefix and f"{prefix}qw" not in labels_df:
             continue
-        T = _poses(labels_df, prefix)
+        T = label_poses(labels_df, prefix)
         out[f"err_t_{name}"] = np.linalg.norm(T[:, :3, 3] - Tg[:, :3, 3], axis=1)
         dR = np.swapaxes(Tg[:, :3, :3], 1, 2) @ np.nan_to_num(T[:, :3, :3])
         ang = np.linalg.norm(lie.so3_log(dR), axis=1)

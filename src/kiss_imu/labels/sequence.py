@@ -13,17 +13,12 @@ from kiss_imu.labels.selection import label_table, pgo_relative_poses, score_edg
 
 log = logging.getLogger(__name__)
 
-__all__ = ["select_sequence"]
+__all__ = ["select_sequence", "edge_scans", "TimedScans"]
 
 
-def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lidar: np.ndarray,
-                    voxel_size: float, distance: float, max_range: float, deskew: bool, z: float = 2.0,
-                    progress: callable = lambda it, **kw: it) -> tuple[pd.DataFrame, dict]:
-    """reader: ``ScanReader``-like (``index`` with t_start_ns/t_end_ns, ``scan(i)`` -> (xyz, dt_s));
-    z: standard errors ICP's score must lead by (``selection.score_margin``)."""
+def edge_scans(reader, ti: np.ndarray, tj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Scan index of every edge's two ends (edges are stamped with their scans' t_end_ns)."""
     t_end = reader.index["t_end_ns"].to_numpy(np.int64)
-    t_start = reader.index["t_start_ns"].to_numpy(np.int64)
-    ti, tj = edges["t_i_ns"].to_numpy(np.int64), edges["t_j_ns"].to_numpy(np.int64)
     si, sj = np.searchsorted(t_end, ti), np.searchsorted(t_end, tj)
     bad = (si >= len(t_end)) | (sj >= len(t_end))
     bad |= (t_end[np.minimum(si, len(t_end) - 1)] != ti) | (t_end[np.minimum(sj, len(t_end) - 1)] != tj)
@@ -31,6 +26,35 @@ def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lida
         k = int(np.flatnonzero(bad)[0])
         raise InputError(f"ICP edge {k}: times {ti[k]} -> {tj[k]} ns match no scan's t_end_ns "
                          "(the ICP artifact is from other scans: rerun icp)")
+    return si, sj
+
+
+class TimedScans:
+    """``reader.scan(k)`` as (xyz, absolute point times ns, t_end ns), the form ``score_edge``
+    takes; keeps the last few scans, since consecutive edges share one."""
+
+    def __init__(self, reader, keep: int = 3):
+        self.reader, self.keep, self.cache = reader, keep, {}
+        self.t_start = reader.index["t_start_ns"].to_numpy(np.int64)
+        self.t_end = reader.index["t_end_ns"].to_numpy(np.int64)
+
+    def __getitem__(self, k: int) -> tuple:
+        k = int(k)
+        if k not in self.cache:
+            if len(self.cache) >= self.keep:
+                self.cache.pop(min(self.cache))
+            xyz, dt_s = self.reader.scan(k)
+            self.cache[k] = (xyz, self.t_start[k] + np.round(dt_s * 1e9).astype(np.int64), self.t_end[k])
+        return self.cache[k]
+
+
+def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lidar: np.ndarray,
+                    voxel_size: float, distance: float, max_range: float, deskew: bool, z: float = 2.0,
+                    progress: callable = lambda it, **kw: it) -> tuple[pd.DataFrame, dict]:
+    """reader: ``ScanReader``-like (``index`` with t_start_ns/t_end_ns, ``scan(i)`` -> (xyz, dt_s));
+    z: standard errors ICP's score must lead by (``selection.score_margin``)."""
+    ti, tj = edges["t_i_ns"].to_numpy(np.int64), edges["t_j_ns"].to_numpy(np.int64)
+    si, sj = edge_scans(reader, ti, tj)
     icp_ok = edges["ok"].to_numpy(bool)
     T_icp = edges_to_poses(edges.fillna({c: 0.0 for c in ["x", "y", "z", "qx", "qy", "qz"]} | {"qw": 1.0}))
     T_icp[~icp_ok] = np.nan
@@ -39,18 +63,9 @@ def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lida
     s_pgo = np.full(len(edges), np.nan)
     n_icp = np.zeros(len(edges), np.int64)
     n_pgo = np.zeros(len(edges), np.int64)
-    cache: dict[int, tuple] = {}
-
-    def get(k):
-        if k not in cache:
-            if len(cache) > 2:
-                cache.pop(min(cache))
-            xyz, dt_s = reader.scan(int(k))
-            cache[k] = (xyz, t_start[k] + np.round(dt_s * 1e9).astype(np.int64), t_end[k])
-        return cache[k]
-
+    scans = TimedScans(reader)
     for e in progress(range(len(edges)), total=len(edges), desc="select", unit="edge"):
-        a, b = get(si[e]), get(sj[e])
+        a, b = scans[si[e]], scans[sj[e]]
         if icp_ok[e]:
             s_icp[e], n_icp[e] = score_edge(a, b, T_icp[e], T_imu_lidar, voxel_size, distance, max_range, deskew)
         if pgo_ok[e]:
