@@ -1,0 +1,92 @@
+"""Can the symmetric overlap tell ICP's relative pose from PGO's? The ground-truth pose is scored too.
+
+    .venv/bin/python benchmarks/selection_resolution.py [--edges 80] [--voxel V --distance D] [--z Z]
+
+Run after `dvc repro`. For every sequence with pseudo-labels and ground truth, `--edges` evenly
+spaced edges where both candidates exist are scored with the select stage's own function
+(params.overlap unless overridden, candidate-deskewed scans). Columns (errors in cm):
+- icp_closer: share of edges where ICP's translation is closer to the truth than PGO's;
+- err_icp / err_pgo / err_label_z0 / err_label_z<Z>: mean translation error of each candidate and
+  of the selected label under the paper's plain comparison and under the shipped margin rule;
+- picks_closer_z0: share of edges where the plain comparison picks the closer candidate;
+- truth_beats_icp / truth_beats_pgo: share of edges where the ground-truth pose scores higher
+  than the candidate. About 0.5 means the candidate's error is invisible to the score.
+- corr: correlation of the score lead (s_pgo - s_icp) with the error lead (err_icp - err_pgo).
+
+Writes reports/selection_resolution.md and .csv.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "stages"))
+
+
+def sequence_row(params, seq: str, n_edges: int, voxel: float, distance: float, z: float) -> dict | None:
+    import layout
+    from kiss_imu.io.scans import ScanReader, read_extrinsic
+    from kiss_imu.labels.resolution import score_candidates, summarize_resolution
+
+    ext, lab_path = layout.extract_dir(params, seq), layout.labels_path(params, seq)
+    if not (ext / "gt.parquet").exists() or not lab_path.exists():
+        return None
+    labels, gt = pd.read_parquet(lab_path), pd.read_parquet(ext / "gt.parquet")
+    cols = [f"{p}_{c}" for p in ("icp", "pgo") for c in ("x", "qw")]
+    both = np.flatnonzero(np.isfinite(labels[cols].to_numpy()).all(axis=1)
+                          & (labels["t_i_ns"] >= gt["t_ns"].iloc[0]).to_numpy()
+                          & (labels["t_j_ns"] <= gt["t_ns"].iloc[-1]).to_numpy())
+    if len(both) == 0:
+        return {"sequence": seq, "role": params.sequences[seq].role, "edges": 0}
+    pick = both[np.unique(np.linspace(0, len(both) - 1, min(n_edges, len(both))).round().astype(int))]
+    df = score_candidates(ScanReader(ext), labels, gt, read_extrinsic(ext), pick, voxel, distance,
+                          params.overlap.max_range, params.pgo.deskew_overlap)
+    s = summarize_resolution(df, z)
+    cm = {k: 100 * v for k, v in s.items() if k.startswith("mean_err")}
+    return {"sequence": seq, "role": params.sequences[seq].role, "edges": s["edges"],
+            "icp_closer": s["icp_closer"], "err_icp": cm["mean_err_t_icp"], "err_pgo": cm["mean_err_t_pgo"],
+            "err_label_z0": cm["mean_err_t_label_z0"], f"err_label_z{z:g}": cm[f"mean_err_t_label_z{z:g}"],
+            "picks_closer_z0": s["picks_closer_z0"], f"pgo_share_z{z:g}": s[f"pgo_share_z{z:g}"],
+            "truth_beats_icp": s["truth_beats_icp"], "truth_beats_pgo": s["truth_beats_pgo"],
+            "corr": s["corr_score_lead_vs_error_lead"]}
+
+
+def main() -> None:
+    from kiss_imu.config import load_params
+    from kiss_imu.io.artifacts import write_text
+
+    params = load_params(ROOT / "params.yaml")
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--edges", type=int, default=80, help="edges scored per sequence")
+    ap.add_argument("--voxel", type=float, default=params.overlap.voxel_size, help="overlap voxel size [m]")
+    ap.add_argument("--distance", type=float, default=params.overlap.distance, help="overlap distance [m]")
+    ap.add_argument("--z", type=float, default=params.pgo.selection_z, help="selection margin in standard errors")
+    args = ap.parse_args()
+    rows = []
+    for seq in params.sequences:
+        row = sequence_row(params, seq, args.edges, args.voxel, args.distance, args.z)
+        if row is not None:
+            rows.append(row)
+            print(f"{seq}: {row['edges']} edges scored", file=sys.stderr, flush=True)
+    if not rows:
+        raise SystemExit("no sequence with pseudo-labels and ground truth: run `dvc repro` first")
+    df = pd.DataFrame(rows)
+    md = (f"# Selection resolution: overlap (voxel {args.voxel:g} m, distance {args.distance:g} m) of ICP, PGO "
+          "and the ground-truth relative pose\n\nErrors are mean translation errors in cm over the scored "
+          "edges; truth_beats_*: share of edges where the true pose outscores the candidate (0.5 = the "
+          "candidate's error is invisible to the score).\n\n" + df.to_markdown(index=False, floatfmt=".2f")
+          + f"\n\nReproduce: `.venv/bin/python benchmarks/selection_resolution.py --edges {args.edges} "
+          f"--voxel {args.voxel:g} --distance {args.distance:g} --z {args.z:g}`\n")
+    print(md)
+    write_text(md, ROOT / "reports" / "selection_resolution.md")
+    write_text(df.to_csv(index=False), ROOT / "reports" / "selection_resolution.csv")
+
+
+if __name__ == "__main__":
+    main()
