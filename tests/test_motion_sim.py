@@ -4,26 +4,15 @@ IMU and truth `motion` labels come from the simulator's public functions (no bag
 written); windows are labelled by the label all their samples share.
 """
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-import yaml
 
 from kiss_imu.config.gmm import GmmParams
-from kiss_imu.config.sim import SimulationParams
 from kiss_imu.motion.descriptors import window_descriptors
 from kiss_imu.motion.distances import feature_distances, overall_distance
 from kiss_imu.motion.gmm import fit_motion_model
 from kiss_imu.sim.simulate import build, motion_labels, simulate_imu
-
-CONF = Path(__file__).resolve().parent.parent / "conf"
-
-
-def default_simulation() -> SimulationParams:
-    base = yaml.safe_load((CONF / "simulation" / "default.yaml").read_text())
-    preset = yaml.safe_load((CONF / "dataset" / "sim.yaml").read_text())
-    return SimulationParams(**{**base, "sequences": preset["simulation"]["sequences"]})
+from simconf import default_simulation
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,5 @@
-"""The pgo stage's library half (run_pgo) on a synthetic recording with exact IMU."""
+"""The pgo stage's library half (run_pgo): on a synthetic recording with exact IMU, and on the
+simulator's own IMU (noise, bias, vibration) with noisy edges from its trajectory."""
 
 import numpy as np
 import pandas as pd
@@ -107,3 +108,43 @@ def test_pgo_params_are_range_checked(key, value, match):
     with pytest.raises(ValidationError, match=match):
         PgoParams(**{key: value})
     assert PgoParams().window == 0  # the documented default solves the whole sequence
+
+
+@pytest.mark.parametrize("key", ["wheeled_train", "quadruped_train"])
+@pytest.mark.parametrize("ideal", [True, False], ids=["ideal_imu", "raw_imu"])
+def test_run_pgo_recovers_the_simulators_trajectory_from_noisy_edges(key, ideal):
+    from kiss_imu.sim import imu_model
+    from kiss_imu.sim.simulate import build, simulate_imu
+    from simconf import default_simulation
+
+    m = build(default_simulation(), key)
+    imu = simulate_imu(m)
+    out_imu = imu_model.ideal(m.unit, imu.state.omega, imu.state.f) if ideal else imu.out
+    meas = pd.DataFrame({"t_ns": imu.t_ns, **{f"g{a}": out_imu.gyro[:, i] for i, a in enumerate("xyz")},
+                         **{f"a{a}": out_imu.accel[:, i] for i, a in enumerate("xyz")}})
+    t_scan = np.arange(SCAN_NS, int(imu.t_ns[-1]), SCAN_NS)
+    st = m.traj.state(t_scan * 1e-9)
+    T = np.tile(np.eye(4), (len(t_scan), 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = st.rot.as_matrix(), st.p
+    rel_true = np.linalg.inv(T[:-1]) @ T[1:]
+    # ICP-like noise: 1 cm and 1 mrad per axis per edge, 30 times less while static (twin scans).
+    rng = np.random.default_rng(42)
+    scale = np.where(st.envelope[1:] > 0, 1.0, 1 / 30)[:, None]
+    Z = rel_true @ lie.se3_exp(rng.normal(size=(len(rel_true), 6)) * np.r_[[1e-3] * 3, [1e-2] * 3] * scale)
+    q = lie.matrix_to_quat(Z[:, :3, :3])
+    edges = pd.DataFrame({"edge": np.arange(len(Z), dtype=np.int32), "t_i_ns": t_scan[:-1], "t_j_ns": t_scan[1:],
+                          "x": Z[:, 0, 3], "y": Z[:, 1, 3], "z": Z[:, 2, 3], "qx": q[:, 0], "qy": q[:, 1],
+                          "qz": q[:, 2], "qw": q[:, 3], "ok": np.ones(len(Z), bool)})
+    out = run_pgo(meas, edges, PgoParams())  # the stage's default weights (paper w1..w4)
+    X = states_from_nodes(out.nodes)
+    assert out.summary["converged"]
+    err = np.linalg.norm(relative_poses(X)[:, :3, 3] - rel_true[:, :3, 3], axis=1)
+    edge_err = np.linalg.norm(Z[:, :3, 3] - rel_true[:, :3, 3], axis=1)
+    speed_err = np.abs(np.linalg.norm(X.v, axis=1) - np.linalg.norm(st.v, axis=1))
+    # Roll and pitch: the body's view of world z (the gauge leaves yaw free).
+    tilt = np.degrees(np.arccos(np.clip((st.rot.as_matrix()[:, 2, :] * X.R[:, 2, :]).sum(1), -1, 1)))
+    assert err.mean() < 0.65 * edge_err.mean()  # fusing the IMU beats the edges it was given
+    assert speed_err.mean() < 0.03 and speed_err.max() < 0.15
+    # With an ideal IMU only the edges' rotation noise tilts the graph; the raw IMU's
+    # accelerometer bias (up to 0.16 m/s^2 here, ~0.9 deg) is not a state of the graph.
+    assert tilt[0] < (0.05 if ideal else 1.0) and tilt.max() < (0.5 if ideal else 3.0)
