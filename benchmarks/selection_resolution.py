@@ -13,7 +13,12 @@ spaced edges where both candidates exist are scored with the select stage's own 
   than the candidate. About 0.5 means the candidate's error is invisible to the score.
 - corr: correlation of the score lead (s_pgo - s_icp) with the error lead (err_icp - err_pgo).
 
-Writes reports/selection_resolution.md and .csv.
+A second table covers every valid label, no scoring: mean errors of ICP, PGO and the label,
+and the PGO share overall, on the simulator's degenerate stretch (edges touching a truth sample
+flagged `degenerate` in data/raw/<seq>/truth.parquet) and elsewhere.
+
+Writes reports/selection_resolution.md and .csv (the sampled table) and
+reports/selection_all_edges.csv.
 """
 
 from __future__ import annotations
@@ -57,6 +62,32 @@ def sequence_row(params, seq: str, n_edges: int, voxel: float, distance: float, 
             "corr": s["corr_score_lead_vs_error_lead"]}
 
 
+def all_edges_row(params, seq: str) -> dict | None:
+    import layout
+    from kiss_imu.labels import edge_flags, label_errors, summarize_label_errors
+
+    ext, lab_path = layout.extract_dir(params, seq), layout.labels_path(params, seq)
+    if not (ext / "gt.parquet").exists() or not lab_path.exists():
+        return None
+    labels, gt = pd.read_parquet(lab_path), pd.read_parquet(ext / "gt.parquet")
+    labels = labels[labels["valid"].astype(bool) & (labels["t_i_ns"] >= gt["t_ns"].iloc[0])
+                    & (labels["t_j_ns"] <= gt["t_ns"].iloc[-1])]
+    truth = layout.raw_dir(seq) / "truth.parquet"
+    flags = (edge_flags(pd.read_parquet(truth), labels["t_i_ns"].to_numpy(), labels["t_j_ns"].to_numpy())
+             if truth.exists() else None)
+    m = summarize_label_errors(label_errors(labels, gt), flags)
+    row = {"sequence": seq, "role": params.sequences[seq].role}
+    for part in ("all", "degenerate", "nondegenerate"):
+        if part not in m:
+            continue
+        d = m[part]
+        row[f"{part}_edges"] = d["edges"]
+        for name in ("icp", "pgo", "label"):
+            row[f"{part}_err_{name}"] = 100 * d.get(f"mean_err_t_{name}", np.nan)
+        row[f"{part}_pgo_share"] = d["pgo_fraction"]
+    return row
+
+
 def main() -> None:
     from kiss_imu.config import load_params
     from kiss_imu.io.artifacts import write_text
@@ -77,15 +108,19 @@ def main() -> None:
     if not rows:
         raise SystemExit("no sequence with pseudo-labels and ground truth: run `dvc repro` first")
     df = pd.DataFrame(rows)
+    every = pd.DataFrame([r for seq in params.sequences if (r := all_edges_row(params, seq)) is not None])
     md = (f"# Selection resolution: overlap (voxel {args.voxel:g} m, distance {args.distance:g} m) of ICP, PGO "
           "and the ground-truth relative pose\n\nErrors are mean translation errors in cm over the scored "
           "edges; truth_beats_*: share of edges where the true pose outscores the candidate (0.5 = the "
           "candidate's error is invisible to the score).\n\n" + df.to_markdown(index=False, floatfmt=".2f")
+          + "\n\nEvery valid label (mean translation errors in cm; degenerate = the simulator's flagged "
+          "stretch):\n\n" + every.set_index("sequence").round(2).T.to_markdown()
           + f"\n\nReproduce: `.venv/bin/python benchmarks/selection_resolution.py --edges {args.edges} "
           f"--voxel {args.voxel:g} --distance {args.distance:g} --z {args.z:g}`\n")
     print(md)
     write_text(md, ROOT / "reports" / "selection_resolution.md")
     write_text(df.to_csv(index=False), ROOT / "reports" / "selection_resolution.csv")
+    write_text(every.to_csv(index=False), ROOT / "reports" / "selection_all_edges.csv")
 
 
 if __name__ == "__main__":
