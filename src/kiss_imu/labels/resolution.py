@@ -36,13 +36,15 @@ def score_candidates(reader, labels: pd.DataFrame, gt: pd.DataFrame, T_imu_lidar
     for name in ("icp", "pgo"):
         out[f"err_t_{name}"] = np.linalg.norm(T[name][:, :3, 3] - T["gt"][:, :3, 3], axis=1)
     scans = TimedScans(reader)
-    for name, Tc in T.items():
-        s, n = np.full(len(edges), np.nan), np.zeros(len(edges), np.int64)
-        for k in range(len(edges)):
+    s = {name: np.full(len(edges), np.nan) for name in T}
+    n = {name: np.zeros(len(edges), np.int64) for name in T}
+    for k in range(len(edges)):  # edge-major: each scan pair is read once for all three poses
+        for name, Tc in T.items():
             if np.isfinite(Tc[k]).all():
-                s[k], n[k] = score_edge(scans[si[k]], scans[sj[k]], Tc[k], T_imu_lidar, voxel_size, distance,
-                                        max_range, deskew)
-        out[f"s_{name}"], out[f"n_{name}"] = s, n
+                s[name][k], n[name][k] = score_edge(scans[si[k]], scans[sj[k]], Tc[k], T_imu_lidar, voxel_size,
+                                                    distance, max_range, deskew)
+    for name in T:
+        out[f"s_{name}"], out[f"n_{name}"] = s[name], n[name]
     return pd.DataFrame(out)
 
 
