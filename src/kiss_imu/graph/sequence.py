@@ -41,11 +41,18 @@ class PgoOutput:
     summary: dict = field(default_factory=dict)
 
 
-def edges_to_poses(edges: pd.DataFrame) -> np.ndarray:
-    """(E,4,4) relative poses from the x..qw columns."""
-    T = np.tile(np.eye(4), (len(edges), 1, 1))
-    T[:, :3, :3] = lie.quat_to_matrix(edges[["qx", "qy", "qz", "qw"]].to_numpy(np.float64))
-    T[:, :3, 3] = edges[["x", "y", "z"]].to_numpy(np.float64)
+def edges_to_poses(df: pd.DataFrame, prefix: str = "") -> np.ndarray:
+    """(E,4,4) relative poses from the `<prefix>x..qw` columns; a row with a NaN stays NaN."""
+    cols = [prefix + c for c in ["x", "y", "z", "qx", "qy", "qz", "qw"]]
+    missing = [c for c in cols if c not in df.columns]
+    if missing:
+        raise InputError(f"pose table lacks column(s) {missing}; it has {list(df.columns)}")
+    v = df[cols].to_numpy(np.float64)
+    T = np.full((len(df), 4, 4), np.nan)
+    ok = np.isfinite(v).all(1)
+    T[ok] = np.eye(4)
+    T[ok, :3, :3] = lie.quat_to_matrix(v[ok, 3:])
+    T[ok, :3, 3] = v[ok, :3]
     return T
 
 
@@ -109,7 +116,8 @@ def run_pgo(imu: pd.DataFrame, edges: pd.DataFrame, params, source: str = "ICP e
         pre = preintegrate(iv.gather(gyro), iv.gather(acc), iv.dt, iv.mask).numpy()
 
     ok = edges["ok"].to_numpy(bool)
-    T_icp = edges_to_poses(edges.fillna({c: 0.0 for c in ["x", "y", "z", "qx", "qy", "qz"]} | {"qw": 1.0}))
+    T_icp = edges_to_poses(edges)
+    T_icp[~ok] = np.eye(4)  # failed registrations are not used; keep the arrays finite
     init = initial_states(t_nodes, T_icp, ok, pre, gravity=g, duration=params.init_duration)
     e = np.arange(len(edges))
     n_ok = int(ok.sum())

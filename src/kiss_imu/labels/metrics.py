@@ -8,24 +8,10 @@ import pandas as pd
 
 from kiss_imu import lie
 from kiss_imu.errors import InputError
+from kiss_imu.graph.sequence import edges_to_poses
 from kiss_imu.io.groundtruth import interpolate_poses
 
-__all__ = ["interpolate_poses", "label_poses", "label_errors", "summarize_label_errors", "edge_flags"]
-
-
-def label_poses(df: pd.DataFrame, prefix: str) -> np.ndarray:
-    """(E, 4, 4) relative poses from a labels table's `<prefix>x..qw` columns (NaN rows stay NaN)."""
-    cols = [prefix + c for c in ["x", "y", "z", "qx", "qy", "qz", "qw"]]
-    missing = [c for c in cols if c not in df.columns]
-    if missing:
-        raise InputError(f"labels lack column(s) {missing}; expected the select stage's artifact")
-    v = df[cols].to_numpy(np.float64)
-    T = np.full((len(df), 4, 4), np.nan)
-    ok = np.isfinite(v).all(1)
-    T[ok] = np.eye(4)
-    T[ok, :3, :3] = lie.quat_to_matrix(v[ok, 3:])
-    T[ok, :3, 3] = v[ok, :3]
-    return T
+__all__ = ["interpolate_poses", "label_errors", "summarize_label_errors", "edge_flags"]
 
 
 def label_errors(labels_df: pd.DataFrame, gt: pd.DataFrame) -> pd.DataFrame:
@@ -43,7 +29,7 @@ def label_errors(labels_df: pd.DataFrame, gt: pd.DataFrame) -> pd.DataFrame:
     for name, prefix in (("icp", "icp_"), ("pgo", "pgo_"), ("label", "")):
         if prefix and f"{prefix}qw" not in labels_df:
             continue
-        T = label_poses(labels_df, prefix)
+        T = edges_to_poses(labels_df, prefix)
         out[f"err_t_{name}"] = np.linalg.norm(T[:, :3, 3] - Tg[:, :3, 3], axis=1)
         dR = np.swapaxes(Tg[:, :3, :3], 1, 2) @ np.nan_to_num(T[:, :3, :3])
         ang = np.linalg.norm(lie.so3_log(dR), axis=1)

@@ -13,7 +13,8 @@ import numpy as np
 import pandas as pd
 
 from kiss_imu.errors import InputError
-from kiss_imu.labels.metrics import interpolate_poses, label_poses
+from kiss_imu.graph.sequence import edges_to_poses
+from kiss_imu.labels.metrics import interpolate_poses
 from kiss_imu.labels.selection import choose, score_edge, score_margin
 from kiss_imu.labels.sequence import TimedScans, edge_scans
 
@@ -30,7 +31,7 @@ def score_candidates(reader, labels: pd.DataFrame, gt: pd.DataFrame, T_imu_lidar
     lab = labels.iloc[edges]
     ti, tj = lab["t_i_ns"].to_numpy(np.int64), lab["t_j_ns"].to_numpy(np.int64)
     si, sj = edge_scans(reader, ti, tj)
-    T = {"icp": label_poses(lab, "icp_"), "pgo": label_poses(lab, "pgo_"),
+    T = {"icp": edges_to_poses(lab, "icp_"), "pgo": edges_to_poses(lab, "pgo_"),
          "gt": np.linalg.inv(interpolate_poses(gt, ti, "edge starts")) @ interpolate_poses(gt, tj, "edge ends")}
     out = {"edge": lab["edge"].to_numpy(), "t_i_ns": ti, "t_j_ns": tj}
     for name in ("icp", "pgo"):

@@ -56,7 +56,7 @@ def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lida
     ti, tj = edges["t_i_ns"].to_numpy(np.int64), edges["t_j_ns"].to_numpy(np.int64)
     si, sj = edge_scans(reader, ti, tj)
     icp_ok = edges["ok"].to_numpy(bool)
-    T_icp = edges_to_poses(edges.fillna({c: 0.0 for c in ["x", "y", "z", "qx", "qy", "qz"]} | {"qw": 1.0}))
+    T_icp = edges_to_poses(edges)
     T_icp[~icp_ok] = np.nan
     T_pgo, pgo_ok, anchors = pgo_relative_poses(nodes, ti, tj)
     s_icp = np.full(len(edges), np.nan)
