@@ -9,6 +9,7 @@ from sklearn.mixture import GaussianMixture
 from kiss_imu.config.gmm import GmmParams
 from kiss_imu.errors import ArtifactError, InputError
 from kiss_imu.motion.gmm import MotionModel, fit_gmm, fit_motion_model, fit_scaler, responsibilities
+from kiss_imu.motion.weights import window_weights
 
 NAMES = ("f0", "f1", "f2")
 CENTRES = np.array([[0.0, 0.0, 0.0], [6.0, 0.0, 2.0], [0.0, 7.0, -3.0]])
@@ -90,7 +91,7 @@ def test_fit_is_deterministic_and_model_round_trips_through_json():
     text = json.dumps(a.model.to_json(), sort_keys=True)
     assert text == json.dumps(b.model.to_json(), sort_keys=True)
     back = MotionModel.from_json(json.loads(text))
-    np.testing.assert_array_equal(back.window_weights(a.z), a.weights)
+    np.testing.assert_array_equal(window_weights(back.responsibilities(a.z), back.class_weights), a.weights)
     np.testing.assert_array_equal(back.scaler.transform(x), a.z)
     bad = json.loads(text)
     bad["means"] = bad["means"][:-1]

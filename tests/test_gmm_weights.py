@@ -50,7 +50,8 @@ def test_window_weights_on_known_clusters():
     assert mean_by_cluster[2] > 1.0 > mean_by_cluster[0]
     assert mean_by_cluster[2] > mean_by_cluster[1] > mean_by_cluster[0]
     raw, balanced = occupancy(fit.resp, fit.weights)
-    np.testing.assert_allclose(raw.sum(), 1.0) and np.testing.assert_allclose(balanced.sum(), 1.0)
+    np.testing.assert_allclose(raw.sum(), 1.0)
+    np.testing.assert_allclose(balanced.sum(), 1.0)
     uniform = np.full(3, 1 / 3)
     assert np.abs(balanced - uniform).sum() < 0.5 * np.abs(raw - uniform).sum()
     assert balanced.min() / balanced.max() > raw.min() / raw.max()

@@ -1,7 +1,7 @@
 """The gmm and motion stages end to end on a wheeled robot with known motion labels.
 
-The project simulator (kiss_imu.sim) does not yet expose an IMU stream with motion labels
-through public functions, so this file carries a small planar wheeled-robot IMU model:
+tests/test_motion_sim.py runs the same stages on the project simulator's sequences; this
+file keeps a small planar wheeled-robot IMU model whose turns it controls exactly:
 straight driving with slow heading wander and sensor vibration, plus sharp turns (yaw
 rate bumps of 1 rad/s, slowing down), with white noise and constant biases. The labels
 come from the generator's own yaw-rate profile, as the simulator's truth `motion` would.

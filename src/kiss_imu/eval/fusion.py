@@ -150,8 +150,8 @@ def fuse(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, eta: np.ndarra
                       robust_scale=solver.robust_scale, gravity=gravity, max_iterations=solver.max_iterations,
                       rel_tol=solver.rel_tol,
                       window=solver.window or None, window_prior_info=np.eye(9) * solver.window_prior)
-    log.info("PGO (%s): %d nodes, %d ICP factors (%d withheld), cost %.4g -> %.4g in %d iterations",
-             weights.mode, len(t_nodes), int(usable.sum()), int(withheld.sum()), res.cost_initial, res.cost,
+    log.info("PGO (ICP %s, IMU %s): %d nodes, %d ICP factors (%d withheld), cost %.4g -> %.4g in %d iterations",
+             icp_mode, imu_mode, len(t_nodes), int(usable.sum()), int(withheld.sum()), res.cost_initial, res.cost,
              res.iterations)
     X = res.states
     return FusionResult(t_nodes, X.R, X.p, X.v, int(usable.sum()), int(withheld.sum()), bool(res.converged),

@@ -78,10 +78,6 @@ class MotionModel:
         """gamma_g(z_n) for standardised descriptors z (n, D) -> (n, K), rows sum to 1."""
         return responsibilities(z, self.means, self.covariances, self.mix_weights)
 
-    def window_weights(self, z: np.ndarray) -> np.ndarray:
-        """w_n = sum_g gamma_g(z_n) w~_g for standardised descriptors."""
-        return self.responsibilities(z) @ self.class_weights
-
     def to_json(self) -> dict[str, Any]:
         return {
             "format": MODEL_FORMAT,

@@ -195,8 +195,7 @@ def dataset_section(d: DatasetInputs, sequences: list[SequenceInputs], variants:
         b = d.bic.sort_values("k")
         # The gmm stage marks the K it used: the BIC minimum among the eligible fits (too-small
         # components are not eligible), which need not be the overall minimum of the curve.
-        chosen = b.loc[b["chosen"].astype(bool), "k"] if "chosen" in b else b.loc[[b["bic"].idxmin()], "k"]
-        label = ", ".join(str(int(k)) for k in chosen) or "?"
+        label = ", ".join(str(int(k)) for k in b.loc[b["chosen"].astype(bool), "k"]) or "?"
         return svg.line_chart([svg.Series("BIC", b["k"].to_numpy(), b["bic"].to_numpy())],
                               f"{d.name}: BIC over the number of components (chosen: {label})",
                               "components G", "BIC", f"gmm-bic-{d.name}")
@@ -315,7 +314,7 @@ def sequence_label_errors(s: SequenceInputs) -> pd.DataFrame:
     lab = lab[(lab["t_i_ns"] >= s.gt.t_ns[0]) & (lab["t_j_ns"] <= s.gt.t_ns[-1])]
     gt = pd.DataFrame({"t_ns": s.gt.t_ns, **{c: s.gt.xyz[:, i] for i, c in enumerate("xyz")},
                        **{c: s.gt.quat[:, i] for i, c in enumerate(("qx", "qy", "qz", "qw"))}})
-    return label_errors(lab, gt) if len(lab) else pd.DataFrame({"source": []})
+    return label_errors(lab, gt)
 
 
 def edge_error_rows(s: SequenceInputs) -> list[dict]:

@@ -130,7 +130,7 @@ def _read_csv(path: Path, columns: list[str], what: str) -> pd.DataFrame:
 def load_dataset(name: str, paper_name: str, gmm_dir: Path, motion_path: Path,
                  model_dirs: dict[str, Path]) -> DatasetInputs:
     d = DatasetInputs(name, paper_name)
-    d.bic = _try(d.problems, "BIC curve", lambda: _read_csv(gmm_dir / "bic.csv", ["k", "bic"], "BIC table"))
+    d.bic = _try(d.problems, "BIC curve", lambda: _read_csv(gmm_dir / "bic.csv", ["k", "bic", "chosen"], "BIC table"))
     d.occupancy = _try(d.problems, "GMM occupancy", lambda: _read_csv(
         gmm_dir / "occupancy.csv", ["component", "raw_share", "balanced_share"], "GMM occupancy"))
     d.motion = _try(d.problems, "motion distances", lambda: read_json_checked(
