@@ -26,7 +26,7 @@ import _stage
 import layout
 from kiss_imu.config.params import TRAINED_VARIANTS
 from kiss_imu.errors import InputError, ParamsError
-from kiss_imu.io.artifacts import read_frame_checked, read_json_checked, write_json, write_text
+from kiss_imu.io.artifacts import read_frame_checked, write_json, write_text
 from kiss_imu.model.network import save_model
 from kiss_imu.train import refresh as label_refresh
 from kiss_imu.train.dataset import (GT_COLUMNS, IMU_COLUMNS, LABEL_COLUMNS, NODE_COLUMNS, SequenceSamples,
@@ -87,10 +87,9 @@ def sequence_samples(seq, states, imu, weight_fn, p):
 
 def refresh_inputs(params, seq: str, imu) -> label_refresh.RefreshInputs:
     """Everything a refresh of `seq` reuses: ICP edges and scores, prepared scans, PGO states."""
-    from kiss_imu.graph import States
-    from kiss_imu.io.scans import ScanReader
+    from kiss_imu.graph.sequence import edges_to_poses, states_from_nodes
+    from kiss_imu.io.scans import ScanReader, read_extrinsic
     from kiss_imu.lidar import lidar_pose_from_imu, overlap, prepare
-    from kiss_imu.lie import quat_to_matrix
 
     ext = layout.extract_dir(params, seq)
     icp_file, pgo_file = layout.icp_path(params, seq), layout.pgo_path(params, seq)
@@ -98,14 +97,15 @@ def refresh_inputs(params, seq: str, imu) -> label_refresh.RefreshInputs:
                              what="ICP edges")
     nodes = read_frame_checked(pgo_file, NODE_COLUMNS, what="PGO nodes").sort_values("node")
     t = nodes["t_ns"].to_numpy(np.int64)
-    if len(t) != len(icp) + 1 or np.any(t[:-1] != icp["t_i_ns"].to_numpy()) or np.any(t[1:] != icp["t_j_ns"].to_numpy()):
+    labels = read_frame_checked(layout.labels_path(params, seq), ("t_i_ns", "source"), what="labels")
+    # The pgo stage trims edges outside the IMU stream: refresh the edges it kept.
+    icp = icp[np.isin(icp["t_i_ns"].to_numpy(np.int64), t[:-1])].reset_index(drop=True)
+    labels = labels[np.isin(labels["t_i_ns"].to_numpy(np.int64), t[:-1])].reset_index(drop=True)
+    if (len(t) != len(icp) + 1 or len(labels) != len(icp) or np.any(t[:-1] != icp["t_i_ns"].to_numpy())
+            or np.any(t[1:] != icp["t_j_ns"].to_numpy())):
         raise InputError(f"{pgo_file}: node times do not match the edges of {icp_file} "
                          f"({len(t)} nodes, {len(icp)} edges); expected edge k from node k to node k+1")
-    labels = read_frame_checked(layout.labels_path(params, seq), ("source",), what="labels")
-    T = np.zeros((len(icp), 4, 4))
-    T[:, :3, :3] = quat_to_matrix(icp[["qx", "qy", "qz", "qw"]].to_numpy(np.float64))
-    T[:, :3, 3] = icp[["x", "y", "z"]].to_numpy(np.float64)
-    T[:, 3, 3] = 1.0
+    T = edges_to_poses(icp)
     ok = icp["ok"].to_numpy(bool) & np.isfinite(T).all((1, 2))
     T[~ok] = np.eye(4)
     reader = ScanReader(ext)
@@ -116,17 +116,15 @@ def refresh_inputs(params, seq: str, imu) -> label_refresh.RefreshInputs:
                          f"({len(missing)} in all); expected one scan per PGO node")
     o = params.overlap
     scans = [prepare(reader.scan(row_of[int(x)])[0], o.voxel_size, o.max_range) for x in t]
-    T_il = np.asarray(read_json_checked(ext / "extract.json", ("T_imu_lidar",), what="extraction summary")
-                      ["T_imu_lidar"], dtype=np.float64).reshape(4, 4)
+    T_il = read_extrinsic(ext)
     s_icp = np.array([overlap(scans[k], scans[k + 1], lidar_pose_from_imu(T[k], T_il), o.distance) if ok[k]
                       else 0.0 for k in range(len(T))])
-    pgo = States(quat_to_matrix(nodes[["qx", "qy", "qz", "qw"]].to_numpy(np.float64)),
-                 nodes[["x", "y", "z"]].to_numpy(np.float64), nodes[["vx", "vy", "vz"]].to_numpy(np.float64))
+    pgo = states_from_nodes(nodes)
     return label_refresh.RefreshInputs(seq, imu[0], imu[1], t, T, ok, s_icp, scans, T_il, pgo,
                                        labels["source"].to_numpy(str))
 
 
-def make_refresher(params, seqs, imus, weight_fns):
+def make_refresher(params, imus, weight_fns):
     """fit()'s refresh callback: new labels for every training sequence from the network."""
     p, g = params.train, params.pgo
     settings = label_refresh.RefreshSettings(w_icp=g.w_icp, overlap_distance=params.overlap.distance,
@@ -194,7 +192,7 @@ def main(params, argv):
     ckpt = out / "checkpoint.pt"
     refresher = None
     if p.refresh_every > 0:
-        refresher = make_refresher(params, seqs, imus, weight_fns)
+        refresher = make_refresher(params, imus, weight_fns)
     res = fit(train_set, val_set, p, checkpoint=ckpt, progress=True, refresh=refresher)
     metrics = {"dataset": dataset, "variant": variant, "sequences": counts, **res.metrics,
                "nonfinite_first": res.nonfinite[:20]}

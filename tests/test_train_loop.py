@@ -117,6 +117,15 @@ def test_a_training_set_without_usable_labels_fails_clearly():
         fit(ds, ds, _params())
 
 
+def test_a_validation_set_with_no_finite_sample_never_picks_an_epoch():
+    train, _, _ = _small_set(duration=6.0)
+    val, _, _ = _small_set(duration=4.0)  # its own stream, so the training data stay finite
+    val.stream[:] = float("nan")  # every validation window non-finite: no score, not a perfect 0
+    p = _params()
+    with pytest.raises(InputError, match=r"no usable epoch"):
+        fit(train, val, p)
+
+
 def test_zero_weight_samples_contribute_no_gradient():
     ds, _, _ = _small_set()
     p = _params()

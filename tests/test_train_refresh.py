@@ -67,12 +67,17 @@ def test_refresh_switches_corrupted_icp_edges_to_pgo_and_counts_switches():
     with torch.no_grad():  # an exact IMU: the network must not change it
         for q in (net.sigma_head.weight, net.sigma_head.bias, net.sigma_skip.weight):
             q.zero_()
-    # z = 0: the paper's plain comparison; ICP is exact here off the corrupted edges, so it must win there
+    # z = 0: the paper's plain comparison. ICP is exact off the corrupted edges: PGO takes
+    # those, and elsewhere at most a couple of near-ties (PGO, nearly exact too, scoring higher).
     res = refresh_sequence(net, inp, RefreshSettings(w_icp=1.0, overlap_distance=0.3, selection_z=0.0))
-    assert set(np.flatnonzero(res.sources == "pgo")) >= set(bad)
-    # with a margin, ties go to PGO: a superset of those edges, the corrupted ones included
+    pgo0 = np.flatnonzero(res.sources == "pgo")
+    extra = np.setdiff1d(pgo0, bad)
+    assert set(bad) <= set(pgo0) and len(extra) <= 2
+    assert (np.abs(res.s_pgo[extra] - s_icp[extra]) < 0.01).all()
+    # with a margin, ties go to PGO: strictly more edges, the z = 0 ones included
     res_z = refresh_sequence(net, inp, RefreshSettings(w_icp=1.0, overlap_distance=0.3, selection_z=2.0))
-    assert set(np.flatnonzero(res_z.sources == "pgo")) >= set(np.flatnonzero(res.sources == "pgo"))
+    pgo2 = np.flatnonzero(res_z.sources == "pgo")
+    assert set(pgo2) > set(pgo0)
     assert (res.s_pgo[bad] > s_icp[bad] + 0.05).all()
     assert res.switched == int((res.sources != old).sum())
     assert res.switched >= len(bad)
@@ -147,3 +152,12 @@ def test_train_stage_refreshes_labels_and_records_the_switch_share(tree):
     # an integer count of edges, at least the corrupted ones (overlap ties decide the rest)
     assert abs(switched - round(switched)) < 1e-6 and len(bad) <= round(switched) < len(T)
     assert np.isfinite(curves["val_loss"]).all()
+    # The pgo stage trims the edges outside the IMU stream: the refresh keeps the edges it kept
+    # (before, node and edge counts had to match exactly and any trimmed recording failed).
+    nodes = pd.read_parquet(layout.pgo_path(params, "s1")).iloc[2:]
+    write_table(nodes.assign(node=np.arange(len(nodes), dtype=np.int32)), layout.pgo_path(params, "s1"))
+    imu = pd.read_parquet(ext / "imu.parquet")
+    inp = train_stage.refresh_inputs(params, "s1", (imu["t_ns"].to_numpy(), imu.iloc[:, 1:].to_numpy()))
+    np.testing.assert_array_equal(inp.node_t_ns, t[2:])
+    np.testing.assert_allclose(inp.icp_T, T[2:], atol=1e-12)
+    assert len(inp.sources) == len(T) - 2 and len(inp.s_icp) == len(T) - 2

@@ -111,13 +111,20 @@ def test_supervised_variant_trains_on_ground_truth_and_needs_it(tree):
     seq, _ = simulate(duration_s=6.0, name="s1")
     t = np.arange(seq.t_ns[0], seq.t_ns[-1], 2_500_000)
     s = (t - seq.t_ns[0]) * 1e-9
-    q, p = matrix_to_quat(rotation(s)), position(s)
-    write_table(pd.DataFrame({"t_ns": t, "x": p[:, 0], "y": p[:, 1], "z": p[:, 2], "qx": q[:, 0], "qy": q[:, 1],
-                              "qz": q[:, 2], "qw": q[:, 3]}), ext / "gt.parquet")
-    train_stage.main(params, ["d", "supervised"])
-    metrics = json.loads(_outputs("supervised")["metrics.json"])
-    # ground truth is exact here: the held-out position error is far below the raw IMU's
-    assert metrics["best_val_L_p"] < 0.01
+    q = matrix_to_quat(rotation(s))
+
+    def held_out_position_loss(p):
+        write_table(pd.DataFrame({"t_ns": t, "x": p[:, 0], "y": p[:, 1], "z": p[:, 2], "qx": q[:, 0],
+                                  "qy": q[:, 1], "qz": q[:, 2], "qw": q[:, 3]}), ext / "gt.parquet")
+        train_stage.main(params, ["d", "supervised"])
+        return json.loads(_outputs("supervised")["metrics.json"])["best_val_L_p"]
+
+    exact = held_out_position_loss(position(s))
+    # The same trajectory plus a 2 m/s^2 acceleration the IMU does not see (a constant velocity
+    # offset would not do: the labels' own velocity anchors each interval): if the stage trains
+    # and scores on gt.parquet, its held-out position loss must grow by far.
+    drifted = held_out_position_loss(position(s) + np.outer(s * s, [1.0, 0.0, 0.0]))
+    assert exact < 0.01 and drifted > 10 * exact
 
 
 def test_no_usable_labels_fail_with_the_files_named(tree):

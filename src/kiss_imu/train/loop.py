@@ -98,7 +98,8 @@ def _evaluate(net: ImuNet, data: IntervalSet, p: TrainParams, device: torch.devi
             for k, v in parts.items():
                 sums[k] += float(v[ok].sum())
     net.train()
-    out = {k: v / max(n_ok, 1) for k, v in sums.items()}
+    # No finite sample is no score at all (NaN), not a perfect one.
+    out = {k: v / n_ok if n_ok else float("nan") for k, v in sums.items()}
     out["nonfinite"] = len(data) - n_ok
     return out
 
@@ -174,6 +175,8 @@ def fit(train_set: IntervalSet, val_set: IntervalSet, params: TrainParams, *, ch
         if refresh is not None and p.refresh_every > 0 and epoch > 0 and epoch % p.refresh_every == 0:
             train_set, val_set, switched = refresh(net, epoch)
             refreshed = True
+            # Validation losses against the old labels do not rank epochs against the new ones.
+            best = {"epoch": -1, "loss": math.inf, "state": None}
         rng = np.random.default_rng([p.seed, epoch])
         order = torch.from_numpy(rng.permutation(len(train_set)))
         n_batches = math.ceil(len(train_set) / p.batch_size)
@@ -220,14 +223,15 @@ def fit(train_set: IntervalSet, val_set: IntervalSet, params: TrainParams, *, ch
             _save_checkpoint(checkpoint, {
                 "format": CHECKPOINT_FORMAT, "fingerprint": fingerprint, "epoch": epoch + 1,
                 "net": net.state_dict(), "opt": opt.state_dict(), "curves": curves, "nonfinite": nonfinite,
-                "best": best, "train_set": train_set if refreshed or state_has_refresh(curves) else None,
-                "val_set": val_set if refreshed or state_has_refresh(curves) else None})
+                "best": best, "train_set": train_set if state_has_refresh(curves) else None,
+                "val_set": val_set if state_has_refresh(curves) else None})
         if on_epoch_end is not None:
             on_epoch_end(epoch + 1)
 
     if best["state"] is None:
-        raise InputError(f"training produced no usable epoch: all {skipped_total} batches were non-finite "
-                         f"(first: {nonfinite[:1]})")
+        raise InputError(f"training produced no usable epoch since the last label refresh: every batch was "
+                         f"non-finite or the validation loss never was finite ({skipped_total} batches skipped; "
+                         f"first non-finite: {nonfinite[:1]})")
     net.load_state_dict(best["state"])
     net.eval()
     last = curves[-1]

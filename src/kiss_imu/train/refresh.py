@@ -10,12 +10,10 @@ clouds with their KD-trees (`kiss_imu.lidar.prepare`). A refresh then
    information w_icp I, IMU factors with the inverse propagated covariance, node 0 held
    by a prior at the previous PGO solution, warm-started there;
 3. scores each PGO relative pose with the symmetric overlap (eq. 7) and keeps, per edge,
-   the source with the higher score (`kiss_imu.labels.choose`: ICP wins ties, a failed
-   ICP edge takes PGO);
-4. chains the supervisory states as the select stage does (`kiss_imu.labels.
-   supervisory_states`: T_{k+1} = T_k dT_k, v_{k+1} = (p_{k+1} - p_k) / dt, restarting at
-   the PGO state after an invalid edge) and turns them into training states with
-   `pseudo_label_states`, exactly as for the select stage's labels.
+   the source by the select stage's rule and builds the label table with its own function
+   (`kiss_imu.labels.label_table`: `choose` with the `selection_z` margin, then the chained
+   supervisory states, restarting at the PGO state after an invalid edge), and turns it into
+   training states with `pseudo_label_states`, exactly as for the select stage's labels.
 The share of edges whose source changed is reported (curves.csv: label_switch_share).
 """
 
@@ -30,9 +28,9 @@ import torch
 
 from kiss_imu import graph
 from kiss_imu import imu as imu_math
-from kiss_imu.labels.selection import choose, score_margin, supervisory_states
+from kiss_imu.graph.sequence import nodes_frame
+from kiss_imu.labels.selection import label_table, score_margin
 from kiss_imu.lidar import PreparedScan, lidar_pose_from_imu, overlap
-from kiss_imu.lie import matrix_to_quat
 from kiss_imu.model.network import ImuNet, infer_stream
 from kiss_imu.train.dataset import EdgeStates, pseudo_label_states
 
@@ -107,44 +105,14 @@ def refresh_sequence(net: ImuNet, inp: RefreshInputs, s: RefreshSettings) -> Ref
     pgo_ok = np.isfinite(rel_pgo).all((1, 2))
     n_vox = np.array([inp.scans[k].n + inp.scans[k + 1].n for k in range(n_edges)])
     margin = score_margin(np.asarray(inp.s_icp, np.float64), n_vox, s_pgo, n_vox, s.selection_z)
-    sources = choose(np.asarray(inp.s_icp, np.float64), s_pgo, icp_ok, pgo_ok, margin)
-    use_pgo = sources == "pgo"
-    rel = np.where(use_pgo[:, None, None], rel_pgo, np.asarray(inp.icp_T))
-    valid = np.where(use_pgo, pgo_ok, icp_ok) & np.isfinite(rel).all((1, 2))
     X = res.states
-    R_j, p_j, v_j = supervisory_states(t[:-1], t[1:], rel, valid, X.select(slice(0, n_edges)))
-    states = pseudo_label_states(_label_frame(t, rel, R_j, p_j, v_j, valid), _node_frame(t, X), where=inp.name,
-                                 anchor=s.label_anchor)
+    edges = pd.DataFrame({"edge": idx.astype(np.int32), "t_i_ns": t[:-1], "t_j_ns": t[1:]})
+    labels = label_table(edges, np.asarray(inp.icp_T), icp_ok, rel_pgo, pgo_ok, np.asarray(inp.s_icp, np.float64),
+                         s_pgo, margin, X.select(slice(0, n_edges)))
+    sources = labels["source"].to_numpy(str)
+    use_pgo = sources == "pgo"
+    states = pseudo_label_states(labels, nodes_frame(t, X), where=inp.name, anchor=s.label_anchor)
     switched = int((sources != np.asarray(inp.sources)).sum())
     log.info("refresh %s: %d of %d labels switched source (%d now from PGO), PGO cost %.4g -> %.4g",
              inp.name, switched, n_edges, int(use_pgo.sum()), res.cost_initial, res.cost)
     return RefreshResult(states, sources, s_pgo, switched, X)
-
-
-def _quat_or_nan(R: np.ndarray) -> np.ndarray:
-    q = np.full(R.shape[:-2] + (4,), np.nan)
-    ok = np.isfinite(R).all((-1, -2))
-    q[ok] = matrix_to_quat(R[ok])
-    return q
-
-
-def _label_frame(t, rel, R, p, v, valid) -> pd.DataFrame:
-    """The label columns `pseudo_label_states` reads, as the select stage writes them."""
-    q = _quat_or_nan(R)
-    dq = _quat_or_nan(rel[:, :3, :3])
-    cols = {"t_i_ns": t[:-1], "t_j_ns": t[1:], "valid": valid}
-    cols.update({c: rel[:, k, 3] for k, c in enumerate("xyz")})
-    cols.update({c: dq[:, k] for k, c in enumerate(("qx", "qy", "qz", "qw"))})
-    cols.update({c: p[:, k] for k, c in enumerate(("px", "py", "pz"))})
-    cols.update({c: q[:, k] for k, c in enumerate(("rqx", "rqy", "rqz", "rqw"))})
-    cols.update({c: v[:, k] for k, c in enumerate(("vx", "vy", "vz"))})
-    return pd.DataFrame(cols)
-
-
-def _node_frame(t, X: graph.States) -> pd.DataFrame:
-    q = matrix_to_quat(X.R)
-    cols = {"t_ns": t}
-    cols.update({c: X.p[:, k] for k, c in enumerate("xyz")})
-    cols.update({c: q[:, k] for k, c in enumerate(("qx", "qy", "qz", "qw"))})
-    cols.update({c: X.v[:, k] for k, c in enumerate(("vx", "vy", "vz"))})
-    return pd.DataFrame(cols)
