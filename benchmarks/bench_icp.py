@@ -194,7 +194,7 @@ def _sim_scans(params, key: str):
     `key` may be `KEY@SCENE`: sequence KEY driven through scene SCENE instead of its own.
     """
     from kiss_imu.lidar.transforms import matrix_to_pose, pose_to_matrix
-    from kiss_imu.sim.simulate import build, stream
+    from kiss_imu.sim.simulate import build, sweeps
 
     key, _, scene = key.partition("@")
     sim = params.simulation
@@ -202,10 +202,8 @@ def _sim_scans(params, key: str):
         seqs = {key: sim.sequences[key].model_copy(update={"scene": scene})}
         sim = sim.model_copy(update={"sequences": seqs})
     m = build(sim, key)
-    rng = stream(m.seq.seed, 2)
     scans, t_end = [], []
-    for k in range(m.lidar.n_sweeps(m.seq.duration_s)):
-        sw = m.lidar.sweep(k, m.traj, m.scene, rng)
+    for k, sw in enumerate(sweeps(m)):  # the sweeps the bag holds
         t_pt = np.broadcast_to(sw.column_ns[None, :], sw.hit.shape)[sw.hit]
         scans.append((k, sw.xyz[sw.hit], (t_pt - t_pt.min()) * 1e-9))
         t_end.append(int(t_pt.max()))

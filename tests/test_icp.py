@@ -131,7 +131,7 @@ def test_degeneracy_closed_forms():
                               + [np.c_[rng.uniform(-20, 20, 2000), rng.uniform(-2, 2, 2000), np.full(2000, z)]
                                  for z in (-1.0, 1.5)])
     assert degeneracy(plane, 0.5, 10) < 1e-6
-    assert degeneracy(corridor, 0.5, 10) < 0.01  # PCA noise only (threshold 0.15)
+    assert degeneracy(corridor, 0.5, 10) < 0.01  # PCA noise only (icp.min_degeneracy 0.08)
     assert degeneracy(sphere, 0.5, 10) == pytest.approx(1 / 3, abs=0.02)
     assert degeneracy(room, 0.5, 10) == pytest.approx(1 / 3, abs=0.03)
 
@@ -279,3 +279,19 @@ def test_degeneracy_indicator_is_low_where_the_simulator_sees_only_ground(sim_tr
     d_open = run_odometry(it, t_o, T_il, IcpParams(), OverlapParams()).edges.column("degeneracy").to_numpy()
     assert np.median(d_open) < 0.2 * np.median(d_rich), (np.median(d_open), np.median(d_rich))
     assert np.mean(d_open < IcpParams().min_degeneracy) > 0.9 and (d_rich > IcpParams().min_degeneracy).all()
+
+
+def test_small_gicp_deskew_normalises_times_over_the_whole_sweep():
+    """The range crop may keep points of one time only: deskewing must not divide 0 by 0."""
+    from kiss_imu.lidar.gicp_backend import SmallGicpBackend
+
+    rng = np.random.default_rng(2)
+    near = np.c_[rng.uniform(-8, 8, (3000, 2)), rng.uniform(-1, 2, 3000)]
+    far = np.array([[150.0, 0.0, 0.0], [0.0, 150.0, 0.0]])  # cropped by max_range 100 m
+    xyz = np.r_[near, far]
+    dt = np.r_[np.full(len(near), 0.05), [0.0, 0.1]]
+    backend = SmallGicpBackend(IcpParams(backend="small_gicp"))
+    for _ in range(2):  # the second scan is registered against the first
+        reg = backend.register(xyz, dt)
+        assert np.isfinite(reg.points).all() and len(reg.points) == len(near)
+    assert np.isfinite(reg.pose).all() and reg.n_points > 100

@@ -160,25 +160,24 @@ def sim_sequence(key: str, preset: str = "tiny", n_scans: int | None = None, **o
 
     from kiss_imu.config.sim import SimulationParams
     from kiss_imu.lidar.transforms import pose_to_matrix
-    from kiss_imu.sim.simulate import build, stream
+    from itertools import islice
+
+    from kiss_imu.sim.simulate import build, sweeps
 
     conf = Path(__file__).resolve().parent.parent / "conf"
     sim = yaml.safe_load((conf / "simulation" / "default.yaml").read_text())
     seqs = yaml.safe_load((conf / "dataset" / f"{preset}.yaml").read_text())["simulation"]["sequences"]
     sim["sequences"] = {key: {**seqs[key], **overrides}}
     m = build(SimulationParams.model_validate(sim), key)
-    rng = stream(m.seq.seed, 2)
-    n = m.lidar.n_sweeps(m.seq.duration_s) if n_scans is None else n_scans
     scans, t_end = [], []
-    for k in range(n):
-        sw = m.lidar.sweep(k, m.traj, m.scene, rng)
+    for sw in islice(sweeps(m), n_scans):  # the sweeps the bag would hold (n_scans None: all)
         hit = sw.hit
         t_pt = np.broadcast_to(sw.column_ns[None, :], hit.shape)[hit]
         scans.append((sw.xyz[hit], (t_pt - t_pt.min()) * 1e-9))
         t_end.append(int(t_pt.max()))
     t_end = np.asarray(t_end, dtype=np.int64)
     st = m.traj.state(t_end / 1e9)
-    T_w_imu = np.tile(np.eye(4), (n, 1, 1))
+    T_w_imu = np.tile(np.eye(4), (len(t_end), 1, 1))
     T_w_imu[:, :3, :3] = st.rot.as_matrix()
     T_w_imu[:, :3, 3] = st.p
     return scans, t_end, T_w_imu, pose_to_matrix(np.asarray(m.platform.T_imu_lidar)), m.scene.degenerate(st.p[:, :2])

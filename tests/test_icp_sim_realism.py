@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from kiss_imu.config.compose import compose_params
 from kiss_imu.config.params import validate_params
@@ -33,9 +32,7 @@ def params():
 def odometry_vs_truth(params, key: str, first: int = 0, n: int = N_SWEEPS):
     """(ICP edges, true relative poses (n-1, 4, 4), truth state at the scan ends, scene)."""
     m = simulate.build(params.simulation, key)
-    T_il = np.eye(4)
-    T_il[:3, :3] = Rotation.from_quat(m.platform.T_imu_lidar[3:]).as_matrix()
-    T_il[:3, 3] = m.platform.T_imu_lidar[:3]
+    T_il = pose_to_matrix(np.asarray(m.platform.T_imu_lidar))
     scans, t_end = [], []
     rng = simulate.stream(m.seq.seed, 99)
     for i, k in enumerate(range(first, first + n)):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import pickle
 
 import numpy as np
 import pytest
@@ -76,9 +75,6 @@ def test_overlap_equals_brute_force_on_small_clouds(seed):
         want = _brute_force(pa.points, pb.points, T, d)
         assert got == pytest.approx(want, abs=1e-12)
     assert 0.0 < overlap(pa, pb, T, 0.15) < 1.0
-    qa, qb = pickle.loads(pickle.dumps(pa)), pickle.loads(pickle.dumps(pb))  # the KD-tree is rebuilt
-    np.testing.assert_array_equal(qa.points, pa.points)
-    assert overlap(qa, qb, T, 0.15) == overlap(pa, pb, T, 0.15)
 
 
 @pytest.mark.parametrize("seed", range(5))

@@ -6,13 +6,14 @@ clip((d - r) / r, 0, 1). Counted against the Poisson expectation of that closed 
 """
 
 import numpy as np
+import pytest
 
 from kiss_imu.config.sim import SceneParams
 from kiss_imu.sim.scenes import build_scene
 from kiss_imu.sim.terrain import Terrain
 
 R_OPEN = 15.0
-DENSITY = 1000.0  # bushes per ha
+DENSITY = 4000.0  # bushes per ha: enough counts to tell a linear ramp from a flat thinning
 
 
 def expected(a: float, b: float) -> float:
@@ -39,8 +40,12 @@ def test_objects_cleared_then_thinned_linearly_around_the_open_stretch():
     for a, b in [(R_OPEN, 1.5 * R_OPEN), (1.5 * R_OPEN, 2 * R_OPEN), (2 * R_OPEN, 2.5 * R_OPEN)]:
         n, mu = int(((d >= a) & (d < b)).sum()), expected(a, b)
         assert abs(n - mu) < 4 * np.sqrt(mu), (a, b, n, mu)
-    # The ramp's two halves differ by a factor (closed form 2.7 here): a flat thinning would fail.
-    assert expected(1.5 * R_OPEN, 2 * R_OPEN) / expected(R_OPEN, 1.5 * R_OPEN) > 2.5
+    # The ramp's outer half holds 4x the inner half's objects (closed form); a flat thinning
+    # would give the annuli's area ratio, 1.4. Observed counts must side with the ramp.
+    n_in = int(((d >= R_OPEN) & (d < 1.5 * R_OPEN)).sum())
+    n_out = int(((d >= 1.5 * R_OPEN) & (d < 2 * R_OPEN)).sum())
+    assert expected(1.5 * R_OPEN, 2 * R_OPEN) / expected(R_OPEN, 1.5 * R_OPEN) == pytest.approx(4.0)
+    assert n_out / n_in > 2.5
 
 
 def test_without_open_stretch_density_is_uniform():

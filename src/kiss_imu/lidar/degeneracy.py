@@ -46,13 +46,6 @@ def fast_normals(xyz: np.ndarray, k: int) -> np.ndarray:
     return np.asarray(cloud.normals())[:, :3]
 
 
-def point_to_plane_information(xyz: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """The 6x6 H above, order [translation, rotation/r]."""
-    r = np.sqrt(np.mean(np.einsum("ij,ij->i", xyz, xyz)))
-    J = np.concatenate([n, np.cross(xyz, n) / max(r, 1e-9)], axis=1)
-    return J.T @ J / len(xyz)
-
-
 def degeneracy(xyz: np.ndarray, voxel_size: float, k: int) -> float:
     """lambda_min(H_tt) of a scan (LiDAR frame) voxelised at `voxel_size`; NaN if k + 1 voxels with normals do not remain."""
     pts = voxel_set(np.asarray(xyz, dtype=np.float64), voxel_size)
@@ -62,4 +55,4 @@ def degeneracy(xyz: np.ndarray, voxel_size: float, k: int) -> float:
     n = n[np.einsum("ij,ij->i", n, n) > 0.5]
     if len(n) <= k:
         return float("nan")
-    return float(np.linalg.eigvalsh(n.T @ n / len(n))[0])  # = point_to_plane_information(...)[:3, :3]
+    return float(np.linalg.eigvalsh(n.T @ n / len(n))[0])  # H_tt of the docstring

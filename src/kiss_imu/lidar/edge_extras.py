@@ -32,8 +32,8 @@ class EdgeExtras:
         prev, self.prev = self.prev, prep
         if T_l is None:
             return None
-        score = overlap(prev, prep, T_l, self.ov.distance) if prep.n and prev.n else 0.0
-        deg = degeneracy(points, self.icp.degeneracy_voxel, self.icp.degeneracy_neighbors) if len(points) else np.nan
+        score = overlap(prev, prep, T_l, self.ov.distance)  # 0 when either scan is empty
+        deg = degeneracy(points, self.icp.degeneracy_voxel, self.icp.degeneracy_neighbors)  # NaN when too few
         return float(score), float(deg)
 
 

@@ -34,8 +34,9 @@ class SmallGicpBackend:
         keep = (r2 <= p.max_range**2) & (r2 >= p.min_range**2)
         pts = np.asarray(xyz[keep], dtype=np.float64)
         if p.deskew and dt_s is not None:
-            t = dt_s[keep]
-            s = (t - t.min()) / (t.max() - t.min())
+            # Normalised over the whole sweep (as KISS-ICP does), not over the points kept: the
+            # crop may leave points of a single time (0/0), and the sweep's span is the motion's.
+            s = ((dt_s - dt_s.min()) / np.ptp(dt_s))[keep]
             pts = deskew(pts, s, self._delta)
         cloud, tree = sg.preprocess_points(pts, downsampling_resolution=p.gicp_downsampling,
                                            num_neighbors=p.gicp_neighbors, num_threads=p.num_threads)
@@ -49,8 +50,11 @@ class SmallGicpBackend:
                 res = sg.align(self._target[0], cloud, self._target[1], registration_type="GICP", **common)
             T = np.array(res.T_target_source)
             iterations, converged = int(res.iterations), bool(res.converged)
-            self._delta = T
-            self._pose = self._pose @ T
+            if np.isfinite(T).all():
+                self._delta = T
+                self._pose = self._pose @ T
+            else:  # keep the motion model: a NaN pose would poison every later prediction
+                converged = False
         if p.gicp_type == "VGICP":
             vmap = sg.GaussianVoxelMap(p.gicp_voxel_resolution)
             vmap.insert(cloud)

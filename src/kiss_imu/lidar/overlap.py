@@ -39,9 +39,6 @@ class PreparedScan:
     def n(self) -> int:
         return len(self.points)
 
-    def __reduce__(self):  # small_gicp's KdTree does not pickle: rebuild it from the points
-        return _with_tree, (self.points, self.voxel_size)
-
 
 def voxel_downsample(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
     """Keep the first point (in input order) of every occupied voxel of edge `voxel_size`.
@@ -123,6 +120,5 @@ def overlap(a: PreparedScan, b: PreparedScan, T_a_b: np.ndarray, distance: float
     return 0.5 * (o_ab + o_ba)
 
 
-def lidar_pose_from_imu(T_imu_i_j: np.ndarray, T_imu_lidar: np.ndarray) -> np.ndarray:
-    """IMU-frame relative pose (PGO node i -> j) -> the T_a_b that `overlap` takes for scans i (a) and j (b)."""
-    return imu_to_lidar(np.asarray(T_imu_i_j, dtype=np.float64), np.asarray(T_imu_lidar, dtype=np.float64))
+# An IMU-frame relative pose (PGO node i -> j) -> the T_a_b that `overlap` takes for scans i (a), j (b).
+lidar_pose_from_imu = imu_to_lidar
