@@ -104,8 +104,7 @@ def run_ours(n: int, tol: float):
                       gravity=(0, 0, -9.81), max_iterations=50, rel_tol=tol)
     t2 = time.perf_counter()
     return dict(build_s=t1 - t0, solve_s=t2 - t1, iterations=res.iterations, cost=res.cost,
-                peak_mb=_peak_mb() - rss0, p=_rel_t(res.states.R, res.states.p),
-                pos_err=float(np.abs(res.states.p - truth.p).max()))
+                peak_mb=_peak_mb() - rss0, p=_rel_t(res.states.R, res.states.p))
 
 
 def _rel_t(R, p):
@@ -146,7 +145,7 @@ def run_gtsam(n: int, tol: float):
     p = np.array([res.atPose3(X(k)).rotation().matrix().T @ (res.atPose3(X(k + 1)).translation()
                   - res.atPose3(X(k)).translation()) for k in range(n - 1)])
     return dict(build_s=t1 - t0, solve_s=t2 - t1, iterations=opt.iterations(), cost=graph.error(res),
-                peak_mb=_peak_mb() - rss0, p=p, pos_err=float("nan"))
+                peak_mb=_peak_mb() - rss0, p=p)
 
 
 def preintegration_throughput(B=5000, K=20, repeats=3):
@@ -206,7 +205,7 @@ def main():
                     row[name] = ex.submit(_child, f"run_{name}", n, tol).result()
                 except cf.process.BrokenProcessPool:  # e.g. gtsam segfaulting on a 100k chain
                     row[name] = dict(build_s=np.nan, solve_s=np.nan, iterations=0, cost=np.nan,
-                                     peak_mb=np.nan, p=None, pos_err=np.nan, crashed=True)
+                                     peak_mb=np.nan, p=None, crashed=True)
         ok = row["ours"]["p"] is not None and row["gtsam"]["p"] is not None
         row["agree_m"] = float(np.abs(row["ours"]["p"] - row["gtsam"]["p"]).max()) if ok else float("nan")
         results.append(row)

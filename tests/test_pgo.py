@@ -73,7 +73,7 @@ def test_recovers_trajectory_and_is_statistically_consistent():
     dof = 15 * (n - 1) + 9 - 9 * n
     assert abs(2 * res.cost - dof) < 4 * np.sqrt(2 * dof)
     # The minimum is below the cost of the truth itself (it is the least-squares optimum).
-    assert res.cost <= graph_cost(t, X, pose, imu, _prior(X), gravity=G)[0]
+    assert res.cost <= graph_cost(X, pose, imu, _prior(X), gravity=G)[0]
 
 
 def test_gradient_is_zero_at_the_solution():
@@ -95,7 +95,7 @@ def test_gradient_is_zero_at_the_solution():
                 Y = res.states
                 Rn = Y.R @ lie.so3_exp(sgn * d[:, :3])
                 pn = Y.p + np.einsum("nij,nj->ni", Y.R, sgn * d[:, 3:6])
-                cs.append(graph_cost(t, States(Rn, pn, Y.v + sgn * d[:, 6:]), pose, imu, _prior(X), gravity=G)[0])
+                cs.append(graph_cost(States(Rn, pn, Y.v + sgn * d[:, 6:]), pose, imu, _prior(X), gravity=G)[0])
             grad = (cs[0] - cs[1]) / (2 * eps)
             curv = (cs[0] + cs[1] - 2 * c0) / eps ** 2
             assert curv > 0
@@ -116,7 +116,7 @@ def test_windowed_mode_recovers_too():
     # Windows lose the later edges' information on earlier nodes: per edge close to the batch
     # solution and far better than ICP; the first window is the batch problem restricted.
     assert e_full <= 1.01 * e_win and e_win < 0.5 * icp_edge
-    assert win.cost >= 0 and win.converged
+    assert win.converged
 
 
 def test_huber_kernel_resists_a_gross_icp_outlier():
@@ -148,11 +148,14 @@ def test_initialisation_from_gravity_static_and_moving():
     z_init = np.swapaxes(init.R, 1, 2)[:, :, 2]
     ang = np.arccos(np.clip((z_true * z_init).sum(1), -1, 1))
     assert ang.max() < 0.01  # finite-difference velocities are the only error
-    # A missing ICP edge is bridged by the IMU.
+    # A missing ICP edge is bridged by the IMU: its rotation exactly (the IMU is exact here), its
+    # position to 1.1 mm (the velocity is a finite difference); a constant-velocity bridge that
+    # ignored the IMU would be 2.2 mm off.
     ok = np.ones(n - 1, bool)
     ok[30] = False
     init2 = initial_states(t, T, ok, pre, gravity=G, duration=1.0)
-    assert np.linalg.norm(init2.p[31] - init.p[31]) < 0.05
+    np.testing.assert_allclose(init2.R[31], init.R[31], atol=1e-9)
+    assert np.linalg.norm(init2.p[31] - init.p[31]) < 1.6e-3
 
 
 def _small():
@@ -198,5 +201,5 @@ def test_non_chain_edges_use_the_sparse_path():
                         np.concatenate([pose.info, pose.info[:1]]))
     res = solve_chain(t, X.copy(), pose2, imu, _prior(X), gravity=G)
     assert res.converged
-    assert res.cost <= graph_cost(t, X, pose2, imu, _prior(X), gravity=G)[0]
+    assert res.cost <= graph_cost(X, pose2, imu, _prior(X), gravity=G)[0]
     assert np.linalg.norm(res.states.p - X.p, axis=1).max() < 0.05

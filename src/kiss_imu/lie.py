@@ -23,7 +23,7 @@ import torch
 
 __all__ = [
     "hat", "vee", "exp_coefficients", "so3_exp", "so3_log", "so3_jr", "so3_jr_inv",
-    "se3_exp", "se3_log", "se3_jr_inv", "se3_adjoint", "se3_inverse", "se3_compose",
+    "se3_exp", "se3_log", "se3_jr_inv", "se3_adjoint", "se3_inverse",
     "make_se3", "quat_to_matrix", "matrix_to_quat", "normalize_rotation", "torch_threads",
 ]
 
@@ -177,11 +177,6 @@ def make_se3(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
 def se3_inverse(T: torch.Tensor) -> torch.Tensor:
     Rt = T[..., :3, :3].transpose(-1, -2)
     return make_se3(Rt, -(Rt @ T[..., :3, 3:])[..., 0])
-
-
-@_numpy_friendly
-def se3_compose(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
-    return A @ B
 
 
 @_numpy_friendly

@@ -7,7 +7,8 @@ and the preintegrated IMU velocity deltas give gravity in the first frame,
 
     g_0 = [(v_n - v_0) - sum_k R_0k dv_k] / sum_k dt_k,
 
-exact for noise-free data (ICP noise enters through the finite differences). R_0 is the smallest rotation taking g_0 onto g_W (yaw = 0).
+exact but for the finite-difference velocities, whose error is first order in the scan
+period (0.4 mrad of tilt at 10 Hz on noise-free data); ICP noise enters through them too. R_0 is the smallest rotation taking g_0 onto g_W (yaw = 0).
 Later nodes chain the ICP poses; an edge without a usable ICP pose is bridged with the
 IMU (eq. 4). Velocities are central differences of the chained positions.
 """

@@ -153,7 +153,7 @@ def _lm(problem: _Problem, X: States, max_iterations: int, rel_tol: float, lam0:
     return X, cost0, cost, it, converged
 
 
-def graph_cost(t_ns, states, pose_factors=None, imu_factors=None, prior=None,
+def graph_cost(states, pose_factors=None, imu_factors=None, prior=None,
                robust="none", robust_scale=1.0, gravity=(0.0, 0.0, -9.81)) -> tuple[float, dict]:
     """The cost of given states under the factors (same definition the solver minimises)."""
     return _Problem(len(states), pose_factors, imu_factors, prior, gravity, robust, robust_scale).cost(states)

@@ -1,4 +1,4 @@
-"""Residuals and analytic Jacobians of the factors (ARCHITECTURE.md "Math that stages share").
+"""Residuals and analytic Jacobians of the factors (docs/math.md, pose graph).
 
 All vectorised over factors, float64 numpy. Jacobians are with respect to the node
 tangent [d_phi, d_p, d_v] (see factors.py), so each factor gives (r, J_i, J_j) with

@@ -112,7 +112,7 @@ def run_pgo(imu: pd.DataFrame, edges: pd.DataFrame, params, source: str = "ICP e
     iv = cut_intervals(t_imu, ti, tj)
     gyro = imu[["gx", "gy", "gz"]].to_numpy(np.float64)
     acc = imu[["ax", "ay", "az"]].to_numpy(np.float64)
-    with torch.no_grad(), lie.torch_threads(1):
+    with torch.no_grad():
         pre = preintegrate(iv.gather(gyro), iv.gather(acc), iv.dt, iv.mask).numpy()
 
     ok = edges["ok"].to_numpy(bool)

@@ -45,10 +45,6 @@ class Preintegrated:
     def __len__(self) -> int:
         return int(self.dR.shape[0])
 
-    def select(self, idx) -> "Preintegrated":
-        f = lambda x: None if x is None else x[idx]
-        return Preintegrated(f(self.dR), f(self.dv), f(self.dp), f(self.dt_total), f(self.cov))
-
 
 def _t(x, name: str) -> torch.Tensor:
     if x is None:
@@ -66,7 +62,16 @@ def preintegrate(gyro, acc, dt, mask, gyro_var=None, acc_var=None, cov0=None) ->
     gyro_var, acc_var: (B,K,3) DISCRETE per-step variances (see
     ``density_to_variance``); the covariance is computed when either is given.
     cov0: optional (B,9,9) or (9,9) initial covariance.
+    Called with numpy measurements (the solver and evaluation paths) it runs on one torch
+    thread, as `lie`'s numpy entry points do (8x faster on this 2-core machine).
     """
+    if any(isinstance(a, np.ndarray) for a in (gyro, acc, dt, mask)):
+        with lie.torch_threads(1):
+            return _preintegrate(gyro, acc, dt, mask, gyro_var, acc_var, cov0)
+    return _preintegrate(gyro, acc, dt, mask, gyro_var, acc_var, cov0)
+
+
+def _preintegrate(gyro, acc, dt, mask, gyro_var, acc_var, cov0) -> Preintegrated:
     gyro, acc, dt = _t(gyro, "gyro"), _t(acc, "acc"), _t(dt, "dt")
     mask = torch.as_tensor(mask, dtype=torch.bool)
     if gyro.dim() != 3 or gyro.shape[-1] != 3 or acc.shape != gyro.shape:
