@@ -121,9 +121,11 @@ def run_pgo(imu: pd.DataFrame, edges: pd.DataFrame, params, source: str = "ICP e
     init = initial_states(t_nodes, T_icp, ok, pre, gravity=g, duration=params.init_duration)
     e = np.arange(len(edges))
     n_ok = int(ok.sum())
-    pose_f = PoseFactors(e[ok], e[ok] + 1, T_icp[ok], np.tile(np.eye(6) * params.w_icp, (n_ok, 1, 1)))
-    imu_info = np.diag([params.w_rot] * 3 + [params.w_vel] * 3 + [params.w_pos] * 3)
-    imu_f = ImuFactors(e, e + 1, pre.dR, pre.dv, pre.dp, pre.dt_total, np.tile(imu_info, (len(e), 1, 1)))
+    from kiss_imu.eval.adaptive import fixed_icp_information, fixed_imu_information  # eval imports graph
+
+    pose_f = PoseFactors(e[ok], e[ok] + 1, T_icp[ok], fixed_icp_information(n_ok, params.w_icp))
+    imu_f = ImuFactors(e, e + 1, pre.dR, pre.dv, pre.dp, pre.dt_total,
+                       fixed_imu_information(len(e), params.w_rot, params.w_vel, params.w_pos))
     prior_info = np.diag([params.prior_rot] * 3 + [params.prior_vel] * 3 + [params.prior_pos] * 3)
     prior = Prior(init.R[0], init.p[0], init.v[0], prior_info)
     window = params.window or None
