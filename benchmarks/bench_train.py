@@ -64,39 +64,35 @@ def rpe_table() -> None:
     import pandas as pd
 
     sys.path.insert(0, str(ROOT / "stages"))
+    import evaluate as ev
     import layout
     from kiss_imu.config import load_params
-    from kiss_imu.eval.metrics import Trajectory, interval_errors
-    from kiss_imu.model.network import load_model
+    from kiss_imu.eval.metrics import interval_errors
 
     params = load_params(ROOT / "params.yaml")
+    e = params.evaluate
     rows = []
     for seq, sp in params.sequences.items():
-        ext = layout.extract_dir(params, seq)
-        if not (ext / "gt.parquet").exists():
+        t, imu, _, gt = ev.sequence_inputs(params, seq)
+        if gt is None:
             continue
-        imu = pd.read_parquet(ext / "imu.parquet")
-        gt = pd.read_parquet(ext / "gt.parquet")
-        traj = Trajectory(gt["t_ns"].to_numpy(), gt[["x", "y", "z"]].to_numpy(), gt[["qx", "qy", "qz", "qw"]].to_numpy())
-        t = imu["t_ns"].to_numpy()
-        m = imu[["gx", "gy", "gz", "ax", "ay", "az"]].to_numpy()
-        row = {"sequence": seq, "role": sp.role,
-               "raw_mm": 1e3 * interval_errors(t, m[:, :3], m[:, 3:], traj, 0.2).errors.mean()}
+        # The evaluate stage's rpe_m: its interval, gravity and gap limit from params.
+        rpe = lambda gyro, acc: 1e3 * interval_errors(t, gyro, acc, gt, e.rpe_interval_s, params.pgo.gravity,
+                                                      e.max_imu_gap_s).mean
+        row = {"sequence": seq, "role": sp.role, "raw_mm": rpe(imu[:, :3], imu[:, 3:])}
         for v in params.trained_variants:
-            path = layout.model_dir(sp.dataset, v) / "model.pt"
-            if path.exists():
-                net, _ = load_model(path)
-                c = m + infer_stream(net, m)[0]
-                rpe = 1e3 * interval_errors(t, c[:, :3], c[:, 3:], traj, 0.2).errors.mean()
-                row[f"{v}_mm"] = rpe
-                row[f"{v}_change_%"] = 100 * (rpe / row["raw_mm"] - 1)
+            if (layout.model_dir(sp.dataset, v) / "model.pt").exists():
+                gyro, acc, _ = ev.corrected_imu(sp.dataset, v, imu, {})
+                row[f"{v}_mm"] = rpe(gyro, acc)
+                row[f"{v}_change_%"] = 100 * (row[f"{v}_mm"] / row["raw_mm"] - 1)
         rows.append(row)
     df = pd.DataFrame(rows)
     cols = list(df.columns)
     table = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     table += ["| " + " | ".join(f"{x:.3g}" if isinstance(x, float) else str(x) for x in r) + " |"
               for r in df.itertuples(index=False)]
-    text = ("# IMU-only RPE (0.2 s from ground truth) of the raw and corrected IMU\n\n" + "\n".join(table)
+    text = (f"# IMU-only RPE ({params.evaluate.rpe_interval_s:g} s, the evaluate stage's rpe_m) of the raw and "
+            "corrected IMU\n\n" + "\n".join(table)
             + "\n\nReproduce: `.venv/bin/python benchmarks/bench_train.py --rpe` after the train stages.\n")
     print(text)
     write_text(text, ROOT / "reports" / "bench_train_rpe.md")
