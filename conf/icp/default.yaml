@@ -25,3 +25,5 @@ gicp_max_iterations: 30      # iteration cap; not converged -> edge flagged
 degeneracy_voxel: 1.0        # voxel of the points the indicator uses [m]
 degeneracy_neighbors: 10     # neighbours per normal
 min_degeneracy: 0.08         # lower -> edge flagged 'degenerate' (open field 0.045, open stretches of the default 0.11-0.16, rich 0.21-0.30); 0 = off
+# per-edge 6x6 information (point-to-plane residuals of the registered pose; docs/icp.md)
+information_sigma_floor: 0.01  # floor of the residual std that scales the information [m] (~ range noise)

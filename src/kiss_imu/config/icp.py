@@ -42,6 +42,11 @@ class IcpParams(Section):
     degeneracy_neighbors: int = Field(10, ge=5, le=100, description="neighbours per normal for the degeneracy indicator")
     min_degeneracy: float = Field(0.08, ge=0, le=0.34,
                                   description="edges whose degeneracy indicator is below are flagged 'degenerate' (0: off)")
+    # per-edge information (point-to-plane, on the degeneracy voxel set; docs/icp.md)
+    information_sigma_floor: float = Field(
+        0.01, gt=0, le=1,
+        description="floor (m) of the point-to-plane residual std that scales each edge's information: "
+                    "about a LiDAR's range noise (1 cm), so a near-perfect fit does not give unbounded information")
 
     @model_validator(mode="after")
     def _ranges(self) -> "IcpParams":

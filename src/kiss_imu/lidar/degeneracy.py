@@ -20,6 +20,8 @@ C++ estimator; `normals` below is the numpy reference it is tested against).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -46,13 +48,49 @@ def fast_normals(xyz: np.ndarray, k: int) -> np.ndarray:
     return np.asarray(cloud.normals())[:, :3]
 
 
-def degeneracy(xyz: np.ndarray, voxel_size: float, k: int) -> float:
-    """lambda_min(H_tt) of a scan (LiDAR frame) voxelised at `voxel_size`; NaN if k + 1 voxels with normals do not remain."""
+@dataclass(frozen=True)
+class PlaneCloud:
+    """A scan voxelised (LiDAR frame, float64), its unit PCA normals and KD-tree (small_gicp.KdTree).
+
+    `has_normal` marks the rows whose normal small_gicp could estimate (it writes zeros otherwise);
+    `tree` is None with k or fewer points (no normals then). The icp stage builds one per scan and
+    uses it twice: for the scan's degeneracy indicator and, at the next edge, as the planes of the
+    point-to-plane information (kiss_imu.lidar.information).
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    has_normal: np.ndarray
+    tree: object
+
+    @property
+    def n(self) -> int:
+        return len(self.points)
+
+
+def plane_cloud(xyz: np.ndarray, voxel_size: float, k: int) -> PlaneCloud:
+    """Voxelise (first point per voxel) and estimate normals from k neighbours, with one KD-tree for both
+    (the same normals as `fast_normals` of the voxel set, bit for bit)."""
+    import small_gicp
+
     pts = voxel_set(np.asarray(xyz, dtype=np.float64), voxel_size)
     if len(pts) <= k:
-        return float("nan")
-    n = fast_normals(pts, k)
-    n = n[np.einsum("ij,ij->i", n, n) > 0.5]
-    if len(n) <= k:
+        return PlaneCloud(pts, np.zeros_like(pts), np.zeros(len(pts), bool), None)
+    cloud = small_gicp.PointCloud(pts)
+    tree = small_gicp.KdTree(cloud, num_threads=1)
+    small_gicp.estimate_normals(cloud, tree, num_neighbors=k, num_threads=1)
+    nrm = np.array(cloud.normals()[:, :3])
+    return PlaneCloud(pts, nrm, np.einsum("ij,ij->i", nrm, nrm) > 0.5, tree)
+
+
+def degeneracy(xyz: np.ndarray, voxel_size: float, k: int) -> float:
+    """lambda_min(H_tt) of a scan (LiDAR frame) voxelised at `voxel_size`; NaN if k + 1 voxels with normals do not remain."""
+    return cloud_degeneracy(plane_cloud(xyz, voxel_size, k), k)
+
+
+def cloud_degeneracy(cloud: PlaneCloud, k: int) -> float:
+    """`degeneracy` of a PlaneCloud built with k neighbours."""
+    n = cloud.normals[cloud.has_normal]
+    if cloud.n <= k or len(n) <= k:
         return float("nan")
     return float(np.linalg.eigvalsh(n.T @ n / len(n))[0])  # H_tt of the docstring

@@ -1,10 +1,14 @@
-"""Per-edge extras of the odometry (overlap score, degeneracy indicator), in-process or in a worker process.
+"""Per-edge extras of the odometry (overlap score, degeneracy indicator, point-to-plane information),
+in-process or in a worker process.
 
 `EdgeExtras.step(points, T_l)` takes each registered scan in order and returns the edge's
-(overlap, degeneracy) (None for the first scan). `ExtrasProcess` runs the same code in a forked
-child process so that it overlaps with the registration on a second core. Threads do not: KISS-ICP
-releases the GIL while it registers, but small_gicp and numpy's many small operations hold it
-(measured: one worker thread slowed the registration by as much as it saved). Inputs cross the
+(overlap, degeneracy, Information in the LiDAR frame) (None for the first scan). Each scan's
+degeneracy voxel set with its normals (`PlaneCloud`) is built once: for its own indicator, and kept
+as the target planes of the next edge's information (kiss_imu.lidar.information).
+`ExtrasProcess` runs the same code in a forked child process so that it overlaps with the
+registration on a second core. Threads do not: KISS-ICP releases the GIL while it registers, but
+small_gicp and numpy's many small operations hold it (measured: one worker thread slowed the
+registration by as much as it saved). Inputs cross the
 pipe as exact float64 arrays (pickle), so the results are the in-process bits.
 """
 
@@ -17,24 +21,30 @@ import traceback
 import numpy as np
 
 from kiss_imu.config.icp import IcpParams, OverlapParams
-from kiss_imu.lidar.degeneracy import degeneracy
+from kiss_imu.lidar.degeneracy import cloud_degeneracy, plane_cloud
+from kiss_imu.lidar.information import point_to_plane_information
 from kiss_imu.lidar.overlap import overlap, prepare
 
 
 class EdgeExtras:
-    """Overlap and degeneracy of consecutive scans; keeps the previous scan's prepared cloud."""
+    """Overlap, degeneracy and information of consecutive scans; keeps the previous scan's clouds."""
 
     def __init__(self, icp: IcpParams, ov: OverlapParams):
-        self.icp, self.ov, self.prev = icp, ov, None
+        self.icp, self.ov, self.prev, self.prev_planes = icp, ov, None, None
 
     def step(self, points: np.ndarray, T_l: np.ndarray | None):
         prep = prepare(points, self.ov.voxel_size, self.ov.max_range)
-        prev, self.prev = self.prev, prep
+        planes = plane_cloud(points, self.icp.degeneracy_voxel, self.icp.degeneracy_neighbors)
+        (prev, self.prev), (prev_planes, self.prev_planes) = (self.prev, prep), (self.prev_planes, planes)
         if T_l is None:
             return None
         score = overlap(prev, prep, T_l, self.ov.distance)  # 0 when either scan is empty
-        deg = degeneracy(points, self.icp.degeneracy_voxel, self.icp.degeneracy_neighbors)  # NaN when too few
-        return float(score), float(deg)
+        deg = cloud_degeneracy(planes, self.icp.degeneracy_neighbors)  # NaN when too few
+        # Correspondences gated at the overlap distance: an inlier is a point the overlap score counts
+        # as overlapping (docs/icp.md, 'Information of an edge', for why not a wider gate).
+        info = point_to_plane_information(prev_planes, planes.points, T_l, self.ov.distance,
+                                          self.icp.information_sigma_floor)  # NaN when not determined
+        return float(score), float(deg), info
 
 
 class WorkerError(RuntimeError):

@@ -24,6 +24,7 @@ from kiss_imu.config.icp import IcpParams, OverlapParams
 from kiss_imu.errors import InputError
 from kiss_imu.lidar.backend import Backend
 from kiss_imu.lidar.edge_extras import EdgeExtras, ExtrasProcess, WorkerError
+from kiss_imu.lidar.information import INFO_COLUMNS, INLIERS_COLUMN, SIGMA_COLUMN, info_lidar_to_imu, info_upper
 from kiss_imu.lidar.transforms import invert, lidar_to_imu, matrix_to_pose, rotation_angle
 
 log = logging.getLogger(__name__)
@@ -34,6 +35,10 @@ EDGE_SCHEMA = pa.schema([
     ("qx", pa.float64()), ("qy", pa.float64()), ("qz", pa.float64()), ("qw", pa.float64()),
     ("overlap", pa.float64()), ("n_points", pa.int32()), ("iterations", pa.int32()),
     ("degeneracy", pa.float64()), ("ok", pa.bool_()), ("fail_reason", pa.string()),
+    # 6x6 point-to-plane information of the pose, IMU frame, [rot, trans], upper triangle row-major
+    # (kiss_imu.lidar.information: information_from_table rebuilds the matrices); NaN if not determined
+    *((c, pa.float64()) for c in INFO_COLUMNS),
+    (SIGMA_COLUMN, pa.float64()), (INLIERS_COLUMN, pa.int32()),
 ])
 
 # fail_reason values (joined with ';' when several apply)
@@ -59,12 +64,14 @@ class OdometryResult:
     failures: Counter = field(default_factory=Counter)
     repairs: Counter = field(default_factory=Counter)
     reg_time_s: np.ndarray = field(default_factory=lambda: np.empty(0))
+    no_information: int = 0  # edges whose information is NaN (< 7 inliers or a rank-deficient H)
 
     def summary(self) -> dict:
         n = self.edges.num_rows
         t = self.reg_time_s
         return {"edges": n, "failed": int(n - sum(self.edges.column("ok").to_pylist())),
                 "failures": dict(sorted(self.failures.items())), "repairs": dict(sorted(self.repairs.items())),
+                "edges_without_information": int(self.no_information),
                 "reg_time_s": {"median": float(np.median(t)) if len(t) else None,
                                "p95": float(np.percentile(t, 95)) if len(t) else None,
                                "total": float(t.sum())}}
@@ -77,8 +84,8 @@ def run_odometry(scans: Iterable[tuple[int, np.ndarray, np.ndarray]], t_ns: np.n
 
     `scans` yields (i, xyz (N, 3) LiDAR frame, dt_s (N,) seconds from the scan start), as
     kiss_imu.io.scans.ScanReader does. `source` names the input in error messages. `workers`:
-    1 computes overlap and degeneracy in one worker process beside the registration, 0 in-process
-    (same edges, bit for bit).
+    1 computes overlap, degeneracy and information in one worker process beside the registration,
+    0 in-process (same edges, bit for bit).
     """
     t_ns = np.asarray(t_ns, dtype=np.int64)
     if np.any(np.diff(t_ns) <= 0):
@@ -90,9 +97,9 @@ def run_odometry(scans: Iterable[tuple[int, np.ndarray, np.ndarray]], t_ns: np.n
     T_imu_lidar = np.asarray(T_imu_lidar, dtype=np.float64)
     backend = backend if backend is not None else make_backend(icp)
     out = _Edges(source)
-    # Overlap and degeneracy of scan i run in a worker process while this one registers scan i + 1
-    # (edge_extras.py: threads do not overlap here, the GIL). Results are collected in scan order
-    # and are the in-process bits (workers=0).
+    # Overlap, degeneracy and information of scan i run in a worker process while this one
+    # registers scan i + 1 (edge_extras.py: threads do not overlap here, the GIL). Results are
+    # collected in scan order and are the in-process bits (workers=0).
     extras = ExtrasProcess(icp, ov) if workers else EdgeExtras(icp, ov)
     pending: deque = deque()  # (edge fields, scan index of its result) in scan order
     prev_pose = None
@@ -141,7 +148,8 @@ def run_odometry(scans: Iterable[tuple[int, np.ndarray, np.ndarray]], t_ns: np.n
                 if rotation_angle(T_l[:3, :3]) > icp.max_rotation_rate * dt:
                     reasons.append(TOO_FAST_ROT)
                 pose7 = matrix_to_pose(lidar_to_imu(T_l, T_imu_lidar))
-                pending.append(((i - 1, t_ns[i - 1], t_ns[i], pose7, n_used, iterations, reasons, icp), task))
+                pending.append(((i - 1, t_ns[i - 1], t_ns[i], pose7, n_used, iterations, reasons, icp, T_imu_lidar),
+                                task))
             while pending and (len(pending) > _MAX_PENDING or not workers or extras.ready(pending[0][1])):
                 out.add(*pending.popleft(), extras)
             prev_pose, prev_scan_reasons = pose, scan_reasons
@@ -168,22 +176,31 @@ class _Edges:
         self.rows: dict[str, list] = {f.name: [] for f in EDGE_SCHEMA}
         self.times: list[float] = []
         self.n_warned = 0
+        self.n_no_information = 0
 
     def add(self, fields, task, extras) -> None:
-        edge, t_i, t_j, pose7, n_used, iterations, reasons, icp = fields
+        edge, t_i, t_j, pose7, n_used, iterations, reasons, icp, T_imu_lidar = fields
         if isinstance(task, tuple):
-            score, deg = task
+            score, deg, info = task
         else:
             try:
-                score, deg = extras.result(task)
+                score, deg, info = extras.result(task)
             except WorkerError as e:  # name the edge and the input; the worker's traceback follows
-                raise WorkerError(f"{self.source}: overlap/degeneracy of edge {edge} (scans {edge}-{edge + 1}): "
-                                  f"{e}") from None
+                raise WorkerError(f"{self.source}: overlap/degeneracy/information of edge {edge} "
+                                  f"(scans {edge}-{edge + 1}): {e}") from None
         if deg < icp.min_degeneracy:  # NaN (too few points) is already flagged as such
             reasons = reasons + [DEGENERATE]
         for r in reasons:
             self.failures[r] += 1
         _append(self.rows, edge, t_i, t_j, pose7, score, n_used, iterations, deg, reasons)
+        # The information does not flag the edge: too few inliers or a rank-deficient H leave it NaN
+        # (counted) and `ok` as the other checks set it.
+        if not info.valid:
+            self.n_no_information += 1
+        for c, v in zip(INFO_COLUMNS, info_upper(info_lidar_to_imu(info.info, T_imu_lidar))):
+            self.rows[c].append(float(v))
+        self.rows[SIGMA_COLUMN].append(float(info.sigma))
+        self.rows[INLIERS_COLUMN].append(int(info.inliers))
         if reasons:
             self.n_warned += 1
             level = logging.WARNING if self.n_warned <= 10 else logging.DEBUG  # the total is logged below
@@ -192,10 +209,10 @@ class _Edges:
 
     def result(self) -> OdometryResult:
         table = pa.table(self.rows, schema=EDGE_SCHEMA)
-        log.info("%s: %d edges, %d flagged %s", self.source, table.num_rows,
-                 sum(1 for ok in self.rows["ok"] if not ok), dict(self.failures))
+        log.info("%s: %d edges, %d flagged %s, %d without information", self.source, table.num_rows,
+                 sum(1 for ok in self.rows["ok"] if not ok), dict(self.failures), self.n_no_information)
         return OdometryResult(edges=table, failures=self.failures, repairs=self.repairs,
-                              reg_time_s=np.asarray(self.times[1:]))
+                              reg_time_s=np.asarray(self.times[1:]), no_information=self.n_no_information)
 
 
 def _clean(xyz: np.ndarray, dt_s: np.ndarray, i: int, repairs: Counter, source: str):
