@@ -38,6 +38,7 @@ stages:
       deps:
         - stages/icp.py
         - src/kiss_imu/lidar
+        - src/kiss_imu/information
         - data/extract/${item.dataset}/${item.role}/${key}
       params:
         - icp
@@ -54,10 +55,12 @@ stages:
         - src/kiss_imu/lie.py
         - src/kiss_imu/imu
         - src/kiss_imu/graph
+        - src/kiss_imu/information
         - data/extract/${item.dataset}/${item.role}/${key}
         - data/icp/${item.dataset}/${item.role}/${key}.parquet
       params:
         - pgo
+        - datasets.${item.dataset}
       outs:
         - data/pgo/${item.dataset}/${item.role}/${key}.parquet
 
@@ -117,6 +120,7 @@ stages:
       - src/kiss_imu/lie.py
       - src/kiss_imu/imu
       - src/kiss_imu/graph
+      - src/kiss_imu/information
       - src/kiss_imu/model
       - src/kiss_imu/train
       - data/extract/${item.dataset}/train
@@ -126,6 +130,9 @@ stages:
       - data/gmm/${item.dataset}
     params:
       - train
+      - pgo  # the label refresh's graph
+      - overlap
+      - datasets.${item.dataset}
     outs:
       - models/${item.dataset}/${item.variant}/model.pt
     metrics:
@@ -144,12 +151,14 @@ stages:
         - src/kiss_imu/eval
         - src/kiss_imu/graph
         - src/kiss_imu/imu
+        - src/kiss_imu/information
         - src/kiss_imu/model
         - models/${item.dataset}
         - data/extract/${item.dataset}/${item.role}/${key}
         - data/icp/${item.dataset}/${item.role}/${key}.parquet
       params:
         - sequences.${key}
+        - datasets.${item.dataset}
         - evaluate
         - pgo
         - variants

@@ -234,19 +234,29 @@ icp:
   degeneracy_voxel: 1.0
   degeneracy_neighbors: 10
   min_degeneracy: 0.08
+  information_sigma_floor: 0.01
 overlap:
   voxel_size: 0.2
   distance: 0.3
   max_range: 100.0
 pgo:
-  w_icp: 1000.0
-  w_rot: 10000.0
-  w_vel: 100.0
-  w_pos: 1000.0
+  w_icp: 1.0
+  w_rot: 1.0
+  w_vel: 1.0
+  w_pos: 1.0
+  integration: midpoint
+  icp_fallback_sigma_rot: 0.002
+  icp_fallback_sigma_trans: 0.02
+  variance_estimation: 3
+  repreintegrate_gyro: 0.001
+  repreintegrate_acc: 0.01
+  learned_bias_prior_scale: 0.5
+  static_speed: 0.05
+  static_rate: 0.02
   prior_rot: 10000.0
   prior_vel: 100.0
   prior_pos: 1000000.0
-  robust: none
+  robust: huber
   robust_scale: 3.0
   max_iterations: 20
   rel_tol: 1.0e-06
@@ -310,8 +320,8 @@ evaluate:
   drift_horizons_s: [1.0, 5.0, 10.0]
   max_time_diff_s: 0.01
   max_imu_gap_s: 0.05
-  kappa_r: 100000.0
-  kappa_p: 2500.0
+  kappa_r: 1.0
+  kappa_p: 1.0
   tau_R: 1.0
   tau_v: 1.0
   tau_p: 1.0
@@ -322,6 +332,8 @@ report:
   title: KISS-IMU evaluation report
   max_plot_points: 1500
   ttest_pairs:
+  - [lidar_only, baseline]
+  - [lidar_only, full]
   - [baseline, full]
   - [plain, gmm]
   - [gmm, full]
@@ -447,10 +459,24 @@ datasets:
     platform: wheeled
     description: wheeled robot in a garden, VLP-16, 400 Hz IMU
     paper_name: Botanic Garden
+    imu_noise:
+      gyro_noise_density: 0.0005
+      gyro_random_walk: 2.0e-05
+      accel_noise_density: 0.002
+      accel_random_walk: 0.0002
+      gyro_bias_sigma: 0.0022
+      accel_bias_sigma: 0.022
   quadruped:
     platform: legged
     description: trotting quadruped in a forest, Ouster OS1-32 and its 100 Hz IMU
     paper_name: DiTer
+    imu_noise:
+      gyro_noise_density: 0.00026
+      gyro_random_walk: 4.0e-05
+      accel_noise_density: 0.0023
+      accel_random_walk: 0.0004
+      gyro_bias_sigma: 0.0102
+      accel_bias_sigma: 0.104
 dataset_names: [wheeled, quadruped]
 trained_variants: [plain, gmm, supervised]
-variants: [baseline, plain, gmm, adaptive, full, supervised]
+variants: [lidar_only, baseline, plain, gmm, adaptive, full, supervised]

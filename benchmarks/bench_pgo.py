@@ -1,13 +1,13 @@
-"""Benchmark: pose-graph solver vs gtsam LM on the same chains, and preintegration throughput.
+"""Benchmark: the bias-aware pose-graph solver vs gtsam LM on the same chains, and preintegration throughput.
 
     .venv/bin/python benchmarks/bench_pgo.py [--sizes 1000 10000 100000]
 
 Each (solver, size) runs in a fresh process so its peak resident memory (ru_maxrss) is
 its own; "peak MB" is the rise of the peak RSS over the RSS after the problem was built.
 Both solvers get the same factors: BetweenFactorPose3 / our ICP factor with the same
-covariance, ImuFactor / our IMU factor with the same preintegration and covariance (the
-gtsam one, mapped to our residuals as in tests/test_pgo_gtsam.py), the same prior and
-the same initial values. Writes reports/bench_pgo.md and reports/bench_pgo.csv.
+covariance, ImuFactor / our bias-aware IMU factor with the same preintegration and covariance
+(the gtsam one, mapped to our residuals as in tests/test_pgo_gtsam.py), a bias per node tied by
+BetweenFactorConstantBias / our bias random walk, the same priors and the same initial values. Writes reports/bench_pgo.md and reports/bench_pgo.csv.
 """
 
 from __future__ import annotations
@@ -48,7 +48,11 @@ def make_problem(n: int, seed: int = 0):
     axis = rng.normal(size=(E, 1, 3))
     w = axis / np.linalg.norm(axis, axis=2, keepdims=True) * rng.uniform(-0.3, 0.3, (E, STEPS, 1))
     a = rng.normal(size=(E, STEPS, 3)) * 0.2 + [0, 0, 9.81]
-    pre = preintegrate(w, a, np.full((E, STEPS), H), np.ones((E, STEPS), bool)).numpy()
+    # measurements carry a slowly walking bias; both solvers integrate them at zero bias
+    bias = np.cumsum(rng.normal(size=(n, 6)) * WALK, 0) + np.r_[[2e-3] * 3, [2e-2] * 3]
+    wm, am = w + bias[:-1, None, :3], a + bias[:-1, None, 3:]
+    pre_true = preintegrate(w, a, np.full((E, STEPS), H), np.ones((E, STEPS), bool)).numpy()
+    pre = preintegrate(wm, am, np.full((E, STEPS), H), np.ones((E, STEPS), bool), jacobians=True).numpy()
     params = gtsam.PreintegrationParams.MakeSharedU(9.81)
     params.setIntegrationCovariance(np.eye(3) * 1e-12)
     params.setGyroscopeCovariance(np.eye(3) * 1e-6)
@@ -57,7 +61,7 @@ def make_problem(n: int, seed: int = 0):
     for e in range(E):
         pim = gtsam.PreintegratedImuMeasurements(params, gtsam.imuBias.ConstantBias())
         for k in range(STEPS):
-            pim.integrateMeasurement(a[e, k], w[e, k], H)
+            pim.integrateMeasurement(am[e, k], wm[e, k], H)
         pims.append(pim)
     # Truth propagated through the IMU deltas (eq. 4), node by node.
     R = np.empty((n, 3, 3)); p = np.empty((n, 3)); v = np.empty((n, 3))
@@ -65,10 +69,10 @@ def make_problem(n: int, seed: int = 0):
     g = np.array([0, 0, -9.81])
     T = STEPS * H
     for k in range(E):
-        R[k + 1] = R[k] @ pre.dR[k]
-        v[k + 1] = v[k] + g * T + R[k] @ pre.dv[k]
-        p[k + 1] = p[k] + v[k] * T + 0.5 * g * T * T + R[k] @ pre.dp[k]
-    truth = States(R, p, v)
+        R[k + 1] = R[k] @ pre_true.dR[k]
+        v[k + 1] = v[k] + g * T + R[k] @ pre_true.dv[k]
+        p[k + 1] = p[k] + v[k] * T + 0.5 * g * T * T + R[k] @ pre_true.dp[k]
+    truth = States(R, p, v, bias[:, :3], bias[:, 3:])
     Tn = truth.poses()
     Z = np.linalg.inv(Tn[:-1]) @ Tn[1:] @ lie.se3_exp(rng.normal(size=(E, 6)) * 5e-4)
     icp_cov = np.tile(np.diag([1e-6] * 3 + [1e-4] * 3), (E, 1, 1))
@@ -77,12 +81,17 @@ def make_problem(n: int, seed: int = 0):
     return truth, pims, pre, Z, icp_cov, init
 
 
+WALK = np.r_[[1e-4] * 3, [1e-3] * 3]  # bias random walk per edge (std), [b_g, b_a]
+BIAS_PRIOR = np.r_[[1e-2] * 3, [1e-1] * 3]  # std of the first node's bias prior
+SWAP = [3, 4, 5, 0, 1, 2]  # gtsam's ConstantBias vector is [acc, gyro]
+
+
 def _prior_cov():
     return np.diag([1e-8] * 3 + [1e-8] * 3 + [1e-8] * 3)
 
 
 def run_ours(n: int, tol: float):
-    from kiss_imu.graph import ImuFactors, PoseFactors, Prior, solve_chain
+    from kiss_imu.graph import BiasFactors, ImuFactors, PoseFactors, Prior, solve_chain
 
     truth, pims, pre, Z, icp_cov, init = make_problem(n)
     info = np.empty((n - 1, 9, 9))
@@ -97,11 +106,13 @@ def run_ours(n: int, tol: float):
     t0 = time.perf_counter()
     i, j = np.arange(n - 1), np.arange(1, n)
     pose = PoseFactors(i, j, Z, np.linalg.inv(icp_cov))
-    imu = ImuFactors(i, j, pre.dR, pre.dv, pre.dp, pre.dt_total, info)
-    prior = Prior(truth.R[0], truth.p[0], truth.v[0], np.linalg.inv(_prior_cov()))
+    imu = ImuFactors(i, j, pre.dR, pre.dv, pre.dp, pre.dt_total, info, pre.J_bias, np.zeros((n - 1, 6)))
+    prior = Prior(truth.R[0], truth.p[0], truth.v[0], np.linalg.inv(_prior_cov()), 0, np.zeros(6),
+                  np.diag(BIAS_PRIOR ** -2.0))
+    walk = BiasFactors(i, j, np.broadcast_to(np.diag(WALK ** -2.0), (n - 1, 6, 6)))
     t1 = time.perf_counter()
     res = solve_chain(np.arange(n, dtype=np.int64) * int(STEPS * H * 1e9), init, pose, imu, prior,
-                      gravity=(0, 0, -9.81), max_iterations=50, rel_tol=tol)
+                      bias_factors=walk, gravity=(0, 0, -9.81), max_iterations=50, rel_tol=tol)
     t2 = time.perf_counter()
     return dict(build_s=t1 - t0, solve_s=t2 - t1, iterations=res.iterations, cost=res.cost,
                 peak_mb=_peak_mb() - rss0, p=_rel_t(res.states.R, res.states.p))
@@ -123,17 +134,20 @@ def run_gtsam(n: int, tol: float):
     pc = _prior_cov()
     graph.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(truth.poses()[0]), gtsam.noiseModel.Gaussian.Covariance(pc[:6, :6])))
     graph.add(gtsam.PriorFactorVector(V(0), truth.v[0], gtsam.noiseModel.Gaussian.Covariance(pc[6:, 6:])))
-    graph.add(gtsam.PriorFactorConstantBias(B(0), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Isotropic.Sigma(6, 1e-10)))
+    graph.add(gtsam.PriorFactorConstantBias(B(0), gtsam.imuBias.ConstantBias(),
+                                            gtsam.noiseModel.Diagonal.Sigmas(BIAS_PRIOR[SWAP])))
+    walk = gtsam.noiseModel.Diagonal.Sigmas(WALK[SWAP])
     Ti = init.poses()
     values = gtsam.Values()
     for k in range(n - 1):
-        graph.add(gtsam.ImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(0), pims[k]))
+        graph.add(gtsam.ImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(k), pims[k]))
         graph.add(gtsam.BetweenFactorPose3(X(k), X(k + 1), gtsam.Pose3(Z[k]),
                                            gtsam.noiseModel.Gaussian.Covariance(icp_cov[k])))
+        graph.add(gtsam.BetweenFactorConstantBias(B(k), B(k + 1), gtsam.imuBias.ConstantBias(), walk))
     for k in range(n):
         values.insert(X(k), gtsam.Pose3(Ti[k]))
         values.insert(V(k), init.v[k])
-    values.insert(B(0), gtsam.imuBias.ConstantBias())
+        values.insert(B(k), gtsam.imuBias.ConstantBias())
     lm = gtsam.LevenbergMarquardtParams()
     lm.setMaxIterations(50)
     lm.setRelativeErrorTol(tol)  # the same stopping rule as ours
@@ -217,7 +231,8 @@ def write_report(results, thr, tol):
     lines = ["# bench_pgo: pose-graph solver and preintegration", "",
              f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared), "
              f"Python {sys.version.split()[0]}. Command: `.venv/bin/python benchmarks/bench_pgo.py`.", "",
-             "Chains of n nodes: ICP between-pose + IMU factor per edge, prior on node 0, same graphs and "
+             "Chains of n nodes with bias states (15 per node): ICP between-pose, bias-aware IMU and bias "
+             "random-walk factor per edge, priors on node 0, same graphs and "
              "initial values for both; LM to convergence (relative cost decrease "
              f"tolerance {tol:g} for both, the pipeline's pgo.rel_tol; cap 50 iterations). The gap column compares per-edge relative translations (a long "
              "chain's far end drifts along a nearly flat valley, where second-order differences "

@@ -14,4 +14,4 @@ defaults:
   - _self_
 
 trained_variants: [plain, gmm, supervised]
-variants: [baseline, plain, gmm, adaptive, full, supervised]
+variants: [lidar_only, baseline, plain, gmm, adaptive, full, supervised]  # lidar_only: the ICP edges chained, the reference

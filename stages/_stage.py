@@ -28,6 +28,17 @@ def one_key(argv: list[str], choices, what: str) -> str:
     return argv[0]
 
 
+def imu_noise(params: Params, seq: str):
+    """The noise model of the sequence's dataset (warned when the dataset names none)."""
+    from kiss_imu.information import ImuNoise
+
+    ds = params.datasets[params.sequences[seq].dataset]
+    if "imu_noise" not in ds.model_fields_set:
+        log.warning("datasets.%s names no imu_noise: using a generic MEMS unit's (conf/dataset/*.yaml show how "
+                    "to give your unit's datasheet or Allan-variance values)", params.sequences[seq].dataset)
+    return ImuNoise.from_params(ds.imu_noise)
+
+
 def run(main: Callable[[Params, list[str]], None]) -> None:
     """Run `main(params, argv)`; a KissImuError exits with status 2 and its message, no traceback."""
     logging.basicConfig(level=os.environ.get("KISS_IMU_LOG", "INFO"),

@@ -22,6 +22,7 @@ import layout
 from kiss_imu.errors import ParamsError
 from kiss_imu.eval.evo_check import evo_ape
 from kiss_imu.eval.fusion import Edges, Solver, Weights, fuse
+from kiss_imu.eval.lidar_only import lidar_only, start_attitude
 from kiss_imu.eval.metrics import Trajectory, ape_errors, interval_errors
 from kiss_imu.eval.outages import in_spans, spans_ns, withheld_edges
 from kiss_imu.io.artifacts import atomic_dir, read_frame_checked, write_json
@@ -31,7 +32,8 @@ from kiss_imu.model.network import infer_stream, load_model
 log = logging.getLogger("kiss_imu.stage.evaluate")
 
 # variant -> (network it uses, weights)
-VARIANTS = {"baseline": (None, "fixed"), "plain": ("plain", "fixed"), "gmm": ("gmm", "fixed"),
+VARIANTS = {"lidar_only": (None, "none"),  # the ICP edges chained, no IMU (kiss_imu.eval.lidar_only)
+            "baseline": (None, "fixed"), "plain": ("plain", "fixed"), "gmm": ("gmm", "fixed"),
             "adaptive": ("plain", "adaptive"), "full": ("gmm", "adaptive"), "supervised": ("supervised", "adaptive")}
 IMU_COLUMNS = ["t_ns", "gx", "gy", "gz", "ax", "ay", "az"]
 EDGE_COLUMNS = ["t_i_ns", "t_j_ns", "x", "y", "z", "qx", "qy", "qz", "qw", "overlap", "ok"]
@@ -40,10 +42,7 @@ POSE_COLUMNS = ["t_ns", "x", "y", "z", "qx", "qy", "qz", "qw"]
 
 def solver_for(params) -> Solver:
     """The training-time PGO's solver settings (pgo section), so fixed-weight variants match it."""
-    p = params.pgo
-    return Solver(prior_rot=p.prior_rot, prior_vel=p.prior_vel, prior_pos=p.prior_pos, robust=p.robust,
-                  robust_scale=p.robust_scale, max_iterations=p.max_iterations, rel_tol=p.rel_tol, window=p.window,
-                  window_prior=p.window_prior, gravity=p.gravity, init_duration=p.init_duration)
+    return Solver.from_params(params.pgo)
 
 
 def weights_for(mode: str, params) -> Weights:
@@ -103,7 +102,8 @@ def sequence_inputs(params, seq: str):
     ext = layout.extract_dir(params, seq)
     imu_df = read_frame_checked(ext / "imu.parquet", IMU_COLUMNS, what="IMU")
     icp_file = layout.icp_path(params, seq)
-    edges = Edges.from_table(read_frame_checked(icp_file, EDGE_COLUMNS, what="ICP edges"), str(icp_file))
+    edges = Edges.from_table(read_frame_checked(icp_file, EDGE_COLUMNS, what="ICP edges", all_columns=True),
+                             str(icp_file))
     gt_file = ext / "gt.parquet"
     gt = None
     if gt_file.exists():
@@ -111,6 +111,49 @@ def sequence_inputs(params, seq: str):
         gt = Trajectory(g["t_ns"].to_numpy(np.int64), g[["x", "y", "z"]].to_numpy(), g[["qx", "qy", "qz", "qw"]].to_numpy(),
                         str(gt_file))
     return imu_df["t_ns"].to_numpy(np.int64), imu_df[IMU_COLUMNS[1:]].to_numpy(np.float64), edges, gt
+
+
+IMU_ONLY_NOT_APPLICABLE = ("not applicable: lidar_only uses no IMU (beyond its start attitude); "
+                           "RPE and drift dead-reckon the variant's IMU")
+
+
+def lidar_only_entry(out, t_imu, imu, edges: Edges, withheld, spans, gt, params) -> dict:
+    """lidar_only: every ICP edge chained from the graph's initial pose; the outage run bridges the
+    withheld edges at constant velocity (kiss_imu.eval.lidar_only)."""
+    e = params.evaluate
+    entry = {"status": "ok", "network": "none", "weights": "none",
+             "imu": "start attitude only (kiss_imu.graph.initial_states); APE aligns the first pose"}
+    runs = [("", None)] + ([("outage", withheld)] if len(spans) else [])
+    for name, mask in runs:
+        usable = edges.ok if mask is None else edges.ok & ~mask
+        R0 = start_attitude(t_imu, imu[:, :3], imu[:, 3:], edges.t_i_ns, edges.t_j_ns, edges.T, usable,
+                            params.pgo.gravity, params.pgo.init_duration)
+        lo = lidar_only(edges.t_i_ns, edges.t_j_ns, edges.T, edges.ok, R0, mask)
+        path = (out / name if name else out) / "lidar_only.tum"
+        write_tum(path, lo.t_ns, lo.p, Rotation.from_matrix(lo.R).as_quat())
+        counts = {"nodes": len(lo.t_ns), "icp_edges_used": lo.edges_chained,
+                  "icp_edges_failed_used": lo.failed_edges_chained,
+                  "icp_edges_withheld": int(len(edges.ok) - lo.edges_chained)}
+        if not name:
+            entry["counts"] = counts
+            if gt is not None:
+                nulls = {"rpe_m": float("nan"), **{f"drift_{h:g}s_m": float("nan") for h in e.drift_horizons_s}}
+                entry["metrics"] = trajectory_metrics(out / "gt.tum", path, gt, e, nulls)
+                entry["null_reasons"] = {k: IMU_ONLY_NOT_APPLICABLE for k in nulls}
+        else:
+            o = {"icp_edges_withheld": counts["icp_edges_withheld"], "counts": counts,
+                 "bridge": {"method": "constant_velocity", "edges_bridged": lo.edges_bridged,
+                            "edges_held_still": lo.edges_held_still,
+                            "note": "no LiDAR in the span: each withheld edge repeats the twist of the last edge "
+                                    "before it, scaled to its duration"}}
+            if gt is not None:
+                est = Trajectory(*read_tum(path), name=str(path))
+                errs = ape_errors(gt, est, "origin", e.max_time_diff_s)
+                inside = in_spans(errs.t_ns, spans)
+                o["metrics"] = {"ape_m": errs.mean, "ape_in_outage_m": float(errs.errors[inside].mean())
+                                if inside.any() else float("nan")}
+            entry["outage"] = o
+    return entry
 
 
 def main(params, argv):
@@ -129,6 +172,7 @@ def main(params, argv):
     spans = spans_ns([(s.start_s, s.duration_s) for s in e.outages.get(seq, [])], int(t_imu[0]))
     withheld = withheld_edges(edges.t_i_ns, edges.t_j_ns, spans)
     solver = solver_for(params)
+    noise = _stage.imu_noise(params, seq)
     cache: dict = {}
     imu_cache: dict = {}
     result = {"sequence": seq, "dataset": info.dataset, "role": info.role, "ground_truth": gt is not None,
@@ -137,6 +181,9 @@ def main(params, argv):
         if gt is not None:
             write_tum(out / "gt.tum", gt.t_ns, gt.xyz, gt.quat)
         for variant in params.variants:
+            if variant == "lidar_only":
+                result["variants"][variant] = lidar_only_entry(out, t_imu, imu, edges, withheld, spans, gt, params)
+                continue
             network, mode = VARIANTS[variant]
             if network is not None and network not in params.trained_variants:
                 result["variants"][variant] = {"status": "skipped",
@@ -148,14 +195,19 @@ def main(params, argv):
             entry = {"status": "ok", "network": network or "none", "weights": mode}
             runs = [("", None)] + ([("outage", withheld)] if len(spans) else [])
             for name, mask in runs:
-                fused = fuse(t_imu, gyro, acc, eta, edges, w, mask, solver)
+                fused = fuse(t_imu, gyro, acc, edges, noise, w, eta=eta, withheld=mask, solver=solver,
+                             bias_prior_scale=1.0 if network is None else params.pgo.learned_bias_prior_scale,
+                             source=f"{seq} {variant}{' ' + name if name else ''}")
                 path = (out / name if name else out) / f"{variant}.tum"
                 write_tum(path, fused.t_ns, fused.p, Rotation.from_matrix(fused.R).as_quat())
                 counts = {"nodes": len(fused.t_ns), "icp_edges_used": fused.icp_used,
                           "icp_edges_withheld": fused.icp_withheld, "pgo_iterations": fused.iterations,
                           "pgo_converged": fused.converged}
                 if not name:
-                    entry.update(counts=counts, repairs=fused.repairs)
+                    entry.update(counts=counts, repairs=fused.repairs,
+                                 graph={k: v for k, v in fused.summary.items()
+                                        if k.startswith("variance_scale_") or k in ("repreintegrated", "static_start_s",
+                                                                                     "icp_degenerate_used")})
                     if gt is not None:
                         if network not in imu_cache:
                             imu_cache[network] = imu_only_metrics(gt, gyro, acc, t_imu, e, params.pgo.gravity)

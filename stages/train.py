@@ -25,6 +25,7 @@ import torch
 import _stage
 import layout
 from kiss_imu.config.params import TRAINED_VARIANTS
+from kiss_imu.graph.sequence import Solver
 from kiss_imu.errors import InputError, ParamsError
 from kiss_imu.io.artifacts import read_frame_checked, write_json, write_text
 from kiss_imu.model.network import save_model
@@ -88,13 +89,14 @@ def sequence_samples(seq, states, imu, weight_fn, p):
 def refresh_inputs(params, seq: str, imu) -> label_refresh.RefreshInputs:
     """Everything a refresh of `seq` reuses: ICP edges and scores, prepared scans, PGO states."""
     from kiss_imu.graph.sequence import edges_to_poses, states_from_nodes
+    from kiss_imu.information.table import has_information, information_from_table
     from kiss_imu.io.scans import ScanReader, read_extrinsic
     from kiss_imu.lidar import lidar_pose_from_imu, overlap, prepare
 
     ext = layout.extract_dir(params, seq)
     icp_file, pgo_file = layout.icp_path(params, seq), layout.pgo_path(params, seq)
     icp = read_frame_checked(icp_file, ("t_i_ns", "t_j_ns", "x", "y", "z", "qx", "qy", "qz", "qw", "ok"),
-                             what="ICP edges")
+                             what="ICP edges", all_columns=True)
     nodes = read_frame_checked(pgo_file, NODE_COLUMNS, what="PGO nodes").sort_values("node")
     t = nodes["t_ns"].to_numpy(np.int64)
     labels = read_frame_checked(layout.labels_path(params, seq), ("t_i_ns", "source"), what="labels")
@@ -121,17 +123,17 @@ def refresh_inputs(params, seq: str, imu) -> label_refresh.RefreshInputs:
                       else 0.0 for k in range(len(T))])
     pgo = states_from_nodes(nodes)
     return label_refresh.RefreshInputs(seq, imu[0], imu[1], t, T, ok, s_icp, scans, T_il, pgo,
-                                       labels["source"].to_numpy(str))
+                                       labels["source"].to_numpy(str), _stage.imu_noise(params, seq),
+                                       information_from_table(icp) if has_information(icp) else None)
 
 
 def make_refresher(params, imus, weight_fns):
     """fit()'s refresh callback: new labels for every training sequence from the network."""
     p, g = params.train, params.pgo
-    settings = label_refresh.RefreshSettings(w_icp=g.w_icp, overlap_distance=params.overlap.distance,
-                                             max_iterations=g.max_iterations, rel_tol=g.rel_tol,
-                                             selection_z=g.selection_z,
-                                             prior_information=(g.prior_rot, g.prior_vel, g.prior_pos),
-                                             gravity=g.gravity, label_anchor=p.label_anchor)
+    settings = label_refresh.RefreshSettings(overlap_distance=params.overlap.distance, w_icp=g.w_icp,
+                                             solver=Solver.from_params(g), selection_z=g.selection_z,
+                                             bias_prior_scale=g.learned_bias_prior_scale,
+                                             label_anchor=p.label_anchor)
     inputs = {seq: refresh_inputs(params, seq, imus[seq]) for seq in imus}
 
     def refresh(net, epoch):

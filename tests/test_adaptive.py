@@ -1,12 +1,17 @@
-"""Information matrices of eq. 11 (adaptive) and eq. 6 (fixed) against closed forms."""
+"""Information matrices of eq. 11 (adaptive) and eq. 6 (fixed: multipliers on model information)
+against closed forms, and whole-sequence graphs built with them."""
 
 import numpy as np
 import pytest
 
 from kiss_imu.errors import InputError
-from kiss_imu.eval.adaptive import (adaptive_icp_information, adaptive_imu_information,
-                                    fixed_icp_information, fixed_imu_information)
 from kiss_imu.eval.outages import in_spans, spans_ns, withheld_edges
+from kiss_imu.information import ImuNoise
+from kiss_imu.information.builders import adaptive_icp_information, icp_information
+from kiss_imu.information.builders import imu_information as adaptive_imu_information
+
+# An exact simulated IMU: tiny densities, so the graph trusts it
+EXACT = ImuNoise(1e-5, 1e-6, 1e-4, 1e-5, 1e-3, 1e-2)
 
 
 def _random_cov(rng, n):
@@ -14,25 +19,35 @@ def _random_cov(rng, n):
     return A @ np.swapaxes(A, 1, 2) + 1e-8 * np.eye(9)
 
 
-def test_fixed_information_is_scaled_identity():
-    icp = fixed_icp_information(4, 2.0)
-    imu = fixed_imu_information(4, 3.0, 5.0, 7.0)
-    assert icp.shape == (4, 6, 6) and imu.shape == (4, 9, 9)
-    np.testing.assert_array_equal(icp[2], 2.0 * np.eye(6))
-    np.testing.assert_array_equal(np.diag(imu[1]), [3, 3, 3, 5, 5, 5, 7, 7, 7])
-    assert np.count_nonzero(imu[1] - np.diag(np.diag(imu[1]))) == 0
-    with pytest.raises(InputError, match="w_vel = -1"):
-        fixed_imu_information(1, 1.0, -1, 1.0)
+def _random_info(rng, n, d=6):
+    A = rng.normal(size=(n, d, d))
+    return A @ np.swapaxes(A, 1, 2) + np.eye(d)
 
 
-def test_icp_information_scales_with_overlap():
-    info, rep = adaptive_icp_information(np.array([0.5, 1.0, np.nan, 0.0]), kappa_r=1e4, kappa_p=100.0)
-    np.testing.assert_allclose(np.diag(info[0]), [5e3] * 3 + [50.0] * 3)
-    np.testing.assert_allclose(np.diag(info[1]), [1e4] * 3 + [100.0] * 3)
+def test_fixed_icp_information_multiplies_each_edges_information():
+    rng = np.random.default_rng(3)
+    edge = _random_info(rng, 4)
+    edge[3] = np.nan  # an edge without information stays without (no factor)
+    info = icp_information(edge, 2.0)
+    np.testing.assert_allclose(info[:3], 2.0 * edge[:3])
+    assert np.isnan(info[3]).all()
+    with pytest.raises(InputError, match="w_icp = -1"):
+        icp_information(edge, -1)
+
+
+def test_icp_information_scales_with_overlap_and_kappa():
+    rng = np.random.default_rng(4)
+    edge = _random_info(rng, 4)
+    info, rep = adaptive_icp_information(edge, np.array([0.5, 1.0, np.nan, 0.0]), kappa_r=4.0, kappa_p=9.0)
+    # s D^1/2 Omega D^1/2: a pure-rotation residual costs 4 s times as much, a pure-translation one 9 s
+    x_r, x_t = np.r_[1.0, -2.0, 0.5, 0, 0, 0], np.r_[0, 0, 0, 0.3, 0.1, -1.0]
+    for k, s in ((0, 0.5), (1, 1.0)):
+        assert x_r @ info[k] @ x_r == pytest.approx(4.0 * s * (x_r @ edge[k] @ x_r), rel=1e-12)
+        assert x_t @ info[k] @ x_t == pytest.approx(9.0 * s * (x_t @ edge[k] @ x_t), rel=1e-12)
     assert np.all(info[2] == 0) and np.all(info[3] == 0)
     assert rep.nan_overlap == 1
     with pytest.raises(InputError, match=r"'overlap' row 1 = 1.5; expected a fraction in \[0, 1\]"):
-        adaptive_icp_information(np.array([0.2, 1.5]), 1.0, 1.0, source="icp.parquet")
+        adaptive_icp_information(edge[:2], np.array([0.2, 1.5]), 1.0, 1.0, source="icp.parquet")
 
 
 def test_imu_block_information_is_tau_times_block_inverse():
@@ -135,7 +150,7 @@ def _ape(res, gt):
 
 
 def test_adaptive_pgo_downweights_low_overlap_edges():
-    from kiss_imu.eval.fusion import Edges, Weights, fuse
+    from kiss_imu.eval.fusion import Edges, Solver, Weights, fuse
     t, gyro, acc, gt, t_i, t_j, T_rel = _circle()
     rng = np.random.default_rng(4)
     bad = rng.random(len(t_i)) < 0.25
@@ -143,11 +158,12 @@ def test_adaptive_pgo_downweights_low_overlap_edges():
     T_bad[bad, :3, 3] += rng.normal(scale=0.15, size=(int(bad.sum()), 3))  # 15 cm registration failures
     overlap = np.where(bad, 0.02, 0.9)
     edges = Edges(t_i, t_j, T_bad, overlap, np.ones(len(t_i), bool))
-    eta = np.tile([1e-6] * 3 + [1e-4] * 3, (len(t), 1))
-    fixed = fuse(t, gyro, acc, None, edges, Weights("fixed", w_icp=2.5e3, w_rot=1e4, w_vel=1e2, w_pos=1e4))
-    adaptive = fuse(t, gyro, acc, eta, edges, Weights("adaptive", kappa_r=1e5, kappa_p=2.5e3))
-    clean = fuse(t, gyro, acc, eta, Edges(t_i, t_j, T_rel, overlap, edges.ok), Weights("adaptive", kappa_r=1e5,
-                                                                                        kappa_p=2.5e3))
+    eta = np.tile([1e-8] * 3 + [1e-6] * 3, (len(t), 1))
+    solver = Solver(variance_estimation=0, robust="none")  # what is tested: the overlap weighting alone
+    fixed = fuse(t, gyro, acc, edges, EXACT, Weights("fixed"), solver=solver)
+    adaptive = fuse(t, gyro, acc, edges, EXACT, Weights("adaptive"), eta=eta, solver=solver)
+    clean = fuse(t, gyro, acc, Edges(t_i, t_j, T_rel, overlap, edges.ok), EXACT, Weights("adaptive"), eta=eta,
+                 solver=solver)
     assert len(fixed.t_ns) == len(t_i) + 1 and fixed.icp_used == len(t_i)
     a_fixed, a_adapt, a_clean = _ape(fixed, gt), _ape(adaptive, gt), _ape(clean, gt)
     assert a_clean < 0.05  # perfect ICP + exact IMU reproduce the simulated circle
@@ -155,38 +171,41 @@ def test_adaptive_pgo_downweights_low_overlap_edges():
 
 
 def test_outage_withholds_edges_and_imu_carries_through():
-    from kiss_imu.eval.fusion import Edges, Weights, fuse
+    from kiss_imu.eval.fusion import Edges, Solver, Weights, fuse
     t, gyro, acc, gt, t_i, t_j, T_rel = _circle()
     edges = Edges(t_i, t_j, T_rel, np.full(len(t_i), 0.8), np.ones(len(t_i), bool))
     spans = spans_ns([(3.0, 2.0)], int(t[0]))
     mask = withheld_edges(t_i, t_j, spans)
     assert mask.sum() == 20  # 2 s of 10 Hz edges
-    w = Weights("fixed", w_icp=2.5e3, w_rot=1e4, w_vel=1e2, w_pos=1e4)
-    res = fuse(t, gyro + [0.0, 0.0, 0.01], acc, None, edges, w, mask)
+    unit = ImuNoise(1e-4, 1e-5, 1e-3, 1e-4, 0.02, 0.05)
+    res = fuse(t, gyro + [0.0, 0.0, 0.01], acc, edges, unit, Weights("fixed"), withheld=mask)
     assert res.icp_withheld == 20 and res.icp_used == len(t_i) - 20
-    # With a 0.01 rad/s gyro bias and no ICP for 2 s, the error stays near the bias' drift scale.
-    assert _ape(res, gt) < 0.2
+    # The 0.01 rad/s gyro bias is a state of the graph: estimated from the ICP edges around the
+    # outage, it no longer drifts the yaw through it.
+    assert abs(res.states.bg[:, 2].mean() - 0.01) < 1e-3
+    assert _ape(res, gt) < 0.05
 
 
 def test_per_sensor_overrides_swap_one_half_of_the_weights():
     """Constant overlap s0 and kappa_r = kappa_p = k make eq. 11's ICP information s0 k I6, i.e.
     fixed weights with w_icp = s0 k: the ICP override must reproduce the all-adaptive solution."""
-    from kiss_imu.eval.fusion import Edges, Weights, fuse
+    from kiss_imu.eval.fusion import Edges, Solver, Weights, fuse
     t, gyro, acc, gt, t_i, t_j, T_rel = _circle()
     rng = np.random.default_rng(5)
     T_noisy = T_rel.copy()
     T_noisy[:, :3, 3] += rng.normal(scale=0.02, size=(len(t_i), 3))
     edges = Edges(t_i, t_j, T_noisy, np.full(len(t_i), 0.8), np.ones(len(t_i), bool))
     eta = np.tile([1e-6] * 3 + [1e-4] * 3, (len(t), 1))
-    both = fuse(t, gyro, acc, eta, edges, Weights("adaptive", kappa_r=2e3, kappa_p=2e3))
-    icp_fixed = fuse(t, gyro, acc, eta, edges, Weights("adaptive", icp="fixed", w_icp=0.8 * 2e3))
+    solver = Solver(variance_estimation=0)
+    run = lambda w: fuse(t, gyro, acc, edges, EXACT, w, eta=eta, solver=solver)  # noqa: E731
+    both = run(Weights("adaptive", kappa_r=2.0, kappa_p=2.0))
+    icp_fixed = run(Weights("adaptive", icp="fixed", w_icp=0.8 * 2.0))
     np.testing.assert_allclose(icp_fixed.p, both.p, atol=1e-9)
     # the IMU override: adaptive IMU under a 'fixed' mode is the same graph as the ICP override above
-    imu_adaptive = fuse(t, gyro, acc, eta, edges, Weights("fixed", imu="adaptive", w_icp=0.8 * 2e3))
+    imu_adaptive = run(Weights("fixed", imu="adaptive", w_icp=0.8 * 2.0))
     np.testing.assert_allclose(imu_adaptive.p, icp_fixed.p, atol=1e-12)
-    # and a fixed IMU half really changes the solution
-    imu_fixed = fuse(t, gyro, acc, eta, edges, Weights("adaptive", imu="fixed", kappa_r=2e3, kappa_p=2e3,
-                                                       w_rot=1e2, w_vel=1.0, w_pos=1e2))
+    # and a fixed IMU half (the unit's model instead of the densities) really changes the solution
+    imu_fixed = run(Weights("adaptive", imu="fixed", kappa_r=2.0, kappa_p=2.0))
     assert np.abs(imu_fixed.p - both.p).max() > 1e-3
     with pytest.raises(ValueError, match="weights.icp"):
-        fuse(t, gyro, acc, eta, edges, Weights("adaptive", icp="learned"))
+        run(Weights("adaptive", icp="learned"))

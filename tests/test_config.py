@@ -52,3 +52,14 @@ def test_load_params_errors_name_the_file(tmp_path):
         load_params(bad)
     bad.write_text(yaml.safe_dump(_minimal()))
     assert load_params(bad).dataset_names == ["d"]
+
+
+def test_lidar_only_is_a_variant_first_by_default_and_in_ttest_pairs():
+    from kiss_imu.config.evaluate import ReportParams
+    d = copy.deepcopy(_minimal())
+    p = validate_params(d)
+    assert p.variants[0] == "lidar_only"
+    assert ("lidar_only", "baseline") in p.report.ttest_pairs and ("lidar_only", "full") in p.report.ttest_pairs
+    d["variants"] = ["lidar_only", "full"]
+    assert validate_params(d).variants == ["lidar_only", "full"]
+    assert ReportParams(ttest_pairs=[("lidar_only", "gmm")]).ttest_pairs == [("lidar_only", "gmm")]

@@ -66,16 +66,53 @@ def test_covariance_agrees_with_gtsam():
     w = np.zeros((K, 3))
     ours = preintegrate(w[None], a[None], dt[None], mask, gv[None], av[None]).numpy().cov[0]
     ref = _gtsam_cov(w, a, dt, gv, av)
-    assert np.abs(ours - ref).max() / np.abs(ref).max() < 1e-8
+    assert _gap(ours, ref) < 1e-8
     # With rotation gtsam linearises its tangent-space update to first order
     # (d theta'/d theta ~ I - [w dt]x / 2); the gap is that approximation, small and
-    # shrinking with the step: below 1e-5 here.
+    # shrinking with the step: 5e-5 here in correlation units of each block (a transposed
+    # Exp(w dt) in the step's rotation block reads 6e-4).
     axis = rng.normal(size=3)
     w = axis / np.linalg.norm(axis) * rng.uniform(-1, 1, (K, 1))
     ours = preintegrate(w[None], a[None], dt[None], mask, gv[None], av[None]).numpy().cov[0]
     ref = _gtsam_cov(w, a, dt, gv, av)
-    gap = np.abs(ours - ref).max() / np.abs(ref).max()
-    assert gap < 1e-5
+    assert _gap(ours, ref) < 1.5e-4
+
+
+def _gap(ours, ref):
+    """Largest difference in correlation units, |C - C_ref| / sqrt(C_ref_ii C_ref_jj): every block
+    on its own scale (normalising by the largest entry would hide the small rotation block)."""
+    d = np.sqrt(np.diag(ref))
+    return float((np.abs(ours - ref) / np.outer(d, d)).max())
+
+
+def test_midpoint_covariance_and_bias_jacobians_match_monte_carlo():
+    """The second-order step: its propagated covariance against perturbed measurements, and its
+    bias Jacobians (the same recursion with the bias as input) against biased measurements."""
+    rng = np.random.default_rng(13)
+    K, N = 60, 4000
+    w, a, dt = _motion(rng, K)
+    gv = rng.uniform(0.5e-3, 2e-3, (K, 3))
+    av = rng.uniform(0.5e-3, 2e-3, (K, 3))
+    mask = np.ones((1, K), bool)
+    nom = preintegrate(w[None], a[None], dt[None], mask, gv[None], av[None], jacobians=True,
+                       integration="midpoint").numpy()
+    wn = w + rng.normal(size=(N, K, 3)) * np.sqrt(gv)
+    an = a + rng.normal(size=(N, K, 3)) * np.sqrt(av)
+    mc = preintegrate(wn, an, np.tile(dt, (N, 1)), np.ones((N, K), bool), integration="midpoint").numpy()
+    err = np.hstack([lie.so3_log(np.swapaxes(nom.dR, 1, 2) @ mc.dR), mc.dv - nom.dv, mc.dp - nom.dp])
+    emp, cov = np.cov(err.T), nom.cov[0]
+    np.testing.assert_allclose(np.diag(emp), np.diag(cov), rtol=0.10)
+    s = np.sqrt(np.diag(cov))
+    assert np.abs((emp - cov) / np.outer(s, s)).max() < 0.10
+    # A constant bias b in the measurements moves the deltas by J b to first order.
+    b = np.r_[2e-3, -1e-3, 3e-3, 0.02, -0.03, 0.01]
+    biased = preintegrate((w + b[:3])[None], (a + b[3:])[None], dt[None], mask, integration="midpoint").numpy()
+    moved = np.r_[lie.so3_log(nom.dR[0].T @ biased.dR[0]), biased.dv[0] - nom.dv[0], biased.dp[0] - nom.dp[0]]
+    np.testing.assert_allclose(moved, -nom.J_bias[0] @ b, rtol=2e-2, atol=1e-7)
+    # and subtracting the same bias (b_lin) undoes it exactly
+    undone = preintegrate((w + b[:3])[None], (a + b[3:])[None], dt[None], mask, bias=b,
+                          integration="midpoint").numpy()
+    np.testing.assert_allclose(undone.dv, nom.dv, atol=1e-12)
 
 
 def test_density_to_variance_and_cov0():

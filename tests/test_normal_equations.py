@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from kiss_imu.graph.linear import D, NormalEquations
+from kiss_imu.graph.linear import NormalEquations
+
+D = 15  # the bias-aware node tangent; the block size is the graph's (NormalEquations(n, D))
 
 
 def _random_factors(rng, n, pairs, d):
@@ -38,10 +40,17 @@ def test_assembly_solve_and_model_decrease_match_dense(shape):
               "loop": fwd[:3] + [(0, 4), (6, 2)] + fwd[3:]}[shape]
     groups = [_random_factors(rng, n, fwd, 6), _random_factors(rng, n, second, 9)]
     unary = [(0, rng.normal(size=(1, 9)), rng.normal(size=(1, 9, D)))]
-    ne = NormalEquations(n)
+    ne = NormalEquations(n, D)
     for i, j, r, Ji, Jj in groups:
         ne.add(i, j, r, Ji, Jj)
     ne.add(np.array([0]), None, unary[0][1], unary[0][2])
+    # A factor touching some tangent columns only (ICP: the pose; the bias walk: the biases), given
+    # as its nonzero columns, must assemble as its zero-padded full Jacobians do.
+    i, j, r, Ji, Jj = _random_factors(rng, n, second, 6)
+    Ji[:, :, :9], Jj[:, :, :9] = 0.0, 0.0
+    Jj[:, :, 12:] = 0.0
+    ne.add(i, j, r, Ji[:, :, 9:], Jj[:, :, 9:12], slice(9, 15), slice(9, 12))
+    groups.append((i, j, r, Ji, Jj))
     H, g = _dense(n, groups, unary)
     lam = 1e-3
     A = H + lam * np.diag(np.diag(H))

@@ -10,6 +10,9 @@ from kiss_imu.config.pgo import PgoParams
 from kiss_imu.errors import InputError
 from kiss_imu.graph import relative_poses
 from kiss_imu.graph.sequence import run_pgo, states_from_nodes
+from kiss_imu.information import ImuNoise
+
+EXACT = ImuNoise(1e-5, 1e-6, 1e-4, 1e-5, 1e-3, 1e-2)  # the synthetic recordings' IMU is exact
 
 G = np.array([0.0, 0.0, -9.81])
 H_NS = 5_000_000  # 200 Hz IMU
@@ -58,7 +61,7 @@ def test_run_pgo_recovers_relative_motion_and_gravity():
     noise = np.array([3e-3] * 3 + [3e-2] * 3)
     edges, k = _edges(rng, R, p, noise, int(imu["t_ns"].iloc[-1]), static_until_ns=1_000_000_000)
     edges.loc[20, "ok"] = False  # a failed registration: bridged by the IMU
-    out = run_pgo(imu, edges, PgoParams(w_icp=1e3, w_rot=1e6, w_vel=1e4, w_pos=1e6))
+    out = run_pgo(imu, edges, PgoParams(variance_estimation=0), EXACT)
     X = states_from_nodes(out.nodes)
     assert out.summary["converged"] and out.summary["icp_failed"] == 1
     np.testing.assert_array_equal(out.nodes["t_ns"].to_numpy(), np.r_[edges["t_i_ns"].iloc[0], edges["t_j_ns"]])
@@ -83,8 +86,8 @@ def test_run_pgo_is_deterministic_and_trims_uncovered_edges():
     imu, R, p, v = _recording(rng, seconds=3.0)
     edges, _ = _edges(rng, R, p, np.full(6, 1e-3), int(imu["t_ns"].iloc[-1]))
     late = imu[imu["t_ns"] >= 250_000_000].reset_index(drop=True)  # IMU starts after 2 edges
-    a = run_pgo(late, edges, PgoParams())
-    b = run_pgo(late, edges, PgoParams())
+    a = run_pgo(late, edges, PgoParams(), EXACT)
+    b = run_pgo(late, edges, PgoParams(), EXACT)
     assert a.summary["edges_trimmed"] == 2
     pd.testing.assert_frame_equal(a.nodes, b.nodes, check_exact=True)
     assert a.nodes["t_ns"].iloc[0] == edges["t_i_ns"].iloc[2]
@@ -96,7 +99,7 @@ def test_run_pgo_rejects_edges_that_do_not_chain():
     edges, _ = _edges(rng, R, p, np.full(6, 1e-3), int(imu["t_ns"].iloc[-1]))
     edges = edges.drop(index=5).reset_index(drop=True)
     with pytest.raises(InputError, match="edges 4 and 5 do not chain"):
-        run_pgo(imu, edges, PgoParams())
+        run_pgo(imu, edges, PgoParams(), EXACT)
 
 
 @pytest.mark.parametrize("key, value, match", [
@@ -135,7 +138,11 @@ def test_run_pgo_recovers_the_simulators_trajectory_from_noisy_edges(key, ideal)
     edges = pd.DataFrame({"edge": np.arange(len(Z), dtype=np.int32), "t_i_ns": t_scan[:-1], "t_j_ns": t_scan[1:],
                           "x": Z[:, 0, 3], "y": Z[:, 1, 3], "z": Z[:, 2, 3], "qx": q[:, 0], "qy": q[:, 1],
                           "qz": q[:, 2], "qw": q[:, 3], "ok": np.ones(len(Z), bool)})
-    out = run_pgo(meas, edges, PgoParams())  # the stage's default weights (paper w1..w4)
+    u = m.unit  # the simulated unit's own noise model, as the presets name it
+    noise = ImuNoise(u.gyro_noise_density, u.gyro_bias_walk, u.accel_noise_density, u.accel_bias_walk,
+                     np.hypot(u.gyro_bias_fixed_std, u.gyro_bias_seq_std), np.hypot(u.accel_bias_fixed_std,
+                                                                                     u.accel_bias_seq_std))
+    out = run_pgo(meas, edges, PgoParams(icp_fallback_sigma_rot=1e-3, icp_fallback_sigma_trans=1e-2), noise)
     X = states_from_nodes(out.nodes)
     assert out.summary["converged"]
     err = np.linalg.norm(relative_poses(X)[:, :3, 3] - rel_true[:, :3, 3], axis=1)

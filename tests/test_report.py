@@ -18,9 +18,11 @@ from kiss_imu.report.build import build_report
 from kiss_imu.report.csvs import METRICS_COLUMNS, csv_text
 from kiss_imu.report.inputs import load_dataset, load_run, load_sequence
 
-VARIANTS = ["baseline", "plain", "gmm", "adaptive", "full", "supervised"]
-# Drift per second of each synthetic variant: the APE ranking is known by construction.
-DRIFT = {"baseline": 0.05, "plain": 0.03, "gmm": 0.025, "adaptive": 0.02, "full": 0.01, "supervised": 0.005}
+VARIANTS = ["lidar_only", "baseline", "plain", "gmm", "adaptive", "full", "supervised"]
+# Drift per second of each synthetic variant: the APE ranking is known by construction
+# (baseline drifts more than LiDAR alone: the lidar_only claim fails for it on both sequences).
+DRIFT = {"lidar_only": 0.04, "baseline": 0.05, "plain": 0.03, "gmm": 0.025, "adaptive": 0.02, "full": 0.01,
+         "supervised": 0.005}
 SEQS = {"seq_a": "train", "seq_b": "test"}
 
 
@@ -53,10 +55,15 @@ def write_synthetic(root, with_outage=True):
             est = Trajectory(gt.t_ns[idx], xyz, gt.quat[idx], v)
             m = {"ape_m": ape(gt, est), "rpe_m": 0.1 + DRIFT[v] + (0.001 if v in ("plain", "adaptive") else 0.0)}
             entry = {"metrics": m, "status": "ok"}
+            if v == "lidar_only":  # as evaluate writes it: no IMU, so no RPE
+                m["rpe_m"] = None
+                entry["null_reasons"] = {"rpe_m": "not applicable: lidar_only uses no IMU"}
             if with_outage and role == "test":
                 write_tum(ev / "outage" / f"{v}.tum", gt.t_ns[idx], xyz * 1.01, gt.quat[idx])
                 entry["outage"] = {"metrics": {"ape_m": m["ape_m"] * 2, "ape_in_outage_m": m["ape_m"] * 3},
                                    "icp_edges_withheld": 20}
+                if v == "lidar_only":
+                    entry["outage"]["bridge"] = {"method": "constant_velocity", "edges_bridged": 20}
             metrics["variants"][v] = entry
         if with_outage and role == "test":
             metrics["outage_spans_s"] = [[5.0, 2.0]]
@@ -116,8 +123,8 @@ def test_table_has_every_variant_and_ranks_the_known_best(synthetic):
     _, sequences, report = synthetic
     cells = _table_cells(report.html)
     assert [re.sub("<.*?>", "", r[0][1]) for r in cells] == VARIANTS
-    assert [r[1][1] for r in cells] == ["Baseline*", "Ours\u2021", "Ours\u2020", "Ours\u2020\u2020", "Ours",
-                                        "AirIMU*-style upper bound"]
+    assert [r[1][1] for r in cells] == ["LiDAR only (KISS-ICP)", "Baseline*", "Ours\u2021", "Ours\u2020",
+                                        "Ours\u2020\u2020", "Ours", "AirIMU*-style upper bound"]
     for s in ("seq_a", "seq_b"):
         assert f'data-sequence="{s}"' in report.html
     assert "seq_a<br><span class=\"role\">seen</span>" in report.html
@@ -126,17 +133,32 @@ def test_table_has_every_variant_and_ranks_the_known_best(synthetic):
     for col in (3, 5):
         classes = {VARIANTS[r]: cells[r][col][0] for r in range(len(VARIANTS))}
         assert classes["supervised"] == "rank1" and classes["full"] == "rank2" and classes["adaptive"] == "rank3"
-        assert classes["baseline"] == ""
+        assert classes["baseline"] == "" and classes["lidar_only"] == ""
         best = float(cells[VARIANTS.index("supervised")][col][1])
         ape_vals = [s.metrics["variants"]["supervised"]["metrics"]["ape_m"] for s in sequences]
         assert min(abs(best - a) for a in ape_vals) < 5e-4 * max(ape_vals)
+    # lidar_only has no RPE: n/a, not a number, and the note says why
+    assert [cells[0][c][1] for c in (2, 4)] == ["n/a", "n/a"]
+    assert "it has no RPE (n/a), since RPE dead-reckons the IMU" in report.html
 
 
 def test_claims_stated_with_numbers(synthetic):
-    _, _, report = synthetic
+    _, sequences, report = synthetic
     claims = re.search(r'<ul id="claims">(.*?)</ul>', report.html, re.S).group(1)
-    # By construction full < baseline and gmm RPE < plain RPE, full < gmm.
+    # By construction full < baseline and gmm RPE < plain RPE, full < gmm; baseline > lidar_only.
     assert claims.count('class="claim-holds"') == 3
+    assert claims.count('class="claim-fails"') == 1
+    items = re.findall(r"<li>(.*?)</li>", claims, re.S)
+    assert len(items) == 4
+    lidar = items[3]
+    assert lidar.startswith('<span class="claim-fails">does not hold</span>: every fused variant&#x27;s APE '
+                            "&lt;= lidar_only&#x27;s on every sequence with ground truth.")
+    for s in sequences:
+        a = s.metrics["variants"]["baseline"]["metrics"]["ape_m"]
+        r = s.metrics["variants"]["lidar_only"]["metrics"]["ape_m"]
+        assert f"{s.key}: baseline {a:.3f} m &gt; {r:.3f} m (+{a - r:.3f} m, {(a - r) / r * 100:+.1f} %)" in lidar
+    # only baseline fails, on both sequences
+    assert re.findall(r"(\w+) [\d.]+ m &gt; ", lidar) == ["baseline", "baseline"]
     table = {"s1": {"full": {"ape_m": 2.0, "rpe_m": 0.1}, "baseline": {"ape_m": 1.0, "rpe_m": 0.1},
                     "gmm": {"ape_m": 1.5, "rpe_m": 0.3}, "plain": {"ape_m": 1.5, "rpe_m": 0.2}}}
     c = check_claims(table, {"s1": "test"})
@@ -144,6 +166,71 @@ def test_claims_stated_with_numbers(synthetic):
     assert "full 2.000 m vs baseline 1.000 m" in c[0].detail
     assert "+50.0 %" in c[1].detail
     assert check_claims(table, {"s1": "train"})[0].status == "cannot be checked"
+    assert len(c) == 3  # no lidar_only among the variants: no LiDAR-only claim
+
+
+def test_lidar_only_claim_names_each_failing_variant_per_sequence():
+    table = {"s1": {"lidar_only": {"ape_m": 1.0}, "baseline": {"ape_m": 1.2}, "full": {"ape_m": 0.8},
+                    "gmm": {"ape_m": 1.0}},
+             "s2": {"lidar_only": {"ape_m": 2.0}, "baseline": {"ape_m": 1.5}, "full": {"ape_m": 2.5},
+                    "gmm": {"ape_m": 1.9}},
+             "s3": {"lidar_only": {"ape_m": 3.0}, "baseline": {"ape_m": 1.0}, "full": {"ape_m": 1.0},
+                    "gmm": {"ape_m": 3.0}}}
+    roles = {"s1": "train", "s2": "test", "s3": "test"}
+    c = check_claims(table, roles)[3]
+    assert c.text == "every fused variant's APE <= lidar_only's on every sequence with ground truth"
+    assert c.status == "does not hold"
+    # equal APE is not a failure (<=); each failure with its margin, per sequence
+    assert c.detail.startswith("s1: baseline 1.200 m > 1.000 m (+0.200 m, +20.0 %); "
+                               "s2: full 2.500 m > 2.000 m (+0.500 m, +25.0 %); holds on s3: all 3 <= 3.000 m")
+    ok = {s: {v: {"ape_m": 0.5 * m["ape_m"] if v != "lidar_only" else m["ape_m"]} for v, m in row.items()}
+          for s, row in table.items()}
+    assert check_claims(ok, roles)[3].status == "holds"
+    # a sequence without ground truth is not checked; a missing APE where there is ground truth is said
+    nogt = {**ok, "s4": {"lidar_only": {"ape_m": float("nan")}, "full": {"ape_m": float("nan")}}}
+    assert check_claims(nogt, {**roles, "s4": "test"}, {"s1", "s2", "s3"})[3].status == "holds"
+    c = check_claims(nogt, {**roles, "s4": "test"}, {"s1", "s2", "s3", "s4"})[3]
+    assert c.status == "cannot be checked" and "s4: lidar_only APE missing" in c.detail
+    # a variant never evaluated (skipped network) is named, not checked
+    skipped = {s: {**row, "supervised": {"ape_m": float("nan")}} for s, row in ok.items()}
+    c = check_claims(skipped, roles)[3]
+    assert c.status == "holds" and "not evaluated: supervised" in c.detail
+    assert check_claims({"s1": {"lidar_only": {"ape_m": 1.0}}}, roles)[3].status == "cannot be checked"
+
+
+def test_reference_table_and_lidar_only_first(synthetic):
+    root, sequences, report = synthetic
+    ref = re.search(r'<table id="reference-table">(.*?)</table>', report.html, re.S).group(1)
+    rows = [re.findall(r'<td(?: class="([^"]*)")?>(.*?)</td>', r, re.S)
+            for r in re.findall(r"<tr>(.*?)</tr>", ref, re.S)]
+    rows = {re.sub("<.*?>", "", r[0][1]): r[1:] for r in rows if r}
+    assert list(rows) == VARIANTS[1:]
+    for k, s in enumerate(sequences):
+        r = s.metrics["variants"]["lidar_only"]["metrics"]["ape_m"]
+        for v in VARIANTS[1:]:
+            a = s.metrics["variants"][v]["metrics"]["ape_m"]
+            cls, text = rows[v][k]
+            assert text == f"{a - r:+.3f} m ({(a - r) / r * 100:+.1f} %)"
+            assert cls == ("worse" if v == "baseline" else "better")
+    # the table puts lidar_only first whatever the params order
+    seqs, datasets, run = load_all(root, list(SEQS.items()))
+    html = build_report(seqs, datasets, run, VARIANTS[1:] + VARIANTS[:1], ReportParams()).html
+    assert [re.sub("<.*?>", "", r[0][1]) for r in _table_cells(html)] == VARIANTS
+
+
+def test_lidar_only_drawn_tested_and_outage_labelled(synthetic):
+    _, _, report = synthetic
+    for s in SEQS:
+        fig = re.search(rf'<svg class="figure" data-figure="trajectory-{s}".*?</svg>', report.html, re.S).group(0)
+        assert 'stroke="#d62728"' in fig and ">lidar_only</text>" in fig
+        box = re.search(rf'<svg class="figure" data-figure="box-{s}".*?</svg>', report.html, re.S).group(0)
+        assert "lidar_only" in box
+    pairs = {(r["sequence"], r["a"], r["b"]) for r in report.ttest_rows}
+    for s in SEQS:
+        assert {(s, "lidar_only", "baseline"), (s, "lidar_only", "full")} <= pairs
+    t = next(r for r in report.ttest_rows if r["sequence"] == "seq_b" and (r["a"], r["b"]) == ("lidar_only", "full"))
+    assert t["mean_diff_m"] > 0 and t["p_value"] < 1e-10  # LiDAR alone drifts 4x more than full
+    assert "lidar_only has no LiDAR in the span and no IMU: its 20 withheld edges are bridged" in report.html
 
 
 def test_paired_ttest_matches_textbook_formula(synthetic):
@@ -177,10 +264,13 @@ def test_long_csv_has_every_metric(synthetic):
     write_text(text, root / "metrics.csv")
     df = pd.read_csv(root / "metrics.csv")
     assert list(df.columns) == list(METRICS_COLUMNS)
-    # 2 sequences x 6 variants x 2 metrics + 6 variants x 2 outage metrics on seq_b
+    # 2 sequences x 7 variants x 2 metrics + 7 variants x 2 outage metrics on seq_b
     # + per sequence the selected labels' edge errors (4) and PGO share (the synthetic labels
     # carry no ICP/PGO candidate columns, so only the selected label is scored)
-    assert len(df) == 2 * 6 * 2 + 6 * 2 + 2 * 5
+    assert len(df) == 2 * 7 * 2 + 7 * 2 + 2 * 5
+    lo = df[df.variant == "lidar_only"]
+    assert set(lo.metric) == {"ape_m", "rpe_m", "outage_ape_m", "outage_ape_in_outage_m"}
+    assert lo[lo.metric == "rpe_m"].value.isna().all() and lo[lo.metric == "ape_m"].value.notna().all()
     labels = df[df.variant == "pseudo_labels"]
     assert set(labels.metric) == {"edge_trans_median_m", "edge_trans_p95_m", "edge_rot_median_rad",
                                   "edge_rot_p95_rad", "pgo_share"}

@@ -63,7 +63,7 @@ def project(tmp_path_factory):
                                "lidar": {"topic": "/l"}, "imu": {"topic": "/i"}}},
         "datasets": {"sim": {"paper_name": "toy"}}, "dataset_names": ["sim"],
         "trained_variants": ["plain", "gmm"],
-        "variants": ["baseline", "plain", "gmm", "adaptive", "full", "supervised"],
+        "variants": ["lidar_only", "baseline", "plain", "gmm", "adaptive", "full", "supervised"],
         "evaluate": {"outages": {"circ": [{"start_s": 4.0, "duration_s": 2.0}]}},
     }
     (root / "params.yaml").write_text(yaml.safe_dump(params))
@@ -90,7 +90,7 @@ def test_evaluate_and_report_stages(project):
     out = root / "data" / "eval" / "sim" / "train" / "circ"
     m = json.loads((out / "metrics.json").read_text())
     first = {p.name: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
-    assert set(first) >= {"adaptive.tum", "full.tum", "gt.tum", "metrics.json"}
+    assert set(first) >= {"adaptive.tum", "full.tum", "gt.tum", "metrics.json", "lidar_only.tum"}
     assert (out / "outage" / "full.tum").exists()
     assert m["variants"]["supervised"] == {"status": "skipped",
                                            "reason": "network 'supervised' is not in trained_variants"}
@@ -110,6 +110,26 @@ def test_evaluate_and_report_stages(project):
     assert m["variants"]["baseline"]["metrics"]["rpe_m"] < 1e-3
     assert m["variants"]["gmm"]["metrics"]["rpe_m"] == m["variants"]["full"]["metrics"]["rpe_m"]
     assert m["variants"]["plain"]["metrics"]["rpe_m"] == m["variants"]["adaptive"]["metrics"]["rpe_m"]
+    # lidar_only: the exact edges chained give the circle itself; no IMU metrics, with the reason
+    lo = m["variants"]["lidar_only"]
+    assert (lo["status"], lo["network"], lo["weights"]) == ("ok", "none", "none")
+    assert lo["counts"] == {"nodes": 120, "icp_edges_used": 119, "icp_edges_failed_used": 0, "icp_edges_withheld": 0}
+    assert lo["metrics"]["ape_m"] < 1e-9 and lo["metrics"]["ape_se3_m"] < 1e-9
+    assert lo["metrics"]["evo_abs_diff_m"] < 1e-6
+    for k in ("rpe_m", "drift_1s_m", "drift_5s_m", "drift_10s_m"):
+        assert lo["metrics"][k] is None and lo["null_reasons"][k].startswith("not applicable: lidar_only uses no IMU")
+    # the outage: 20 edges withheld and bridged at constant velocity, exact on a circle at constant speed
+    assert lo["outage"]["icp_edges_withheld"] == 20
+    assert lo["outage"]["bridge"]["method"] == "constant_velocity" and lo["outage"]["bridge"]["edges_bridged"] == 20
+    assert lo["outage"]["counts"]["icp_edges_used"] == 99
+    assert lo["outage"]["metrics"]["ape_in_outage_m"] < 1e-9
+    # same world frame as the fused variants: the graph's initial pose (origin, attitude from gravity),
+    # which the PGO then refines by the initialisation's error (here ~3 mrad: one-sided finite-difference
+    # velocity on a circle, kiss_imu.graph.init)
+    lidar_first = np.array((out / "lidar_only.tum").read_text().splitlines()[0].split(), float)
+    base_first = np.array((out / "baseline.tum").read_text().splitlines()[0].split(), float)
+    assert lidar_first[0] == base_first[0] and np.allclose(lidar_first[1:4], base_first[1:4], atol=1e-6)
+    assert (Rotation.from_quat(lidar_first[4:]).inv() * Rotation.from_quat(base_first[4:])).magnitude() < 1e-2
     # Same inputs -> byte-identical artifacts.
     r = _run(root, "stages/evaluate.py", "circ")
     assert r.returncode == 0, r.stderr
@@ -123,6 +143,9 @@ def test_evaluate_and_report_stages(project):
     df = pd.read_csv(root / "reports" / "metrics.csv")
     ape = df[(df.variant == "full") & (df.metric == "ape_m")].value.item()
     assert ape == pytest.approx(m["variants"]["full"]["metrics"]["ape_m"], rel=1e-15)
+    assert df[(df.variant == "lidar_only") & (df.metric == "rpe_m")].value.isna().all()
+    assert '<td class="name"><span class="variant">lidar_only</span></td><td class="name">LiDAR only (KISS-ICP)</td>' \
+        in html
     timings = pd.read_csv(root / "reports" / "timings.csv")
     assert "evaluate@circ" in set(timings.stage)
 

@@ -6,6 +6,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from kiss_imu.graph.sequence import Solver
+from kiss_imu.information import ImuNoise
+
 from kiss_imu import graph
 from kiss_imu.config.train import NetworkParams
 from kiss_imu.lidar import prepare
@@ -39,6 +42,11 @@ def _rel(R, p):
     return T
 
 
+# ICP factors weak (sigma 1 rad / 1 m) beside the exact IMU: the PGO follows the IMU, so that its
+# poses are exact where ICP is corrupted and the overlap scores tell the two apart.
+SOLVER = Solver(icp_fallback_sigma_rot=1.0, icp_fallback_sigma_trans=1.0, variance_estimation=0)
+
+
 def test_refresh_switches_corrupted_icp_edges_to_pgo_and_counts_switches():
     rng = np.random.default_rng(0)
     seq, _ = simulate(duration_s=5.0)
@@ -62,20 +70,20 @@ def test_refresh_switches_corrupted_icp_edges_to_pgo_and_counts_switches():
     noisy[0] = p[0]
     init = graph.States(R.copy(), noisy, v.copy())
     inp = RefreshInputs("sim", seq.t_ns, seq.imu, t, icp_T, np.ones(len(icp_T), bool), s_icp, scans, eye,
-                        init, old)
+                        init, old, ImuNoise(1e-5, 1e-6, 1e-4, 1e-5, 1e-3, 1e-2))  # an exact IMU
     net = build_network(NetworkParams(context=10), seed=0)
     with torch.no_grad():  # an exact IMU: the network must not change it
         for q in (net.sigma_head.weight, net.sigma_head.bias, net.sigma_skip.weight):
             q.zero_()
     # z = 0: the paper's plain comparison. ICP is exact off the corrupted edges: PGO takes
-    # those, and elsewhere at most a couple of near-ties (PGO, nearly exact too, scoring higher).
-    res = refresh_sequence(net, inp, RefreshSettings(w_icp=1.0, overlap_distance=0.3, selection_z=0.0))
+    # those, and elsewhere a few near-ties only (PGO, nearly exact too, scoring higher by < 0.01).
+    res = refresh_sequence(net, inp, RefreshSettings(overlap_distance=0.3, selection_z=0.0, solver=SOLVER))
     pgo0 = np.flatnonzero(res.sources == "pgo")
     extra = np.setdiff1d(pgo0, bad)
-    assert set(bad) <= set(pgo0) and len(extra) <= 2
+    assert set(bad) <= set(pgo0) and len(extra) <= 0.1 * len(icp_T)
     assert (np.abs(res.s_pgo[extra] - s_icp[extra]) < 0.01).all()
     # with a margin, ties go to PGO: strictly more edges, the z = 0 ones included
-    res_z = refresh_sequence(net, inp, RefreshSettings(w_icp=1.0, overlap_distance=0.3, selection_z=2.0))
+    res_z = refresh_sequence(net, inp, RefreshSettings(overlap_distance=0.3, selection_z=2.0, solver=SOLVER))
     pgo2 = np.flatnonzero(res_z.sources == "pgo")
     assert set(pgo2) > set(pgo0)
     assert (res.s_pgo[bad] > s_icp[bad] + 0.05).all()
@@ -84,7 +92,7 @@ def test_refresh_switches_corrupted_icp_edges_to_pgo_and_counts_switches():
     # chained labels stay on the truth (the ICP chain alone drifts by the corruptions)
     err = np.linalg.norm(res.states.p_j - st.p_j, axis=1).max()
     icp_p = _chain_positions(R[0], p[0], icp_T)
-    assert err < 0.005 < 0.2 < np.linalg.norm(icp_p - st.p_j, axis=1).max()
+    assert err < 0.01 < 0.2 < np.linalg.norm(icp_p - st.p_j, axis=1).max()
     # the state at t_i is the previous label's t_j state
     np.testing.assert_allclose(res.states.p_i[1:], res.states.p_j[:-1])
     np.testing.assert_allclose(res.states.v_j[3], (res.states.p_j[3] - res.states.p_i[3])

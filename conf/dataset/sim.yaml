@@ -238,10 +238,24 @@ datasets:
     platform: wheeled
     description: wheeled robot in a garden, VLP-16, 400 Hz IMU
     paper_name: Botanic Garden
+    imu_noise:  # the simulated xsens unit's own model (simulation.units.xsens)
+      gyro_noise_density: 0.0005
+      gyro_random_walk: 2.0e-05
+      accel_noise_density: 0.002
+      accel_random_walk: 0.0002
+      gyro_bias_sigma: 0.0022   # sqrt(fixed^2 + per-sequence^2) = sqrt(0.002^2 + 0.001^2)
+      accel_bias_sigma: 0.022
   quadruped:
     platform: legged
     description: trotting quadruped in a forest, Ouster OS1-32 and its 100 Hz IMU
     paper_name: DiTer
+    imu_noise:  # the simulated Ouster IMU's own model (simulation.units.ouster_imu)
+      gyro_noise_density: 0.00026
+      gyro_random_walk: 4.0e-05
+      accel_noise_density: 0.0023
+      accel_random_walk: 0.0004
+      gyro_bias_sigma: 0.0102   # sqrt(0.01^2 + 0.002^2)
+      accel_bias_sigma: 0.104   # sqrt(0.1^2 + 0.03^2)
 dataset_names:
 - wheeled
 - quadruped

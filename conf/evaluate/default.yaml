@@ -3,8 +3,8 @@ rpe_interval_s: 0.2        # RPE interval; each starts from ground-truth pose an
 drift_horizons_s: [1.0, 5.0, 10.0]  # IMU-only dead-reckoning horizons of the drift metric
 max_time_diff_s: 0.01      # largest time difference when associating estimate and ground-truth poses
 max_imu_gap_s: 0.05        # RPE/drift intervals spanning a larger IMU gap are skipped (counted)
-kappa_r: 1.0e5             # eq. 11: ICP rotation information per unit overlap [1/rad^2] (~(3 mrad)^-2)
-kappa_p: 2.5e3             # eq. 11: ICP translation information per unit overlap [1/m^2] (~(2 cm)^-2)
+kappa_r: 1.0               # eq. 11: multiplier on each ICP edge's rotation information, per unit overlap
+kappa_p: 1.0               # eq. 11: multiplier on each ICP edge's translation information, per unit overlap
 tau_R: 1.0                 # eq. 11: scale of the IMU rotation information (1 = trust the propagated covariance)
 tau_v: 1.0                 # eq. 11: scale of the IMU velocity information
 tau_p: 1.0                 # eq. 11: scale of the IMU position information

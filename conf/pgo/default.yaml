@@ -1,13 +1,24 @@
 # Fixed-weight pose graph (paper eq. 6) and pseudo-label selection (docs/math.md).
-# Information weights: Omega_ICP = w_icp I6, Omega_IMU = diag(w_rot I3, w_vel I3, w_pos I3).
-w_icp: 1000.0        # w1, ICP between-pose [1/rad^2, 1/m^2] (~3 cm per pair)
-w_rot: 10000.0       # w2, IMU rotation [1/rad^2] (~0.6 deg per interval, raw gyro bias included)
-w_vel: 100.0         # w3, IMU velocity [s^2/m^2] (~0.1 m/s per interval)
-w_pos: 1000.0        # w4, IMU position [1/m^2] (~3 cm per interval)
+# Information from sensor models (docs/math.md): each ICP edge's registration information, the
+# IMU noise model's propagated covariance (datasets.<name>.imu_noise). w1..w4 are dimensionless
+# multipliers on them (the paper's fixed-weight ablations); 1 = trust the models.
+w_icp: 1.0           # w1, on each ICP edge's information
+w_rot: 1.0           # w2, on the IMU rotation information
+w_vel: 1.0           # w3, on the IMU velocity information
+w_pos: 1.0           # w4, on the IMU position information
+integration: midpoint  # IMU step: midpoint (second order) | zoh (eq. 3 as printed); benchmarks/bench_integration.py
+icp_fallback_sigma_rot: 0.002    # rad, for ICP edges whose artifact carries no information
+icp_fallback_sigma_trans: 0.02   # m
+variance_estimation: 3 # rounds of per-recording variance-component estimation (0 = the models as they are)
+repreintegrate_gyro: 0.001  # rad/s: integrate an IMU factor again once its gyro bias moved this far
+repreintegrate_acc: 0.01    # m/s^2: the same for the accelerometer bias
+learned_bias_prior_scale: 0.5  # a learned IMU correction leaves a residual bias: its prior = turn-on spread x this
+static_speed: 0.05   # m/s: leading edges slower than this (and static_rate) are the static start
+static_rate: 0.02    # rad/s
 prior_rot: 10000.0   # first node's attitude [1/rad^2]
 prior_vel: 100.0     # first node's velocity [s^2/m^2]
 prior_pos: 1000000.0 # first node's position [1/m^2]
-robust: none         # none | huber | cauchy
+robust: huber        # none | huber | cauchy, on ICP factors
 robust_scale: 3.0    # kernel scale in sigmas
 max_iterations: 20   # LM iterations (per window)
 rel_tol: 1.0e-6      # LM stops when an iteration lowers the cost by less than this fraction

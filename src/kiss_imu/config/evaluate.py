@@ -25,10 +25,10 @@ class EvaluateParams(Section):
                                    description="largest time difference when associating estimate and ground-truth poses")
     max_imu_gap_s: float = Field(0.05, gt=0, le=5.0,
                                  description="RPE/drift intervals spanning an IMU gap larger than this are skipped (counted)")
-    kappa_r: float = Field(1.0e5, gt=0, le=1e12,
-                           description="eq. 11: ICP rotation information per unit overlap [1/rad^2]")
-    kappa_p: float = Field(2.5e3, gt=0, le=1e12,
-                           description="eq. 11: ICP translation information per unit overlap [1/m^2]")
+    kappa_r: float = Field(1.0, gt=0, le=1e6,
+                           description="eq. 11: multiplier on each ICP edge's rotation information, per unit overlap")
+    kappa_p: float = Field(1.0, gt=0, le=1e6,
+                           description="eq. 11: multiplier on each ICP edge's translation information, per unit overlap")
     tau_R: float = Field(1.0, gt=0, le=1e6, description="eq. 11: scale of the IMU rotation information")
     tau_v: float = Field(1.0, gt=0, le=1e6, description="eq. 11: scale of the IMU velocity information")
     tau_p: float = Field(1.0, gt=0, le=1e6, description="eq. 11: scale of the IMU position information")
@@ -58,7 +58,7 @@ class EvaluateParams(Section):
         return self
 
 
-REPORT_VARIANTS = ("baseline", "plain", "gmm", "adaptive", "full", "supervised")
+REPORT_VARIANTS = ("lidar_only", "baseline", "plain", "gmm", "adaptive", "full", "supervised")
 
 
 class ReportParams(Section):
@@ -67,7 +67,8 @@ class ReportParams(Section):
     max_plot_points: int = Field(1500, ge=50, le=100000,
                                  description="trajectories are decimated to at most this many points per line")
     ttest_pairs: list[tuple[str, str]] = Field(
-        default_factory=lambda: [("baseline", "full"), ("plain", "gmm"), ("gmm", "full"), ("adaptive", "full")],
+        default_factory=lambda: [("lidar_only", "baseline"), ("lidar_only", "full"), ("baseline", "full"),
+                                 ("plain", "gmm"), ("gmm", "full"), ("adaptive", "full")],
         description="variant pairs compared with a paired t-test on per-pose APE")
     significance: float = Field(0.05, gt=0, lt=1, description="p-value below which a difference is called significant")
 

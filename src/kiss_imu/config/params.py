@@ -25,7 +25,7 @@ from kiss_imu.config.train import TrainParams
 from kiss_imu.errors import ParamsError
 
 TRAINED_VARIANTS = ("plain", "gmm", "supervised")
-ALL_VARIANTS = ("baseline", "plain", "gmm", "adaptive", "full", "supervised")
+ALL_VARIANTS = ("lidar_only", "baseline", "plain", "gmm", "adaptive", "full", "supervised")
 
 
 class Params(Section):

@@ -10,16 +10,35 @@ from kiss_imu.config.base import Section
 
 
 class PgoParams(Section):
-    # Fixed information weights of the training-time graph (paper: Omega = w I).
-    w_icp: float = Field(1e3, gt=0, le=1e12, description="w1: ICP between-pose information (rot and trans) [1/rad^2, 1/m^2]")
-    w_rot: float = Field(1e4, gt=0, le=1e12, description="w2: IMU rotation information [1/rad^2]")
-    w_vel: float = Field(1e2, gt=0, le=1e12, description="w3: IMU velocity information [s^2/m^2]")
-    w_pos: float = Field(1e3, gt=0, le=1e12, description="w4: IMU position information [1/m^2]")
+    # The paper's w1..w4: dimensionless multipliers on information from sensor models
+    # (docs/math.md): each ICP edge's registration information, the IMU noise model's
+    # propagated covariance (datasets.<name>.imu_noise).
+    w_icp: float = Field(1.0, gt=0, le=1e6, description="w1: multiplier on each ICP edge's information")
+    w_rot: float = Field(1.0, gt=0, le=1e6, description="w2: multiplier on the IMU rotation information")
+    w_vel: float = Field(1.0, gt=0, le=1e6, description="w3: multiplier on the IMU velocity information")
+    w_pos: float = Field(1.0, gt=0, le=1e6, description="w4: multiplier on the IMU position information")
+    integration: Literal["midpoint", "zoh"] = Field(
+        "midpoint", description="IMU step: midpoint (interpolated samples, second order) or zoh (eq. 3 as printed)")
+    icp_fallback_sigma_rot: float = Field(2e-3, gt=0, le=1.0, description="ICP rotation sigma [rad] for edges "
+                                          "whose artifact carries no registration information")
+    icp_fallback_sigma_trans: float = Field(2e-2, gt=0, le=10.0, description="ICP translation sigma [m] for such edges")
+    variance_estimation: int = Field(3, ge=0, le=20, description="rounds of variance-component estimation: per "
+                                     "recording, rescale the ICP and IMU information so that their residuals "
+                                     "match their redundancy (0 = use the models as they are)")
+    repreintegrate_gyro: float = Field(1e-3, gt=0, le=1.0, description="integrate an IMU factor again when its gyro "
+                                       "bias estimate moved this far [rad/s] from the one it was integrated with")
+    repreintegrate_acc: float = Field(1e-2, gt=0, le=10.0, description="the same for the accelerometer bias [m/s^2]")
+    learned_bias_prior_scale: float = Field(0.5, gt=0, le=10.0, description="graphs with a learned IMU correction "
+                                            "(training-time refresh, learned variants): the residual bias's prior is the "
+                                            "unit's turn-on spread times this")
+    static_speed: float = Field(0.05, gt=0, le=1.0, description="a leading edge with ICP motion below this [m/s] and "
+                                "static_rate counts as the static start (gravity and the gyro bias prior)")
+    static_rate: float = Field(0.02, gt=0, le=1.0, description="rotation rate bound of the static start [rad/s]")
     # Prior on the first node (fixes the gauge: position, yaw; anchors the gravity-aligned attitude).
     prior_rot: float = Field(1e4, gt=0, le=1e14, description="prior information on the first node's attitude [1/rad^2]")
     prior_vel: float = Field(1e2, gt=0, le=1e14, description="prior information on the first node's velocity [s^2/m^2]")
     prior_pos: float = Field(1e6, gt=0, le=1e14, description="prior information on the first node's position [1/m^2]")
-    robust: Literal["none", "huber", "cauchy"] = Field("none", description="robust kernel on ICP and IMU factors")
+    robust: Literal["none", "huber", "cauchy"] = Field("huber", description="robust kernel on ICP factors")
     robust_scale: float = Field(3.0, gt=0, le=1e3, description="robust kernel scale, in whitened residual units (sigmas)")
     max_iterations: int = Field(20, ge=1, le=1000, description="Levenberg-Marquardt iteration cap (per window)")
     # 1e-6: per-edge relative poses within ~1e-6 m of the fully converged graph (bench_pgo);

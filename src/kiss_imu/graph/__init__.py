@@ -2,11 +2,11 @@
 
 import numpy as np
 
-from kiss_imu.graph.factors import ImuFactors, PoseFactors, Prior, States
+from kiss_imu.graph.factors import BiasFactors, ImuFactors, PoseFactors, Prior, States
 from kiss_imu.graph.init import initial_states
-from kiss_imu.graph.lm import ROBUST_KERNELS, SolveResult, graph_cost, solve_chain
+from kiss_imu.graph.lm import ROBUST_KERNELS, Repreintegration, SolveResult, graph_cost, solve_chain
 
-__all__ = ["States", "PoseFactors", "ImuFactors", "Prior", "SolveResult", "solve_chain",
+__all__ = ["States", "PoseFactors", "ImuFactors", "BiasFactors", "Prior", "Repreintegration", "SolveResult", "solve_chain",
            "graph_cost", "initial_states", "relative_poses", "ROBUST_KERNELS"]
 
 

@@ -1,8 +1,10 @@
 """Node states and factor containers of the pose graph, with input validation.
 
-Node tangent (internal, per node): [d_phi (3), d_p (3), d_v (3)] with the retraction
-R <- R Exp(d_phi), p <- p + R d_p, v <- v + d_v (Forster et al.'s choice; the optimum
-does not depend on it).
+A node holds R, p, v and the IMU biases b_g, b_a. Node tangent (internal, per node):
+[d_phi (3), d_p (3), d_v (3), d_bg (3), d_ba (3)] with the retraction R <- R Exp(d_phi),
+p <- p + R d_p, v <- v + d_v, b <- b + d_b (Forster et al.'s choice; the optimum does not
+depend on it). A graph with no bias factor (no IMU factor with bias Jacobians, no bias
+prior or random walk) keeps the first 9 only: the block size is the graph's, not a constant.
 """
 
 from __future__ import annotations
@@ -13,7 +15,11 @@ import numpy as np
 
 from kiss_imu.errors import InputError
 
-__all__ = ["States", "PoseFactors", "ImuFactors", "Prior", "check_information", "check_finite"]
+__all__ = ["States", "PoseFactors", "ImuFactors", "BiasFactors", "Prior", "check_information", "check_finite",
+           "NAV_DIM", "BIAS_DIM"]
+
+NAV_DIM = 9   # [phi, p, v]
+BIAS_DIM = 6  # [b_g, b_a]
 
 
 @dataclass
@@ -21,15 +27,28 @@ class States:
     R: np.ndarray  # (N,3,3) body-to-world rotation
     p: np.ndarray  # (N,3) world position
     v: np.ndarray  # (N,3) world velocity
+    bg: np.ndarray | None = None  # (N,3) gyro bias [rad/s]; zeros if not given
+    ba: np.ndarray | None = None  # (N,3) accelerometer bias [m/s^2]
+
+    def __post_init__(self):
+        n = len(self)
+        self.bg = np.zeros((n, 3)) if self.bg is None else np.asarray(self.bg, np.float64)
+        self.ba = np.zeros((n, 3)) if self.ba is None else np.asarray(self.ba, np.float64)
 
     def __len__(self) -> int:
         return int(self.R.shape[0])
 
+    @property
+    def bias(self) -> np.ndarray:
+        """(N,6) [b_g, b_a]."""
+        return np.concatenate([self.bg, self.ba], axis=1)
+
     def copy(self) -> "States":
-        return States(self.R.copy(), self.p.copy(), self.v.copy())
+        return States(self.R.copy(), self.p.copy(), self.v.copy(), self.bg.copy(), self.ba.copy())
 
     def select(self, idx) -> "States":
-        return States(self.R[idx].copy(), self.p[idx].copy(), self.v[idx].copy())
+        return States(self.R[idx].copy(), self.p[idx].copy(), self.v[idx].copy(), self.bg[idx].copy(),
+                      self.ba[idx].copy())
 
     def poses(self) -> np.ndarray:
         """(N,4,4) homogeneous poses."""
@@ -53,7 +72,12 @@ class PoseFactors:
 
 @dataclass
 class ImuFactors:
-    """Preintegrated IMU factors: deltas (E,3,3)/(E,3)/(E,3), dt (E,), info (E,9,9) [rot, vel, pos]."""
+    """Preintegrated IMU factors: deltas (E,3,3)/(E,3)/(E,3), dt (E,), info (E,9,9) [rot, vel, pos].
+
+    With J_bias (E,9,6) and b_lin (E,6) the factor is bias-aware: the deltas were integrated
+    with bias b_lin and are corrected to first order for node i's bias b_i (Forster 2017).
+    Without them the biases are not states of the factor (the 9-dim graph of eq. 6).
+    """
 
     i: np.ndarray
     j: np.ndarray
@@ -62,26 +86,52 @@ class ImuFactors:
     dp: np.ndarray
     dt: np.ndarray
     info: np.ndarray
+    J_bias: np.ndarray | None = None
+    b_lin: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(np.asarray(self.i).shape[0])
 
+    @property
+    def bias_aware(self) -> bool:
+        return self.J_bias is not None
+
     @classmethod
     def from_preintegrated(cls, i, j, pre, info) -> "ImuFactors":
         pre = pre.numpy() if hasattr(pre, "numpy") else pre
+        J = getattr(pre, "J_bias", None)
+        b = getattr(pre, "b_lin", None)
+        if J is not None and b is None:
+            b = np.zeros((len(pre.dt_total), 6))
         return cls(np.asarray(i), np.asarray(j), np.asarray(pre.dR), np.asarray(pre.dv),
-                   np.asarray(pre.dp), np.asarray(pre.dt_total), np.asarray(info))
+                   np.asarray(pre.dp), np.asarray(pre.dt_total), np.asarray(info),
+                   None if J is None else np.asarray(J), None if b is None else np.asarray(b, np.float64))
+
+
+@dataclass
+class BiasFactors:
+    """Bias random walk between nodes: residual b_j - b_i (6), info (E,6,6) [b_g, b_a]."""
+
+    i: np.ndarray
+    j: np.ndarray
+    info: np.ndarray
+
+    def __len__(self) -> int:
+        return int(np.asarray(self.i).shape[0])
 
 
 @dataclass
 class Prior:
-    """Prior on one node: residual [Log_SE3(T_prior^-1 T) rot, v - v_prior, trans], info 9x9 [rot, vel, pos]."""
+    """Prior on one node: residual [Log_SE3(T_prior^-1 T) rot, v - v_prior, trans], info 9x9 [rot, vel, pos];
+    with `bias` (6,) and `bias_info` (6,6) also b - bias on the node's [b_g, b_a]."""
 
     R: np.ndarray
     p: np.ndarray
     v: np.ndarray
     info: np.ndarray
     node: int = 0
+    bias: np.ndarray | None = None
+    bias_info: np.ndarray | None = None
 
 
 def check_information(info: np.ndarray, dim: int, what: str) -> np.ndarray:

@@ -25,7 +25,23 @@ from kiss_imu.graph.factors import States
 
 log = logging.getLogger(__name__)
 
-__all__ = ["initial_states", "align_vectors", "finite_difference_velocity"]
+__all__ = ["initial_states", "align_vectors", "finite_difference_velocity", "static_edges", "static_gyro_bias"]
+
+
+def static_edges(icp_T, icp_ok, dt, static_speed: float = 0.05, static_rate: float = 0.02) -> int:
+    """How many leading edges ICP sees as still (translation below static_speed * dt, rotation
+    below static_rate * dt): the static start."""
+    icp_T, ok, dt = np.asarray(icp_T, float), np.asarray(icp_ok, bool), np.asarray(dt, float)
+    still = ok & (np.linalg.norm(icp_T[:, :3, 3], axis=1) < static_speed * dt) \
+        & (np.linalg.norm(lie.so3_log(icp_T[:, :3, :3]), axis=1) < static_rate * dt)
+    return int(np.argmin(still)) if not still.all() else len(still)
+
+
+def static_gyro_bias(pre, n_still: int) -> np.ndarray:
+    """The gyro bias over a static start: the mean rate its preintegrated rotations show."""
+    if n_still < 1:
+        return np.zeros(3)
+    return lie.so3_log(np.asarray(pre.dR[:n_still])).sum(0) / float(np.sum(pre.dt_total[:n_still]))
 
 
 def align_vectors(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -50,7 +66,7 @@ def finite_difference_velocity(t_s: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 def initial_states(t_ns, icp_T, icp_ok, pre, gravity=(0.0, 0.0, -9.81), duration: float = 1.0,
                    static_speed: float = 0.05, static_rate: float = 0.02) -> States:
-    """States at N nodes from N-1 consecutive edges.
+    """States at N nodes from N-1 consecutive edges; biases zero but the gyro's over a static start.
 
     icp_T: (N-1,4,4) relative poses (node k+1 in node k); icp_ok: (N-1,) bool usable;
     pre: preintegrated IMU over each edge (numpy ``Preintegrated``: dR, dv, dp, dt_total).
@@ -71,9 +87,7 @@ def initial_states(t_ns, icp_T, icp_ok, pre, gravity=(0.0, 0.0, -9.81), duration
     m = min(m, n - 1)
     # A static start (ICP sees no motion) gives gravity from the mean specific force alone,
     # free of the ICP noise that finite-difference velocities would bring in.
-    still = ok & (np.linalg.norm(icp_T[:, :3, 3], axis=1) < static_speed * dtk) \
-        & (np.linalg.norm(lie.so3_log(icp_T[:, :3, :3]), axis=1) < static_rate * dtk)
-    n_still = int(np.argmin(still)) if not still.all() else len(still)
+    n_still = static_edges(icp_T, ok, dtk, static_speed, static_rate)
     if n_still >= 1:
         m = min(m, n_still)
         g0 = -np.asarray(pre.dv[:m]).sum(0) / dtk[:m].sum()
@@ -96,7 +110,8 @@ def initial_states(t_ns, icp_T, icp_ok, pre, gravity=(0.0, 0.0, -9.81), duration
     R_w0 = align_vectors(g0, g)
     R, p = _chain(icp_T, ok, pre, g_frame=g, R_start=R_w0)
     v = finite_difference_velocity(ts, p)
-    return States(R, p, v)
+    bg = np.broadcast_to(static_gyro_bias(pre, n_still), (n, 3)).copy()
+    return States(R, p, v, bg)
 
 
 def _chain(T, ok, pre, g_frame, R_start=None):

@@ -1,7 +1,8 @@
 """Normal equations of the pose graph: assembly and solution in time linear in nodes.
 
 A chain (factors between consecutive nodes only) gives a block-tridiagonal Hessian of
-9x9 blocks, i.e. a symmetric band matrix with half-bandwidth 17: LAPACK's banded
+D x D blocks (D = 9, or 15 with bias states), a symmetric band matrix with half-bandwidth
+2D - 1: LAPACK's banded
 Cholesky (``scipy.linalg.solveh_banded``) solves it in O(N). Graphs with other edges
 fall back to a sparse LU (``scipy.sparse.linalg.splu``).
 """
@@ -34,10 +35,6 @@ __all__ = ["NormalEquations", "SingularSystem"]
 class SingularSystem(InputError):
     """The (damped) normal equations are numerically singular."""
 
-D = 9          # node tangent dimension
-U = 2 * D - 1  # half-bandwidth of a block-tridiagonal matrix
-
-
 
 def _scatter_add(target: np.ndarray, idx: np.ndarray, vals: np.ndarray) -> None:
     """target[idx] += vals with repeated indices summed (bincount: ~10x faster than np.add.at)."""
@@ -61,8 +58,9 @@ class NormalEquations:
     node pairs are kept as lists and make the system general sparse.
     """
 
-    def __init__(self, n_nodes: int):
-        self.n = n_nodes
+    def __init__(self, n_nodes: int, dim: int = 9):
+        self.n, self.D = n_nodes, dim
+        D = dim
         self.diag = np.zeros((n_nodes, D, D))
         self.grad = np.zeros((n_nodes, D))
         self.chain = np.zeros((max(n_nodes - 1, 0), D, D))  # block (k, k+1)
@@ -70,28 +68,32 @@ class NormalEquations:
         self.off_j: list[np.ndarray] = []
         self.off_H: list[np.ndarray] = []
 
-    def add(self, i, j, r, Ji, Jj=None) -> None:
-        """Add factors with whitened residuals r (E,d) and Jacobians (E,d,9); Jj None for unary."""
+    def add(self, i, j, r, Ji, Jj=None, ci: slice = slice(None), cj: slice = slice(None)) -> None:
+        """Add factors with whitened residuals r (E,d) and Jacobians Ji (E,d,|ci|), Jj (E,d,|cj|) over
+        the node tangent columns ci, cj (a factor touches only some: ICP the pose, the bias walk the
+        biases; skipping the zero columns saves most of the assembly); Jj None for unary factors."""
         i = np.asarray(i)
-        _scatter_add(self.diag, i, np.swapaxes(Ji, 1, 2) @ Ji)
-        _scatter_add(self.grad, i, np.einsum("edk,ed->ek", Ji, r))
+        _scatter_add(self.diag[:, ci, ci], i, np.swapaxes(Ji, 1, 2) @ Ji)
+        _scatter_add(self.grad[:, ci], i, np.einsum("edk,ed->ek", Ji, r))
         if Jj is None:
             return
         j = np.asarray(j)
-        _scatter_add(self.diag, j, np.swapaxes(Jj, 1, 2) @ Jj)
-        _scatter_add(self.grad, j, np.einsum("edk,ed->ek", Jj, r))
-        Hij = np.swapaxes(Ji, 1, 2) @ Jj  # block (i, j)
+        _scatter_add(self.diag[:, cj, cj], j, np.swapaxes(Jj, 1, 2) @ Jj)
+        _scatter_add(self.grad[:, cj], j, np.einsum("edk,ed->ek", Jj, r))
+        Hij = np.swapaxes(Ji, 1, 2) @ Jj  # block (i, j), rows ci, columns cj
         fwd, bwd = j - i == 1, i - j == 1
         if fwd.all():
-            _scatter_add(self.chain, i, Hij)
+            _scatter_add(self.chain[:, ci, cj], i, Hij)
             return
         if fwd.any():
-            _scatter_add(self.chain, i[fwd], Hij[fwd])
+            _scatter_add(self.chain[:, ci, cj], i[fwd], Hij[fwd])
         if bwd.any():  # block (j, j+1) is H_ij^T
-            _scatter_add(self.chain, j[bwd], np.swapaxes(Hij[bwd], 1, 2))
+            _scatter_add(self.chain[:, cj, ci], j[bwd], np.swapaxes(Hij[bwd], 1, 2))
         rest = ~(fwd | bwd)
         if rest.any():
-            i, j, Hij = i[rest], j[rest], Hij[rest]
+            full = np.zeros((int(rest.sum()), self.D, self.D))
+            full[:, ci, cj] = Hij[rest]
+            i, j, Hij = i[rest], j[rest], full
             swap = i > j  # store upper blocks only: H_ji = H_ij^T
             self.off_i.append(np.minimum(i, j))
             self.off_j.append(np.maximum(i, j))
@@ -104,7 +106,7 @@ class NormalEquations:
                 np.concatenate([self.chain, *self.off_H]))
 
     def model_decrease(self, dx: np.ndarray) -> float:
-        """Decrease of the quadratic model, -(g.dx + dx.H.dx / 2), for a step dx (N,9)."""
+        """Decrease of the quadratic model, -(g.dx + dx.H.dx / 2), for a step dx (N,D)."""
         Hdx = np.einsum("nab,nb->na", self.diag, dx)
         Hdx[:-1] += np.einsum("eab,eb->ea", self.chain, dx[1:])
         Hdx[1:] += np.einsum("eba,eb->ea", self.chain, dx[:-1])
@@ -114,7 +116,8 @@ class NormalEquations:
         return float(-(self.grad * dx).sum() - 0.5 * (dx * Hdx).sum())
 
     def solve(self, lam: float) -> np.ndarray:
-        """Solve (H + lam diag(H)) dx = -g; returns dx (N,9)."""
+        """Solve (H + lam diag(H)) dx = -g; returns dx (N,D)."""
+        D = self.D
         diag = self.diag.copy()
         dvals = np.einsum("nkk->nk", diag)
         floor = 1e-12 * max(float(dvals.max()), 1e-300)
@@ -128,6 +131,8 @@ class NormalEquations:
     def _solve_banded(self, diag, rhs):
         # LAPACK's upper band storage ab[U + r - c, c] = A[r, c], built column block by column
         # block: cols[k, b, q] holds ab[q, D k + b], one slice per in-block column b.
+        D = self.D
+        U = 2 * D - 1  # half-bandwidth of a block-tridiagonal matrix
         cols = np.zeros((self.n, D, U + 1))
         for b in range(D):
             cols[:, b, U - b:U + 1] = diag[:, :b + 1, b]
@@ -142,6 +147,7 @@ class NormalEquations:
                                  "factor to every node?)") from None
 
     def _solve_sparse(self, diag, i, j, H, rhs):
+        D = self.D
         n = self.n * D
         ar = np.arange(D)
         rows = [(D * np.arange(self.n)[:, None, None] + ar[None, :, None]).repeat(D, 2)]

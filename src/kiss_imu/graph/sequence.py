@@ -1,46 +1,52 @@
-"""Fixed-weight PGO of one sequence: ICP edges + raw-IMU preintegration -> node states.
+"""The pose graph of one sequence: ICP edges + (corrected) IMU, bias states, information from models.
 
-This is the `pgo` stage's library half (the stage only reads and writes artifacts). With
-the raw IMU it is also the `baseline` variant's trajectory. Nodes are the ICP scan
-times (first edge's t_i, then every edge's t_j); edge e joins nodes e and e+1.
-Edges the IMU stream does not cover (a recording whose IMU starts late or stops early)
-are trimmed at the ends, logged and counted; ICP edges with ok = False get an IMU factor
-only.
+One function builds and solves every graph of the pipeline: the pgo stage's (raw IMU, fixed
+multipliers: the `baseline` trajectory), the training-time label refresh's and every variant
+of the evaluate stage (``solve_sequence``). Nodes are the ICP scan times (the first edge's t_i,
+then every edge's t_j); edge e joins nodes e and e+1. Per edge:
+- an IMU factor, bias-aware: preintegrated (midpoint steps by default) at a bias estimate with
+  first-order bias Jacobians, integrated again when the estimate moves past a tolerance; its
+  information from the covariance propagated from the unit's noise densities (fixed variants)
+  or from the network's (adaptive variants), times w2..w4 or tau;
+- a bias random-walk factor from the unit's random-walk densities and the interval length;
+- an ICP between-pose factor where the edge is usable (ok, not withheld by an outage, with a
+  finite positive-definite information): each edge's registration information times w1, or
+  eq. 11's overlap times kappa; Huber-robust by default.
+The first node has a prior on its state and on its biases (the gyro's measured over a static
+start where there is one, else zero with the unit's turn-on spread). Then, per recording,
+variance-component estimation (graph/variance.py) rescales the ICP and the IMU information
+so that each group's residuals match its redundancy, and the graph is solved again.
+Edges the IMU stream does not cover (a recording whose IMU starts late or stops early) are
+trimmed at the ends, logged and counted.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 import pandas as pd
-import torch
 
 from kiss_imu import lie
 from kiss_imu.errors import InputError
-from kiss_imu.graph.factors import ImuFactors, PoseFactors, Prior, States
-from kiss_imu.graph.init import initial_states
-from kiss_imu.graph.lm import SolveResult, solve_chain
-from kiss_imu.imu import cut_intervals, preintegrate
+from kiss_imu.graph.factors import BiasFactors, ImuFactors, PoseFactors, Prior, States
+from kiss_imu.graph.init import initial_states, static_edges
+from kiss_imu.graph.lm import Repreintegration, solve_chain
+from kiss_imu.imu import covered_span, preintegrate_stream
+from kiss_imu.information import ImuNoise, Repairs, adaptive_icp_information, icp_information, imu_information
+from kiss_imu.information.table import has_information, information_from_table
 
 log = logging.getLogger(__name__)
 
-__all__ = ["EDGE_COLUMNS", "NODE_COLUMNS", "PgoOutput", "edges_to_poses", "run_pgo", "nodes_frame",
-           "states_from_nodes"]
+__all__ = ["EDGE_COLUMNS", "NODE_COLUMNS", "Edges", "Weights", "Solver", "SequenceResult",
+           "PgoOutput", "edges_to_poses", "solve_sequence", "run_pgo", "nodes_frame", "states_from_nodes"]
 
 EDGE_COLUMNS = ["edge", "t_i_ns", "t_j_ns", "x", "y", "z", "qx", "qy", "qz", "qw", "ok"]
-NODE_COLUMNS = ["node", "t_ns", "x", "y", "z", "qx", "qy", "qz", "qw", "vx", "vy", "vz"]
+NODE_COLUMNS = ["node", "t_ns", "x", "y", "z", "qx", "qy", "qz", "qw", "vx", "vy", "vz",
+                "bgx", "bgy", "bgz", "bax", "bay", "baz"]
 IMU_COLUMNS = ["t_ns", "gx", "gy", "gz", "ax", "ay", "az"]
-
-
-@dataclass
-class PgoOutput:
-    nodes: pd.DataFrame
-    result: SolveResult
-    summary: dict = field(default_factory=dict)
-
-
 def edges_to_poses(df: pd.DataFrame, prefix: str = "") -> np.ndarray:
     """(E,4,4) relative poses from the `<prefix>x..qw` columns; a row with a NaN stays NaN."""
     cols = [prefix + c for c in ["x", "y", "z", "qx", "qy", "qz", "qw"]]
@@ -56,18 +62,129 @@ def edges_to_poses(df: pd.DataFrame, prefix: str = "") -> np.ndarray:
     return T
 
 
-def nodes_frame(t_ns: np.ndarray, X: States) -> pd.DataFrame:
-    q = lie.matrix_to_quat(X.R)
-    return pd.DataFrame({
-        "node": np.arange(len(t_ns), dtype=np.int32), "t_ns": np.asarray(t_ns, dtype=np.int64),
-        "x": X.p[:, 0], "y": X.p[:, 1], "z": X.p[:, 2],
-        "qx": q[:, 0], "qy": q[:, 1], "qz": q[:, 2], "qw": q[:, 3],
-        "vx": X.v[:, 0], "vy": X.v[:, 1], "vz": X.v[:, 2]})
+@dataclass(frozen=True)
+class Edges:
+    """Consecutive ICP edges: times (E,), relative poses (E,4,4) of j in i, overlap (E,), ok (E,),
+    registration information (E,6,6) [rot, trans] or None (then the fallback sigmas apply)."""
+
+    t_i_ns: np.ndarray
+    t_j_ns: np.ndarray
+    T: np.ndarray
+    overlap: np.ndarray
+    ok: np.ndarray
+    info: np.ndarray | None = None
+    degenerate: np.ndarray | None = None  # (E,) flagged for a degenerate scene only
+
+    @classmethod
+    def from_table(cls, df, source: str = "ICP edges") -> "Edges":
+        _check_edges(df, source)
+        T = edges_to_poses(df)
+        ok = df["ok"].to_numpy(bool)
+        T[~ok & ~np.isfinite(T).all((1, 2))] = np.eye(4)  # a failed edge without a pose: keep arrays finite
+        overlap = df["overlap"].to_numpy(np.float64) if "overlap" in df else np.full(len(df), np.nan)
+        degenerate = (df["fail_reason"].to_numpy(str) == "degenerate") if "fail_reason" in df else None
+        info = information_from_table(df) if has_information(df) else None
+        if info is None:
+            log.warning("%s: no registration information columns (an older icp artifact?): ICP factors use "
+                        "pgo.icp_fallback_sigma_rot/trans", source)
+        return cls(df["t_i_ns"].to_numpy(np.int64), df["t_j_ns"].to_numpy(np.int64), T, overlap, ok, info, degenerate)
+
+    @property
+    def in_graph(self) -> np.ndarray:
+        """Edges that may carry an ICP factor: ok ones, and those flagged only for a degenerate scene
+        when the edge has its own information (weak along the free directions, firm elsewhere:
+        dropping them would throw away what ICP still measures)."""
+        if self.info is None or self.degenerate is None:
+            return self.ok
+        return self.ok | self.degenerate
+
+    def __len__(self) -> int:
+        return len(self.t_i_ns)
+
+    def subset(self, sl: slice) -> "Edges":
+        cut = lambda x: None if x is None else x[sl]  # noqa: E731
+        return Edges(self.t_i_ns[sl], self.t_j_ns[sl], self.T[sl], self.overlap[sl], self.ok[sl], cut(self.info),
+                     cut(self.degenerate))
+
+    @property
+    def t_nodes(self) -> np.ndarray:
+        return np.concatenate([self.t_i_ns[:1], self.t_j_ns])
 
 
-def states_from_nodes(nodes: pd.DataFrame) -> States:
-    R = lie.quat_to_matrix(nodes[["qx", "qy", "qz", "qw"]].to_numpy(np.float64))
-    return States(R, nodes[["x", "y", "z"]].to_numpy(np.float64), nodes[["vx", "vy", "vz"]].to_numpy(np.float64))
+@dataclass(frozen=True)
+class Weights:
+    """How information is built: 'fixed' uses the multipliers w_*; 'adaptive' eq. 11 with kappa/tau
+    (module docstring). icp / imu override the mode for one sensor (None: as mode), e.g. adaptive IMU
+    information with fixed ICP weights, to tell which half of eq. 11 helps (benchmarks/weights_ablation.py)."""
+
+    mode: Literal["fixed", "adaptive"]
+    w_icp: float = 1.0
+    w_rot: float = 1.0
+    w_vel: float = 1.0
+    w_pos: float = 1.0
+    kappa_r: float = 1.0
+    kappa_p: float = 1.0
+    tau_R: float = 1.0
+    tau_v: float = 1.0
+    tau_p: float = 1.0
+    imu_information: Literal["block", "full"] = "block"
+    min_variance: float = 1e-12
+    icp: Literal["fixed", "adaptive"] | None = None
+    imu: Literal["fixed", "adaptive"] | None = None
+
+
+@dataclass(frozen=True)
+class Solver:
+    """Solver settings shared by every graph (the `pgo` section; ``from_params``)."""
+
+    prior_rot: float = 1e4
+    prior_vel: float = 1e2
+    prior_pos: float = 1e6
+    robust: str = "huber"
+    robust_scale: float = 3.0
+    max_iterations: int = 20
+    rel_tol: float = 1e-6
+    window: int = 0  # 0: the whole sequence at once
+    window_prior: float = 1e8
+    gravity: float = 9.81
+    init_duration: float = 1.0
+    integration: str = "midpoint"
+    icp_fallback_sigma_rot: float = 2e-3
+    icp_fallback_sigma_trans: float = 2e-2
+    variance_estimation: int = 3
+    repreintegrate_gyro: float = 1e-3
+    repreintegrate_acc: float = 1e-2
+    static_speed: float = 0.05
+    static_rate: float = 0.02
+
+    @classmethod
+    def from_params(cls, p) -> "Solver":
+        return cls(**{k: getattr(p, k) for k in cls.__dataclass_fields__})
+
+
+@dataclass
+class SequenceResult:
+    t_ns: np.ndarray
+    states: States
+    icp_used: int
+    icp_withheld: int
+    converged: bool
+    iterations: int
+    repairs: dict = field(default_factory=dict)
+    summary: dict = field(default_factory=dict)
+
+    # the fields evaluate reads under their old names
+    @property
+    def R(self):
+        return self.states.R
+
+    @property
+    def p(self):
+        return self.states.p
+
+    @property
+    def v(self):
+        return self.states.v
 
 
 def _check_edges(edges: pd.DataFrame, source: str) -> None:
@@ -88,56 +205,169 @@ def _check_edges(edges: pd.DataFrame, source: str) -> None:
                          f"({int(bad.sum())} such edges)")
 
 
-def run_pgo(imu: pd.DataFrame, edges: pd.DataFrame, params, source: str = "ICP edges") -> PgoOutput:
-    """Solve the fixed-weight graph of one sequence (params: a ``PgoParams``)."""
-    _check_edges(edges, source)
+def _block_scaled(info: np.ndarray, variance_factors) -> np.ndarray:
+    """S^-1/2 Omega S^-1/2 with S = diag(variance_factors): each block's information divided by its
+    variance factor, the couplings by the geometric mean."""
+    d = 1.0 / np.sqrt(np.asarray(variance_factors, np.float64))
+    return d[:, None] * info * d[None, :]
+
+
+def _positive_definite(info: np.ndarray) -> np.ndarray:
+    good = np.isfinite(info).all((1, 2))
+    out = np.zeros(len(info), bool)
+    if good.any():
+        out[good] = np.linalg.eigvalsh(0.5 * (info[good] + np.swapaxes(info[good], 1, 2)))[:, 0] > 0
+    return out
+
+
+def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edges: Edges, noise: ImuNoise,
+                   weights: Weights, *, eta: np.ndarray | None = None, withheld: np.ndarray | None = None,
+                   solver: Solver = Solver(), bias_prior_scale: float = 1.0, init: States | None = None,
+                   source: str = "sequence") -> SequenceResult:
+    """Build and solve the graph of one sequence (module docstring).
+
+    gyro, acc (N,3): the IMU stream (raw, or corrected by a network); eta (N,6): the network's
+    noise densities, needed for adaptive IMU information; withheld (E,): ICP edges left out (an
+    outage); bias_prior_scale: the first node's bias prior is the unit's turn-on spread times this
+    (a learned correction leaves a smaller residual bias); init: warm start (nodes of the
+    trimmed edges), else the ICP chain with gravity-aligned attitude.
+    """
+    t_imu = np.asarray(t_imu_ns, np.int64)
+    withheld = np.zeros(len(edges), bool) if withheld is None else np.asarray(withheld, bool)
+    icp_mode, imu_mode = weights.icp or weights.mode, weights.imu or weights.mode
+    for name, m in (("mode", weights.mode), ("icp", icp_mode), ("imu", imu_mode)):
+        if m not in ("fixed", "adaptive"):
+            raise ValueError(f"weights.{name} = {m!r}: expected 'fixed' or 'adaptive'")
+    if imu_mode == "adaptive" and eta is None:
+        raise InputError("adaptive weights need the network's noise densities eta; got none")
+    span = covered_span(t_imu, edges.t_i_ns, edges.t_j_ns, source)
+    trimmed = (span.start, len(edges) - span.stop)
+    if sum(trimmed):
+        log.warning("%s: %d edges outside the IMU stream trimmed (%d at the start, %d at the end)",
+                    source, sum(trimmed), *trimmed)
+    edges, withheld = edges.subset(span), withheld[span]
+    n_edges = len(edges)
+    t_nodes = edges.t_nodes
+    g = np.array([0.0, 0.0, -solver.gravity])
+    eta_used = eta if imu_mode == "adaptive" else noise.eta
+    integrate = lambda k, bias, with_cov: preintegrate_stream(  # noqa: E731
+        t_imu, gyro, acc, edges.t_i_ns[k], edges.t_j_ns[k], eta=eta_used if with_cov else None, bias=bias,
+        integration=solver.integration)
+    every = np.arange(n_edges)
+    pre = integrate(every, None, False)
+    if init is None:
+        init = initial_states(t_nodes, edges.T, edges.in_graph & ~withheld, pre, g, solver.init_duration,
+                              solver.static_speed, solver.static_rate)
+    n_still = static_edges(edges.T, edges.in_graph & ~withheld, pre.dt_total, solver.static_speed, solver.static_rate)
+    b0 = np.concatenate([init.bg[0], init.ba[0]])
+    pre = integrate(every, b0, True)  # at the first bias estimate, with the covariance
+
+    imu_info, r_imu = imu_information(pre.cov, *((weights.tau_R, weights.tau_v, weights.tau_p) if imu_mode == "adaptive"
+                                                 else (weights.w_rot, weights.w_vel, weights.w_pos)),
+                                      mode=weights.imu_information if imu_mode == "adaptive" else "full",
+                                      min_variance=weights.min_variance, source=f"{source}: IMU covariance")
+    edge_info = edges.info
+    missing = 0
+    if edge_info is None:
+        edge_info = np.broadcast_to(np.diag(np.repeat([solver.icp_fallback_sigma_rot ** -2,
+                                                       solver.icp_fallback_sigma_trans ** -2], 3)),
+                                    (n_edges, 6, 6)).copy()
+    r_icp = Repairs()
+    if icp_mode == "adaptive":
+        icp_info, r_icp = adaptive_icp_information(edge_info, edges.overlap, weights.kappa_r, weights.kappa_p, source)
+    else:
+        icp_info = icp_information(edge_info, weights.w_icp)
+    has_info = _positive_definite(icp_info)
+    missing = int((edges.in_graph & ~withheld & ~has_info).sum())
+    if missing:
+        log.warning("%s: %d usable ICP edges have no positive-definite information; no ICP factor there",
+                    source, missing)
+    usable = edges.in_graph & ~withheld & has_info
+    ui = np.flatnonzero(usable)
+    pose_f = PoseFactors(ui, ui + 1, edges.T[ui], icp_info[ui])
+    imu_f = ImuFactors.from_preintegrated(every, every + 1, pre, imu_info)
+    bias_f = BiasFactors(every, every + 1, noise.bias_walk_information(pre.dt_total))
+    T_static = float(pre.dt_total[:n_still].sum())
+    gyro_sigma = None
+    if n_still:  # the static start measured the gyro bias: its sigma is the noise averaged over it
+        gyro_sigma = float(np.hypot(noise.gyro_noise_density / np.sqrt(T_static), noise.gyro_random_walk * np.sqrt(T_static)))
+    prior = Prior(init.R[0].copy(), init.p[0].copy(), init.v[0].copy(),
+                  np.diag([solver.prior_rot] * 3 + [solver.prior_vel] * 3 + [solver.prior_pos] * 3), 0,
+                  b0, noise.bias_prior_information(gyro_sigma, bias_prior_scale))
+    repre = Repreintegration(lambda k, b: integrate(k, b, False), solver.repreintegrate_gyro, solver.repreintegrate_acc)
+    kw = dict(robust=solver.robust, robust_scale=solver.robust_scale, gravity=g, max_iterations=solver.max_iterations,
+              rel_tol=solver.rel_tol, window=solver.window or None, bias_factors=bias_f, repreintegration=repre,
+              window_prior_info=np.eye(15) * solver.window_prior)
+    # Variance components per recording: ICP rotation and translation, IMU rotation and
+    # velocity/position, each rescaled on its own (their models err by different factors).
+    groups = {"icp": [("icp_rot", slice(0, 3)), ("icp_trans", slice(3, 6))],
+              "imu": [("imu_rot", slice(0, 3)), ("imu_trans", slice(3, 9))]}
+    scales = {g: 1.0 for parts in groups.values() for g, _ in parts}
+    res = solve_chain(t_nodes, init, pose_f if len(pose_f) else None, imu_f, prior,
+                      variance=groups if solver.variance_estimation > 0 else False, **kw)
+    iterations, rounds = res.iterations, []
+    for _ in range(solver.variance_estimation):
+        factors = {}
+        for name in scales:
+            chi2, red = res.variance.get(name, (0.0, 0.0))
+            if red > 1.0:  # a group with (almost) no redundancy cannot be estimated
+                factors[name] = float(np.clip(chi2 / red, 1e-3, 1e3))
+        rounds.append(factors)
+        if all(abs(np.log(f)) < 0.05 for f in factors.values()):
+            break  # within 5 %: the information is consistent with the residuals
+        for name, f in factors.items():
+            scales[name] *= f
+        pose_f = replace(pose_f, info=_block_scaled(icp_info[ui], [scales["icp_rot"]] * 3 + [scales["icp_trans"]] * 3))
+        imu_f = replace(imu_f, info=_block_scaled(imu_info, [scales["imu_rot"]] * 3 + [scales["imu_trans"]] * 6))
+        res = solve_chain(t_nodes, res.states, pose_f if len(pose_f) else None, imu_f, prior, variance=groups, **kw)
+        iterations += res.iterations
+    X = res.states
+    log.info("%s: ICP %s, IMU %s: %d nodes, %d ICP factors (%d withheld, %d without information), "
+             "variance factors ICP rot %.3g trans %.3g, IMU rot %.3g trans %.3g, cost %.4g in %d iterations (%s), "
+             "%d IMU factors integrated again", source, icp_mode, imu_mode, len(t_nodes), len(ui), int(withheld.sum()),
+             missing, scales["icp_rot"], scales["icp_trans"], scales["imu_rot"], scales["imu_trans"], res.cost,
+             iterations, "converged" if res.converged else "NOT converged", res.repreintegrated)
+    repairs = {**Repairs(r_icp.nan_overlap, r_imu.floored_covariances).as_dict(), "icp_without_information": missing,
+               "edges_trimmed_start": trimmed[0], "edges_trimmed_end": trimmed[1]}
+    summary = {"nodes": int(len(t_nodes)), "icp_factors": int(len(ui)), "icp_failed": int((~edges.ok).sum()),
+               "icp_degenerate_used": int((usable & ~edges.ok).sum()), "imu_factors": int(n_edges), "edges_trimmed": int(sum(trimmed)), "static_start_s": T_static,
+               **{f"variance_scale_{g}": v for g, v in scales.items()},
+               "variance_rounds": rounds, "cost": res.cost, "iterations": int(iterations),
+               "converged": bool(res.converged), "repreintegrated": int(res.repreintegrated), "costs": res.costs}
+    return SequenceResult(t_nodes, X, int(len(ui)), int(withheld.sum()), bool(res.converged), int(iterations),
+                          repairs, summary)
+
+
+@dataclass
+class PgoOutput:
+    nodes: pd.DataFrame
+    result: SequenceResult
+    summary: dict = field(default_factory=dict)
+
+
+def nodes_frame(t_ns: np.ndarray, X: States) -> pd.DataFrame:
+    q = lie.matrix_to_quat(X.R)
+    return pd.DataFrame({
+        "node": np.arange(len(t_ns), dtype=np.int32), "t_ns": np.asarray(t_ns, dtype=np.int64),
+        "x": X.p[:, 0], "y": X.p[:, 1], "z": X.p[:, 2],
+        "qx": q[:, 0], "qy": q[:, 1], "qz": q[:, 2], "qw": q[:, 3],
+        "vx": X.v[:, 0], "vy": X.v[:, 1], "vz": X.v[:, 2],
+        "bgx": X.bg[:, 0], "bgy": X.bg[:, 1], "bgz": X.bg[:, 2],
+        "bax": X.ba[:, 0], "bay": X.ba[:, 1], "baz": X.ba[:, 2]})
+
+
+def states_from_nodes(nodes: pd.DataFrame) -> States:
+    R = lie.quat_to_matrix(nodes[["qx", "qy", "qz", "qw"]].to_numpy(np.float64))
+    bias = {k: nodes[[k + a for a in "xyz"]].to_numpy(np.float64) if k + "x" in nodes else None for k in ("bg", "ba")}
+    return States(R, nodes[["x", "y", "z"]].to_numpy(np.float64), nodes[["vx", "vy", "vz"]].to_numpy(np.float64),
+                  bias["bg"], bias["ba"])
+
+
+def run_pgo(imu: pd.DataFrame, edges: pd.DataFrame, params, noise: ImuNoise, source: str = "ICP edges") -> PgoOutput:
+    """The pgo stage's graph: raw IMU, fixed multipliers (params: a ``PgoParams``)."""
+    e = Edges.from_table(edges, source)
+    w = Weights("fixed", w_icp=params.w_icp, w_rot=params.w_rot, w_vel=params.w_vel, w_pos=params.w_pos)
     t_imu = imu["t_ns"].to_numpy(np.int64)
-    ti, tj = edges["t_i_ns"].to_numpy(np.int64), edges["t_j_ns"].to_numpy(np.int64)
-    covered = (ti >= t_imu[0]) & (tj <= t_imu[-1])
-    if not covered.any():
-        raise InputError(f"{source}: no edge lies inside the IMU stream [{t_imu[0]}, {t_imu[-1]}] ns")
-    first, last = int(np.argmax(covered)), len(covered) - int(np.argmax(covered[::-1])) - 1
-    if not covered[first:last + 1].all():
-        raise InputError(f"{source}: the IMU stream has a gap inside the scans (edge "
-                         f"{first + int(np.argmin(covered[first:last + 1]))} is not covered)")
-    trimmed = len(edges) - (last - first + 1)
-    if trimmed:
-        log.warning("pgo: %d edges outside the IMU stream trimmed (%d at the start, %d at the end)",
-                    trimmed, first, len(edges) - 1 - last)
-    edges = edges.iloc[first:last + 1].reset_index(drop=True)
-    ti, tj = ti[first:last + 1], tj[first:last + 1]
-    t_nodes = np.concatenate([ti[:1], tj])
-    g = np.array([0.0, 0.0, -params.gravity])
-
-    iv = cut_intervals(t_imu, ti, tj)
-    gyro = imu[["gx", "gy", "gz"]].to_numpy(np.float64)
-    acc = imu[["ax", "ay", "az"]].to_numpy(np.float64)
-    with torch.no_grad():
-        pre = preintegrate(iv.gather(gyro), iv.gather(acc), iv.dt, iv.mask).numpy()
-
-    ok = edges["ok"].to_numpy(bool)
-    T_icp = edges_to_poses(edges)
-    T_icp[~ok] = np.eye(4)  # failed registrations are not used; keep the arrays finite
-    init = initial_states(t_nodes, T_icp, ok, pre, gravity=g, duration=params.init_duration)
-    e = np.arange(len(edges))
-    n_ok = int(ok.sum())
-    from kiss_imu.eval.adaptive import fixed_icp_information, fixed_imu_information  # eval imports graph
-
-    pose_f = PoseFactors(e[ok], e[ok] + 1, T_icp[ok], fixed_icp_information(n_ok, params.w_icp))
-    imu_f = ImuFactors(e, e + 1, pre.dR, pre.dv, pre.dp, pre.dt_total,
-                       fixed_imu_information(len(e), params.w_rot, params.w_vel, params.w_pos))
-    prior_info = np.diag([params.prior_rot] * 3 + [params.prior_vel] * 3 + [params.prior_pos] * 3)
-    prior = Prior(init.R[0], init.p[0], init.v[0], prior_info)
-    window = params.window or None
-    res = solve_chain(t_nodes, init, pose_f, imu_f, prior, robust=params.robust,
-                      robust_scale=params.robust_scale, gravity=g, max_iterations=params.max_iterations,
-                      rel_tol=params.rel_tol,
-                      window=window, window_prior_info=np.eye(9) * params.window_prior)
-    log.info("pgo: %d nodes, %d ICP + %d IMU factors, cost %.6g -> %.6g in %d iterations (%s)",
-             len(t_nodes), n_ok, len(e), res.cost_initial, res.cost, res.iterations,
-             "converged" if res.converged else "not converged")
-    summary = {"nodes": int(len(t_nodes)), "icp_factors": n_ok, "icp_failed": int((~ok).sum()),
-               "imu_factors": int(len(e)), "edges_trimmed": int(trimmed), "cost_initial": res.cost_initial,
-               "cost": res.cost, "iterations": res.iterations, "converged": bool(res.converged),
-               "windows": res.windows, "costs": res.costs}
-    return PgoOutput(nodes_frame(t_nodes, res.states), res, summary)
+    out = solve_sequence(t_imu, imu[["gx", "gy", "gz"]].to_numpy(np.float64), imu[["ax", "ay", "az"]].to_numpy(np.float64),
+                         e, noise, w, solver=Solver.from_params(params), source=source)
+    return PgoOutput(nodes_frame(out.t_ns, out.states), out, out.summary)

@@ -1,17 +1,24 @@
-"""Error-state covariance propagation of the preintegrated [rot, vel, pos] (paper eq. 5).
+"""Error-state propagation of the preintegrated [rot, vel, pos] (paper eq. 5) and bias Jacobians.
 
 Error state: dR_true = dR Exp(d_phi), dv_true = dv + d_v, dp_true = dp + d_p
-(Forster et al. 2015, the right-perturbation form). One zero-order-hold step with
-held gyro w, specific force a, length dt, and rotation R = dR_{i,k} at the step's start:
+(Forster et al. 2015/2017, the right-perturbation form). One step of length h with gyro w,
+specific force a and rotation R = dR_{i,k} at the step's start. The specific force is
+rotated by R_a: R itself (zero-order hold, eq. 3) or the midpoint rotation
+R_a = R Exp(w h / 2) (second-order step). With M = Exp(w h / 2)^T for the midpoint step
+(I for the hold):
 
-    A = [[Exp(w dt)^T,         0,      0],
-         [-R [a]x dt,          I,      0],
-         [-R [a]x dt^2 / 2,    I dt,   I]]
-    B_w = [Jr(w dt) dt; 0; 0]      B_a = [0; R dt; R dt^2 / 2]
+    A = [[Exp(w h)^T,             0,      0],
+         [-R_a [a]x M h,          I,      0],
+         [-R_a [a]x M h^2 / 2,    I h,    I]]
+    B_w = [Jr(w h) h; -R_a [a]x Jr(w h/2) h^2/2; -R_a [a]x Jr(w h/2) h^3/4]   (last two: midpoint only)
+    B_a = [0; R_a h; R_a h^2 / 2]
     Sigma' = A Sigma A^T + B_w diag(var_w) B_w^T + B_a diag(var_a) B_a^T
 
-var_w, var_a are DISCRETE per-sample variances of the held measurement. A learned
-noise density eta (continuous, unit^2 * s) converts with ``density_to_variance``.
+var_w, var_a are DISCRETE per-step variances. A noise density eta (continuous, unit^2 s:
+a learned one, or sigma^2 of a datasheet's unit/sqrt(Hz)) converts with ``density_to_variance``.
+A bias b enters as a - b_a and w - b_g, i.e. as the noise inputs with the opposite sign, so
+the first-order bias Jacobian J = d[dR, dv, dp]/d[b_g, b_a] (9x6, Forster 2017 appendix)
+follows the same recursion: J' = A J - [B_w, B_a].
 """
 
 from __future__ import annotations
@@ -34,20 +41,30 @@ def density_to_variance(eta, dt):
     return eta / safe * pos
 
 
-def step_matrices(R: torch.Tensor, gyro: torch.Tensor, acc: torch.Tensor, dt: torch.Tensor):
-    """A (B,9,9), B_w (B,9,3), B_a (B,9,3) of one step (see the module docstring)."""
+def step_matrices(R: torch.Tensor, gyro: torch.Tensor, acc: torch.Tensor, dt: torch.Tensor,
+                  midpoint: bool = False):
+    """A (B,9,9), B_w (B,9,3), B_a (B,9,3) of one step (see the module docstring); R at the step's start."""
     n = R.shape[0]
     eye = torch.eye(3, dtype=R.dtype).expand(n, 3, 3)
     zero = torch.zeros_like(R)
     phi = gyro * dt[:, None]
     dtm = dt[:, None, None]
-    Ra = R @ lie.hat(acc)
+    Bw_rot = lie.so3_jr(phi) * dtm
+    if midpoint:
+        half = lie.so3_exp(0.5 * phi)
+        Ra = R @ half
+        Rax = Ra @ lie.hat(acc)
+        Ra_hat = Rax @ half.transpose(-1, -2)
+        Jh = Rax @ lie.so3_jr(0.5 * phi)
+        Bw = torch.cat([Bw_rot, -0.5 * Jh * dtm * dtm, -0.25 * Jh * dtm * dtm * dtm], -2)
+    else:
+        Ra = R
+        Ra_hat = R @ lie.hat(acc)
+        Bw = torch.cat([Bw_rot, zero, zero], -2)
     A = torch.cat([
         torch.cat([lie.so3_exp(phi).transpose(-1, -2), zero, zero], -1),
-        torch.cat([-Ra * dtm, eye, zero], -1),
-        torch.cat([-0.5 * Ra * dtm * dtm, eye * dtm, eye], -1),
+        torch.cat([-Ra_hat * dtm, eye, zero], -1),
+        torch.cat([-0.5 * Ra_hat * dtm * dtm, eye * dtm, eye], -1),
     ], -2)
-    Bw = torch.cat([lie.so3_jr(phi) * dtm, zero, zero], -2)
-    Ba = torch.cat([zero, R * dtm, 0.5 * R * dtm * dtm], -2)
+    Ba = torch.cat([zero, Ra * dtm, 0.5 * Ra * dtm * dtm], -2)
     return A, Bw, Ba
-

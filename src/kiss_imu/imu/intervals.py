@@ -1,9 +1,14 @@
-"""Cutting an IMU stream into the steps between scan times (zero-order hold).
+"""Cutting an IMU stream into the steps between scan times.
 
-Sample m's measurement is held over [t_m, t_{m+1}). An interval [s, e] is covered by
-the steps of every sample whose hold overlaps it, clipped to [s, e]: the samples that
-straddle s and e are used for their partial steps, never dropped, so the step lengths
+Step m of an interval lies inside sample m's span [t_m, t_{m+1}). An interval [s, e] is
+covered by the steps of every sample whose span overlaps it, clipped to [s, e]: the samples
+that straddle s and e are used for their partial steps, never dropped, so the step lengths
 sum exactly to e - s (integer nanoseconds, no rounding drift).
+
+What a step's measurement is: ``gather(values)`` holds sample m over its span (zero-order
+hold, eq. 3 as printed); ``gather(values, interpolate=True)`` takes the linear interpolation
+of samples m and m+1 at the step's midpoint, which with a midpoint-rotation step makes the
+integration second order (docs/math.md, benchmarks/bench_integration.py).
 """
 
 from __future__ import annotations
@@ -14,26 +19,57 @@ import numpy as np
 
 from kiss_imu.errors import InputError
 
-__all__ = ["Intervals", "cut_intervals"]
+__all__ = ["Intervals", "cut_intervals", "covered_span"]
 
 
 @dataclass(frozen=True)
 class Intervals:
     """Padded per-interval steps: gather measurements with ``index`` (-1 = padding)."""
 
-    index: np.ndarray  # (B, K) int64, IMU sample held over the step
+    index: np.ndarray  # (B, K) int64, IMU sample whose span holds the step
     dt: np.ndarray     # (B, K) float64 seconds, 0 on padding
     mask: np.ndarray   # (B, K) bool
+    frac: np.ndarray | None = None  # (B, K) where the step's midpoint lies in [t_m, t_{m+1}), 0..1
 
     @property
     def dt_total(self) -> np.ndarray:
         return self.dt.sum(axis=1)
 
-    def gather(self, values: np.ndarray) -> np.ndarray:
-        """(M, ...) per-sample values -> (B, K, ...) per step; padding gets zeros."""
-        out = np.asarray(values)[np.where(self.mask, self.index, 0)]
+    def gather(self, values: np.ndarray, interpolate: bool = False) -> np.ndarray:
+        """(M, ...) per-sample values -> (B, K, ...) per step; padding gets zeros.
+
+        interpolate: the value at each step's midpoint, linear between samples m and m+1
+        (else sample m held over the step)."""
+        values = np.asarray(values)
+        idx = np.where(self.mask, self.index, 0)
+        out = values[idx]
+        if interpolate:
+            f = self.frac.reshape(self.frac.shape + (1,) * (values.ndim - 1))
+            out = out + f * (values[np.minimum(idx + 1, len(values) - 1)] - out)
         out[~self.mask] = 0
         return out
+
+    def select(self, rows) -> "Intervals":
+        """The intervals `rows` (an index or mask over B), padding trimmed to their longest."""
+        m = self.mask[rows]
+        K = int(m.sum(1).max()) if m.size else 0
+        return Intervals(self.index[rows][:, :K], self.dt[rows][:, :K], m[:, :K],
+                         None if self.frac is None else self.frac[rows][:, :K])
+
+
+def covered_span(t_imu_ns: np.ndarray, t_start_ns: np.ndarray, t_end_ns: np.ndarray, source: str) -> slice:
+    """The consecutive intervals inside the IMU stream, as a slice (a recording's IMU often starts
+    after its first scan or stops before its last). A gap inside raises: it cannot be bridged."""
+    t_imu = np.asarray(t_imu_ns)
+    s, e = np.asarray(t_start_ns), np.asarray(t_end_ns)
+    covered = (s >= t_imu[0]) & (e <= t_imu[-1])
+    if not covered.any():
+        raise InputError(f"{source}: no edge lies inside the IMU stream [{t_imu[0]}, {t_imu[-1]}] ns")
+    first, last = int(np.argmax(covered)), len(covered) - int(np.argmax(covered[::-1])) - 1
+    if not covered[first:last + 1].all():
+        raise InputError(f"{source}: the IMU stream has a gap inside the scans (edge "
+                         f"{first + int(np.argmin(covered[first:last + 1]))} is not covered)")
+    return slice(first, last + 1)
 
 
 def cut_intervals(t_imu_ns: np.ndarray, t_start_ns: np.ndarray, t_end_ns: np.ndarray) -> Intervals:
@@ -74,5 +110,10 @@ def cut_intervals(t_imu_ns: np.ndarray, t_start_ns: np.ndarray, t_end_ns: np.nda
     t0 = np.maximum(t_imu[idx], s[:, None])
     t1 = np.minimum(t_imu[np.minimum(idx + 1, t_imu.size - 1)], e[:, None])
     dt_ns = np.where(mask, t1 - t0, 0)
+    # Midpoint of each step within its sample's span, for interpolated measurements.
+    span = t_imu[np.minimum(idx + 1, t_imu.size - 1)] - t_imu[idx]
+    mid = 0.5 * (t0 + t1) - t_imu[idx]
+    frac = np.where(mask & (span > 0), mid / np.where(span > 0, span, 1), 0.0)
     index = np.where(mask, index, -1)
-    return Intervals(index=index.astype(np.int64), dt=dt_ns.astype(np.float64) * 1e-9, mask=mask)
+    return Intervals(index=index.astype(np.int64), dt=dt_ns.astype(np.float64) * 1e-9, mask=mask,
+                     frac=np.clip(frac, 0.0, 1.0))

@@ -1,15 +1,19 @@
-"""Per-edge information matrices for inference-time PGO (paper eq. 11) and the fixed variant.
+"""Per-edge information matrices of the pose graph: fixed weights (eq. 6) and adaptive (eq. 11).
 
 Orders: ICP edges [rot, trans] (6x6, the SE3 Log order of the between factor); IMU edges
 [rot, vel, pos] (9x9, the order of the propagated covariance of eq. 5).
 
-Adaptive (eq. 11):
-  ICP:  Omega = s_overlap * diag(kappa_r I3, kappa_p I3)
-  IMU:  block mode: diag(tau_R S_RR^-1, tau_v S_vv^-1, tau_p S_pp^-1) -- eq. 11 writes three
-        separate Mahalanobis terms, each with its own block of Sigma;
-        full mode:  D^1/2 Sigma^-1 D^1/2 with D = diag(tau_R I3, tau_v I3, tau_p I3), which
-        keeps the cross-correlations of the propagated covariance.
-Fixed (training-time PGO, eq. 6): w1 I6 for ICP, diag(w2 I3, w3 I3, w4 I3) for the IMU.
+Every information has a physical scale from a model; the paper's weights are dimensionless
+multipliers on it (default 1):
+  ICP, fixed:     w1 Omega_e, with Omega_e each edge's registration information (lidar/);
+  ICP, adaptive:  s_overlap D^1/2 Omega_e D^1/2, D = diag(kappa_r I3, kappa_p I3) (eq. 11);
+  IMU:            from the propagated covariance Sigma (eq. 5) of the unit's noise model
+                  (fixed variants) or of the network's densities (adaptive variants), with
+                  multipliers (w2, w3, w4) or (tau_R, tau_v, tau_p):
+                  full mode:  D^1/2 Sigma^-1 D^1/2, D = diag(w_R I3, w_v I3, w_p I3), which keeps
+                  the cross-correlations of the propagated covariance;
+                  block mode: diag(w_R S_RR^-1, w_v S_vv^-1, w_p S_pp^-1), eq. 11's three
+                  separate Mahalanobis terms.
 """
 
 from __future__ import annotations
@@ -36,23 +40,15 @@ class Repairs:
         return {"nan_overlap": self.nan_overlap, "floored_covariances": self.floored_covariances}
 
 
-def fixed_icp_information(n_edges: int, w_icp: float) -> np.ndarray:
-    """w1 I6 per edge, (n, 6, 6)."""
+def icp_information(edge_info: np.ndarray, w_icp: float = 1.0) -> np.ndarray:
+    """w1 Omega_e per edge (E,6,6); an edge without information (NaN) stays NaN (no factor)."""
     _check_positive("w_icp", w_icp)
-    return np.broadcast_to(w_icp * np.eye(6), (n_edges, 6, 6)).copy()
+    return w_icp * np.asarray(edge_info, dtype=np.float64)
 
 
-def fixed_imu_information(n_edges: int, w_rot: float, w_vel: float, w_pos: float) -> np.ndarray:
-    """diag(w2 I3, w3 I3, w4 I3) per edge, (n, 9, 9)."""
-    for name, w in (("w_rot", w_rot), ("w_vel", w_vel), ("w_pos", w_pos)):
-        _check_positive(name, w)
-    d = np.repeat([w_rot, w_vel, w_pos], 3).astype(np.float64)
-    return np.broadcast_to(np.diag(d), (n_edges, 9, 9)).copy()
-
-
-def adaptive_icp_information(overlap: np.ndarray, kappa_r: float, kappa_p: float,
+def adaptive_icp_information(edge_info: np.ndarray, overlap: np.ndarray, kappa_r: float, kappa_p: float,
                              source: str = "ICP edges") -> tuple[np.ndarray, Repairs]:
-    """s_overlap * diag(kappa_r I3, kappa_p I3) per edge; a NaN score counts as 0 (no ICP trust)."""
+    """eq. 11: s_overlap D^1/2 Omega_e D^1/2 per edge; a NaN score counts as 0 (no ICP trust)."""
     _check_positive("kappa_r", kappa_r)
     _check_positive("kappa_p", kappa_p)
     s = np.asarray(overlap, dtype=np.float64).reshape(-1)
@@ -64,8 +60,9 @@ def adaptive_icp_information(overlap: np.ndarray, kappa_r: float, kappa_p: float
     if nan.any():
         log.warning("%s: %d edges have no overlap score; their ICP information is 0", source, int(nan.sum()))
     s = np.where(nan, 0.0, s)
-    d = np.repeat([kappa_r, kappa_p], 3).astype(np.float64)
-    return s[:, None, None] * np.diag(d), Repairs(nan_overlap=int(nan.sum()))
+    d = np.sqrt(np.repeat([kappa_r, kappa_p], 3).astype(np.float64))
+    info = s[:, None, None] * d[:, None] * np.asarray(edge_info, dtype=np.float64) * d[None, :]
+    return info, Repairs(nan_overlap=int(nan.sum()))
 
 
 def floor_covariance(cov: np.ndarray, min_variance: float) -> tuple[np.ndarray, int]:
@@ -77,10 +74,11 @@ def floor_covariance(cov: np.ndarray, min_variance: float) -> tuple[np.ndarray, 
     return (V * w[..., None, :]) @ np.swapaxes(V, -1, -2), int(low.sum())
 
 
-def adaptive_imu_information(cov: np.ndarray, tau_R: float, tau_v: float, tau_p: float,
-                             mode: Literal["block", "full"] = "block", min_variance: float = 1e-12,
-                             source: str = "propagated covariance") -> tuple[np.ndarray, Repairs]:
-    """IMU information from the propagated covariance Sigma_{i,i+1} (n, 9, 9) [rot, vel, pos]."""
+def imu_information(cov: np.ndarray, tau_R: float = 1.0, tau_v: float = 1.0, tau_p: float = 1.0,
+                    mode: Literal["block", "full"] = "full", min_variance: float = 1e-12,
+                    source: str = "propagated covariance") -> tuple[np.ndarray, Repairs]:
+    """IMU information from the propagated covariance Sigma_{i,i+1} (n, 9, 9) [rot, vel, pos];
+    tau_* are the multipliers (w2..w4 or eq. 11's tau)."""
     for name, tau in (("tau_R", tau_R), ("tau_v", tau_v), ("tau_p", tau_p)):
         _check_positive(name, tau)
     cov = np.asarray(cov, dtype=np.float64)

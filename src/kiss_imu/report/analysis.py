@@ -11,8 +11,10 @@ from scipy import stats
 
 from kiss_imu.eval.metrics import PoseErrors, Trajectory, ape_errors
 
-PAPER_NAMES = {"baseline": "Baseline*", "plain": "Ours\u2021", "gmm": "Ours\u2020",
-               "adaptive": "Ours\u2020\u2020", "full": "Ours", "supervised": "AirIMU*-style upper bound"}
+REFERENCE = "lidar_only"  # the ICP edges chained, no IMU: what every fused variant is read against
+PAPER_NAMES = {REFERENCE: "LiDAR only (KISS-ICP)", "baseline": "Baseline*", "plain": "Ours\u2021",
+               "gmm": "Ours\u2020", "adaptive": "Ours\u2020\u2020", "full": "Ours",
+               "supervised": "AirIMU*-style upper bound"}
 
 
 def metric(seq_metrics: dict | None, variant: str, name: str) -> float:
@@ -60,10 +62,13 @@ class Claim:
     detail: str
 
 
-def check_claims(table: dict[str, dict[str, dict[str, float]]], roles: dict[str, str]) -> list[Claim]:
+def check_claims(table: dict[str, dict[str, dict[str, float]]], roles: dict[str, str],
+                 with_gt: set[str] | None = None) -> list[Claim]:
     """The issue's expected results, checked on this data.
 
-    table[seq][variant] = {"ape_m": .., "rpe_m": ..}; roles[seq] = train/test.
+    table[seq][variant] = {"ape_m": .., "rpe_m": ..}; roles[seq] = train/test; with_gt: the
+    sequences with ground truth (default: those where any variant has an APE). The
+    LiDAR-only claim is added where lidar_only is among the variants.
     """
     unseen = [s for s in table if roles.get(s) == "test"]
     claims = []
@@ -109,4 +114,54 @@ def check_claims(table: dict[str, dict[str, dict[str, float]]], roles: dict[str,
             detail += f" (missing on {[s for s, f, b in pairs if (s, f, b) not in known]})"
         claims.append(Claim(text, "holds" if not fails and not partial else
                             ("does not hold" if fails else "cannot be checked"), detail))
+    if any(REFERENCE in row for row in table.values()):
+        if with_gt is None:
+            with_gt = {s for s, row in table.items()
+                       if any(np.isfinite(m.get("ape_m", np.nan)) for m in row.values())}
+        claims.append(lidar_only_claim(table, [s for s in table if s in with_gt]))
     return claims
+
+
+def lidar_only_claim(table: dict[str, dict[str, dict[str, float]]], sequences: list[str]) -> Claim:
+    """Every fused variant's APE <= lidar_only's on every sequence with ground truth.
+
+    Fused variants: every other variant with an APE on some sequence (a variant never
+    evaluated, e.g. skipped for an untrained network, is named but not checked).
+    """
+    text = f"every fused variant's APE <= {REFERENCE}'s on every sequence with ground truth"
+
+    def ape(s, v):
+        return table.get(s, {}).get(v, {}).get("ape_m", float("nan"))
+
+    variants = list(dict.fromkeys(v for s in table for v in table[s] if v != REFERENCE))
+    fused = [v for v in variants if any(np.isfinite(ape(s, v)) for s in sequences)]
+    absent = [v for v in variants if v not in fused]
+    if not sequences:
+        return Claim(text, "cannot be checked", "no sequence with ground truth")
+    if not fused:
+        return Claim(text, "cannot be checked", "no fused variant has an APE")
+    fails, ok, missing = [], [], []
+    for s in sequences:
+        ref = ape(s, REFERENCE)
+        if not np.isfinite(ref):
+            missing.append(f"{s}: {REFERENCE} APE missing")
+            continue
+        bad = [(v, ape(s, v)) for v in fused if np.isfinite(ape(s, v)) and not ape(s, v) <= ref]
+        gone = [v for v in fused if not np.isfinite(ape(s, v))]
+        if gone:
+            missing.append(f"{s}: APE of {', '.join(gone)} missing")
+        if bad:
+            fails.append(f"{s}: " + ", ".join(f"{v} {a:.3f} m > {ref:.3f} m (+{a - ref:.3f} m{_pct(a, ref)})"
+                                              for v, a in bad))
+        elif not gone:
+            worst = max(fused, key=lambda v: ape(s, v))
+            ok.append(f"{s}: all {len(fused)} <= {ref:.3f} m (closest: {worst} {ape(s, worst):.3f} m)")
+    status = "does not hold" if fails else ("cannot be checked" if missing else "holds")
+    parts = fails + ([("holds on " if fails else "") + "; ".join(ok)] if ok else []) + missing
+    if absent:
+        parts.append(f"not evaluated: {', '.join(absent)}")
+    return Claim(text, status, "; ".join(parts))
+
+
+def _pct(a: float, ref: float) -> str:
+    return f", {(a - ref) / ref * 100:+.1f} %" if ref > 0 else ""

@@ -17,15 +17,15 @@ import pandas as pd
 from kiss_imu.config.evaluate import ReportParams
 from kiss_imu.eval.metrics import aligned_positions
 from kiss_imu.report import svg
-from kiss_imu.report.analysis import (PAPER_NAMES, check_claims, metric, paired_ttest,
+from kiss_imu.report.analysis import (PAPER_NAMES, REFERENCE, check_claims, metric, paired_ttest,
                                       per_pose_ape)
 from kiss_imu.report.html import Raw, missing, page, section, table
 from kiss_imu.report.inputs import LOAD_ERRORS, DatasetInputs, RunInputs, SequenceInputs
 
 log = logging.getLogger(__name__)
 
-VARIANT_COLORS = {"baseline": "#7f7f7f", "plain": "#ff7f0e", "gmm": "#1f77b4", "adaptive": "#9467bd",
-                  "full": "#2ca02c", "supervised": "#8c564b"}
+VARIANT_COLORS = {REFERENCE: "#d62728", "baseline": "#7f7f7f", "plain": "#ff7f0e", "gmm": "#1f77b4",
+                  "adaptive": "#9467bd", "full": "#2ca02c", "supervised": "#8c564b"}
 GT_COLOR = "#000000"
 TABLE_METRICS = (("rpe_m", "RPE [m]"), ("ape_m", "APE [m]"))
 
@@ -64,8 +64,14 @@ def _ranks(values: list[float]) -> list[str]:
     return out
 
 
+def reference_first(variants: list[str]) -> list[str]:
+    """The variants with lidar_only (the reference) first, the others in params order."""
+    return [v for v in variants if v == REFERENCE] + [v for v in variants if v != REFERENCE]
+
+
 def metrics_table(sequences: list[SequenceInputs], variants: list[str]) -> str:
     """Paper Table I's shape: variants as rows, sequences (RPE, APE) as columns, best per column ranked."""
+    variants = reference_first(variants)
     top = ['<tr><th class="name" rowspan="2">variant</th><th class="name" rowspan="2">paper</th>']
     for s in sequences:
         label = f"{s.key}" + (f" ({s.paper_name})" if s.paper_name else "")
@@ -87,12 +93,44 @@ def metrics_table(sequences: list[SequenceInputs], variants: list[str]) -> str:
     return (body + '<p class="note">Cells: green = best, light green = 2nd, yellow = 3rd in each column. '
             "RPE: mean endpoint error of 0.2 s IMU-only intervals started from ground truth (paper protocol); "
             "APE: mean position error after aligning the first pose. Variants sharing a network share RPE "
-            "(gmm/full, plain/adaptive), as in the paper.</p>")
+            "(gmm/full, plain/adaptive), as in the paper."
+            + (f" {REFERENCE}: the ICP edges chained from the first node, no IMU (but for the start attitude, "
+               "which APE does not see); it has no RPE (n/a), since RPE dead-reckons the IMU."
+               if REFERENCE in variants else "") + "</p>")
+
+
+def _has_gt(s: SequenceInputs) -> bool:
+    return s.gt is not None or bool((s.metrics or {}).get("ground_truth"))
+
+
+def reference_table(sequences: list[SequenceInputs], variants: list[str]) -> str:
+    """APE of every variant against lidar_only's, per sequence with ground truth (difference and ratio)."""
+    seqs = [s for s in sequences if _has_gt(s)]
+    others = [v for v in variants if v != REFERENCE]
+    rows, classes = [], []
+    for v in others:
+        row, cls = [Raw(f'<span class="variant">{escape(v)}</span>')], [""]
+        for s in seqs:
+            a, ref = metric(s.metrics, v, "ape_m"), metric(s.metrics, REFERENCE, "ape_m")
+            if np.isfinite(a) and np.isfinite(ref):
+                row.append(f"{a - ref:+.3f} m" + (f" ({(a - ref) / ref * 100:+.1f} %)" if ref > 0 else ""))
+                cls.append("better" if a <= ref else "worse")
+            else:
+                row.append("n/a")
+                cls.append("")
+        rows.append(row)
+        classes.append(cls)
+    if not seqs or not rows:
+        return ""
+    head = ["variant"] + [f"{s.key} ({REFERENCE} " + (f"{r:.3f} m)" if np.isfinite(r) else "n/a)")
+                          for s in seqs for r in [metric(s.metrics, REFERENCE, "ape_m")]]
+    return ("<h4>APE against lidar_only (variant minus lidar_only; negative: the IMU helps)</h4>"
+            + table(head, rows, classes, table_id="reference-table"))
 
 
 def claims_section(sequences: list[SequenceInputs], variants: list[str]) -> str:
     tbl = {s.key: {v: {m: metric(s.metrics, v, m) for m, _ in TABLE_METRICS} for v in variants} for s in sequences}
-    claims = check_claims(tbl, {s.key: s.role for s in sequences})
+    claims = check_claims(tbl, {s.key: s.role for s in sequences}, {s.key for s in sequences if _has_gt(s)})
     items = []
     for c in claims:
         cls = {"holds": "claim-holds", "does not hold": "claim-fails"}.get(c.status, "missing")
@@ -102,7 +140,8 @@ def claims_section(sequences: list[SequenceInputs], variants: list[str]) -> str:
     note = ("All expected results hold on this data." if not fails else
             "Where an expected result does not hold (or cannot be checked) the numbers above say by how much; "
             "see docs/report.md for what was found about why.")
-    return f'<ul id="claims">{"".join(items)}</ul><p class="note">{escape(note)}</p>'
+    ref = reference_table(sequences, variants) if REFERENCE in variants else ""
+    return f'<ul id="claims">{"".join(items)}</ul><p class="note">{escape(note)}</p>{ref}'
 
 
 def _trajectory_figure(s: SequenceInputs, params: ReportParams, max_diff_s: float, outage: bool = False) -> str:
@@ -167,6 +206,12 @@ def outage_section(sequences: list[SequenceInputs], variants: list[str], params:
         out.append(f"<h3>{escape(s.key)}: ICP edges withheld during {escape(span_txt)}</h3>")
         out.append(table(["variant", "APE nominal [m]", "APE with outage [m]", "mean error inside outage [m]",
                           "ICP edges withheld"], rows))
+        bridge = ((((s.metrics or {}).get("variants", {}).get(REFERENCE, {}) or {}).get("outage") or {})
+                  .get("bridge") or {})
+        if bridge:
+            out.append(f'<p class="note">{REFERENCE} has no LiDAR in the span and no IMU: its '
+                       f'{escape(str(bridge.get("edges_bridged", "?")))} withheld edges are bridged at the constant '
+                       "velocity of the last edge before each span (KISS-ICP's motion model), not measured.</p>")
         out.append(_guard(f"outage trajectories of {s.key}",
                           lambda s=s: _trajectory_figure(s, params, max_diff_s, outage=True)))
     if not out:
@@ -345,6 +390,7 @@ def edge_error_rows(s: SequenceInputs) -> list[dict]:
 
 def build_report(sequences: list[SequenceInputs], datasets: list[DatasetInputs], run: RunInputs,
                  variants: list[str], params: ReportParams, max_diff_s: float = 0.01) -> Report:
+    variants = reference_first(variants)
     ttest_rows: list[dict] = []
     body = []
     problems = {f"{s.key}: {k}": v for s in sequences for k, v in s.problems.items()}

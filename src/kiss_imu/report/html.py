@@ -15,6 +15,7 @@ th { background: #f0f0f0; } td.name, th.name { text-align: left; } th.seq { text
 span.role { font-weight: normal; font-style: italic; }
 td.rank1 { background: #2e9e6e; color: #fff; font-weight: bold; }
 td.rank2 { background: #bfe6b3; } td.rank3 { background: #fdf2a6; }
+td.better { color: #1d6b3a; } td.worse { color: #a33; font-weight: bold; }
 .missing { color: #a33; font-style: italic; }
 .claim-holds { color: #1d6b3a; font-weight: bold; } .claim-fails { color: #a33; font-weight: bold; }
 .figures { display: flex; flex-wrap: wrap; gap: 12px; }

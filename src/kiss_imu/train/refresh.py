@@ -6,9 +6,11 @@ for every refresh: the ICP edges and their overlap scores s_ICP, and the scans' 
 clouds with their KD-trees (`kiss_imu.lidar.prepare`). A refresh then
 1. corrects the IMU stream with the network (`infer_stream`) and preintegrates it between
    the PGO nodes with the learned densities (eq. 2, 3, 5);
-2. solves the chain graph (`kiss_imu.graph.solve_chain`): ICP between-pose factors with
-   information w_icp I, IMU factors with the inverse propagated covariance, node 0 held
-   by a prior at the previous PGO solution, warm-started there;
+2. solves the sequence's graph (`kiss_imu.graph.sequence.solve_sequence`, the one every stage
+   uses): ICP between-pose factors with each edge's registration information times w_icp,
+   bias-aware IMU factors with the inverse propagated covariance of the learned densities,
+   the residual bias with the tighter prior of learned variants, warm-started at the previous
+   PGO solution;
 3. scores each PGO relative pose with the symmetric overlap (eq. 7) and keeps, per edge,
    the source by the select stage's rule and builds the label table with its own function
    (`kiss_imu.labels.label_table`: `choose` with the `selection_z` margin, then the chained
@@ -27,8 +29,8 @@ import pandas as pd
 import torch
 
 from kiss_imu import graph
-from kiss_imu import imu as imu_math
-from kiss_imu.graph.sequence import nodes_frame
+from kiss_imu.graph.sequence import Edges, Solver, Weights, nodes_frame, solve_sequence
+from kiss_imu.information import ImuNoise
 from kiss_imu.labels.selection import label_table, score_margin
 from kiss_imu.lidar import PreparedScan, lidar_pose_from_imu, overlap
 from kiss_imu.model.network import ImuNet, infer_stream
@@ -52,17 +54,17 @@ class RefreshInputs:
     T_imu_lidar: np.ndarray  # (4, 4)
     pgo: graph.States  # current PGO solution: warm start and node-0 anchor
     sources: np.ndarray  # (E,) 'icp' | 'pgo' of the labels in use
+    noise: ImuNoise  # the dataset's IMU noise model (bias random walk and prior)
+    icp_info: np.ndarray | None = None  # (E, 6, 6) each edge's registration information (None: fallback)
 
 
 @dataclass(frozen=True)
 class RefreshSettings:
-    w_icp: float  # ICP factor information (paper's w1), per dimension
     overlap_distance: float  # eq. 7 neighbour distance, m
-    max_iterations: int = 20
-    rel_tol: float = 1e-6
+    w_icp: float = 1.0  # the paper's w1: multiplier on each edge's ICP information
+    solver: Solver = Solver()  # the pgo section's solver settings
     selection_z: float = 2.0  # as pgo.selection_z
-    prior_information: tuple[float, float, float] = (1e8, 1e8, 1e8)  # node-0 prior [rot, vel, pos]
-    gravity: float = 9.81
+    bias_prior_scale: float = 0.5  # as pgo.learned_bias_prior_scale
     label_anchor: str = "chain"  # as train.label_anchor: how training states are formed
 
 
@@ -80,24 +82,14 @@ def refresh_sequence(net: ImuNet, inp: RefreshInputs, s: RefreshSettings) -> Ref
     sigma, eta = infer_stream(net, inp.imu)
     corrected = inp.imu + sigma
     t = np.asarray(inp.node_t_ns, np.int64)
-    cut = imu_math.cut_intervals(inp.t_imu_ns, t[:-1], t[1:])
-    m = torch.from_numpy(cut.gather(corrected))
-    var = imu_math.density_to_variance(torch.from_numpy(cut.gather(eta)), torch.from_numpy(cut.dt))
-    pre = imu_math.preintegrate(m[..., :3], m[..., 3:], cut.dt, cut.mask, var[..., :3], var[..., 3:])
-    pre_np = pre.numpy()
-    cov = 0.5 * (pre_np.cov + np.swapaxes(pre_np.cov, 1, 2))
-    info = np.linalg.inv(cov)
-    info = 0.5 * (info + np.swapaxes(info, 1, 2))
     n_edges = len(t) - 1
     idx = np.arange(n_edges)
-    imu_f = graph.ImuFactors.from_preintegrated(idx, idx + 1, pre_np, info)
-    ok = np.flatnonzero(np.asarray(inp.icp_ok, bool))
-    pose_f = graph.PoseFactors(ok, ok + 1, np.asarray(inp.icp_T)[ok],
-                               np.repeat((s.w_icp * np.eye(6))[None], len(ok), 0))
-    prior = graph.Prior(inp.pgo.R[0].copy(), inp.pgo.p[0].copy(), inp.pgo.v[0].copy(),
-                        np.diag(np.repeat(np.asarray(s.prior_information, np.float64), 3)))
-    res = graph.solve_chain(t, inp.pgo, pose_f, imu_f, prior, gravity=(0.0, 0.0, -s.gravity),
-                            max_iterations=s.max_iterations, rel_tol=s.rel_tol)
+    edges = Edges(t[:-1], t[1:], np.asarray(inp.icp_T), np.asarray(inp.s_icp, np.float64),
+                  np.asarray(inp.icp_ok, bool), inp.icp_info)
+    warm = graph.States(inp.pgo.R, inp.pgo.p, inp.pgo.v)  # the corrected IMU carries (almost) no bias
+    res = solve_sequence(inp.t_imu_ns, corrected[:, :3], corrected[:, 3:], edges, inp.noise,
+                         Weights("adaptive", icp="fixed", w_icp=s.w_icp), eta=eta, solver=s.solver, init=warm,
+                         bias_prior_scale=s.bias_prior_scale, source=f"refresh {inp.name}")
     rel_pgo = graph.relative_poses(res.states)
     s_pgo = np.array([overlap(inp.scans[k], inp.scans[k + 1], lidar_pose_from_imu(rel_pgo[k], inp.T_imu_lidar),
                               s.overlap_distance) for k in range(n_edges)])
@@ -113,6 +105,6 @@ def refresh_sequence(net: ImuNet, inp: RefreshInputs, s: RefreshSettings) -> Ref
     use_pgo = sources == "pgo"
     states = pseudo_label_states(labels, nodes_frame(t, X), where=inp.name, anchor=s.label_anchor)
     switched = int((sources != np.asarray(inp.sources)).sum())
-    log.info("refresh %s: %d of %d labels switched source (%d now from PGO), PGO cost %.4g -> %.4g",
-             inp.name, switched, n_edges, int(use_pgo.sum()), res.cost_initial, res.cost)
+    log.info("refresh %s: %d of %d labels switched source (%d now from PGO), PGO cost %.4g",
+             inp.name, switched, n_edges, int(use_pgo.sum()), res.summary["cost"])
     return RefreshResult(states, sources, s_pgo, switched, X)
