@@ -177,6 +177,7 @@ stages:
       - data/motion
       - data/labels
       - data/icp
+      - data/pgo
       - models
     params:
       - report

@@ -125,9 +125,10 @@ def lidar_only_entry(out, t_imu, imu, edges: Edges, withheld, spans, gt, params)
              "imu": "start attitude only (kiss_imu.graph.initial_states); APE aligns the first pose"}
     runs = [("", None)] + ([("outage", withheld)] if len(spans) else [])
     for name, mask in runs:
-        usable = edges.ok if mask is None else edges.ok & ~mask
+        usable = edges.in_graph if mask is None else edges.in_graph & ~mask
+        g = params.pgo
         R0 = start_attitude(t_imu, imu[:, :3], imu[:, 3:], edges.t_i_ns, edges.t_j_ns, edges.T, usable,
-                            params.pgo.gravity, params.pgo.init_duration)
+                            g.gravity, g.init_duration, g.static_speed, g.static_rate, g.integration)
         lo = lidar_only(edges.t_i_ns, edges.t_j_ns, edges.T, edges.ok, R0, mask)
         path = (out / name if name else out) / "lidar_only.tum"
         write_tum(path, lo.t_ns, lo.p, Rotation.from_matrix(lo.R).as_quat())

@@ -1,7 +1,8 @@
 """report: reports/index.html (self-contained) and reports/*.csv from every stage's outputs.
 
 Reads what exists and says in the page what does not, so it can run while other stages
-are unfinished. CSVs: metrics.csv (sequence, role, variant, metric, value), ttests.csv
+are unfinished. CSVs: metrics.csv (sequence, role, variant, metric, value; the pgo stage's
+end-of-sequence IMU bias estimates as variant `pgo`), ttests.csv
 (paired t-tests on per-pose APE), timings.csv (from reports/timings/*.json).
 """
 
@@ -25,7 +26,10 @@ def main(params, argv):
     sequences = [load_sequence(key, s.dataset, s.role, s.paper_name, layout.eval_dir(params, key),
                                # evaluate copies the ground truth it measured against: one dependency less
                                layout.eval_dir(params, key) / "gt.tum",
-                               layout.labels_path(params, key), params.variants)
+                               layout.labels_path(params, key), params.variants,
+                               pgo_path=layout.pgo_path(params, key),
+                               # the simulator writes truth.parquet next to the recording; real data has none
+                               truth_path=(layout.ROOT / s.root) / "truth.parquet")
                  for key, s in params.sequences.items()]
     datasets = [load_dataset(name, d.paper_name, layout.gmm_dir(name), layout.motion_path(name),
                              {v: layout.model_dir(name, v) for v in params.trained_variants if v in TRAINED_VARIANTS})

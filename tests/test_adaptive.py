@@ -209,3 +209,18 @@ def test_per_sensor_overrides_swap_one_half_of_the_weights():
     assert np.abs(imu_fixed.p - both.p).max() > 1e-3
     with pytest.raises(ValueError, match="weights.icp"):
         run(Weights("adaptive", icp="learned"))
+
+
+def test_fusion_on_an_imu_that_starts_late_and_ends_early():
+    """Real bags often start the IMU after the first scan: evaluate must trim the uncovered edges at
+    both ends (counted), as the pgo stage does, not fail; the rest is fused as before."""
+    from kiss_imu.eval.fusion import Edges, Solver, Weights, fuse
+    t, gyro, acc, gt, t_i, t_j, T_rel = _circle()
+    edges = Edges(t_i, t_j, T_rel, np.full(len(t_i), 0.8), np.ones(len(t_i), bool))
+    keep = (t >= t_i[0] + 150_000_000) & (t <= t_j[-1] - 250_000_000)  # 0.15 s late, 0.25 s early
+    res = fuse(t[keep], gyro[keep], acc[keep], edges, EXACT, Weights("fixed"), solver=Solver(variance_estimation=0))
+    assert res.repairs["edges_trimmed_start"] == 2 and res.repairs["edges_trimmed_end"] == 3
+    np.testing.assert_array_equal(res.t_ns, np.r_[t_i[2], t_j[2:-3]])
+    assert _ape(res, gt) < 0.01
+    with pytest.raises(InputError, match="no edge lies inside the IMU stream"):
+        fuse(t[:5], gyro[:5], acc[:5], edges, EXACT, Weights("fixed"))

@@ -79,6 +79,7 @@ def write_synthetic(root, with_outage=True):
                                   "t_j_ns": gt.t_ns[j], "source": source, "valid": True,
                                   "x": dp[:, 0], "y": dp[:, 1], "z": dp[:, 2], "qx": dq[:, 0], "qy": dq[:, 1],
                                   "qz": dq[:, 2], "qw": dq[:, 3]}), root / seq / "labels.parquet")
+        write_biases(root / seq, gt.t_ns, with_truth=(seq == "seq_a"))
         seqs.append((seq, role))
     gmm = root / "gmm"
     write_text("k,bic,chosen\n1,500.0,False\n2,420.0,False\n3,400.0,True\n4,410.0,False\n", gmm / "bic.csv")
@@ -95,9 +96,30 @@ def write_synthetic(root, with_outage=True):
     return seqs
 
 
+# Synthetic IMU biases: the truth drifts linearly from its turn-on value; the pgo estimate is the truth
+# plus a constant offset and an early transient that has died out by the end of the sequence.
+B0 = np.array([1e-3, -2e-3, 0.5e-3, 0.05, -0.02, 0.1])  # true turn-on: gyro rad/s, accel m/s^2
+DRIFT_B = np.array([1e-5, 0.0, -1e-5, 1e-4, 0.0, 0.0])  # per second
+OFFSET = np.array([2e-4, 0.0, 0.0, 0.0, 0.01, 0.0])  # estimate - truth at the end
+BIAS_COLS = ["bgx", "bgy", "bgz", "bax", "bay", "baz"]
+
+
+def write_biases(folder, t_ns, with_truth, offset=OFFSET):
+    s = (t_ns - t_ns[0]) * 1e-9
+    truth = B0 + DRIFT_B * s[:, None]
+    if with_truth:
+        write_table(pd.DataFrame({"t_ns": t_ns, **dict(zip(BIAS_COLS, truth.T))}), folder / "truth.parquet")
+    k = np.arange(5, len(t_ns), 10)  # nodes start after the truth's first sample
+    est = truth[k] + offset + np.exp(-s[k])[:, None] * np.array([1e-3, 1e-3, 1e-3, 0.05, 0.05, 0.05])
+    write_table(pd.DataFrame({"node": np.arange(len(k), dtype=np.int32), "t_ns": t_ns[k],
+                              **dict(zip(BIAS_COLS, est.T))}), folder / "pgo.parquet")
+    return t_ns[k], truth[k[-1]], est[-1]
+
+
 def load_all(root, seqs):
     sequences = [load_sequence(seq, "sim", role, "", root / seq / "eval", root / seq / "gt.parquet",
-                               root / seq / "labels.parquet", VARIANTS) for seq, role in seqs]
+                               root / seq / "labels.parquet", VARIANTS, pgo_path=root / seq / "pgo.parquet",
+                               truth_path=root / seq / "truth.parquet") for seq, role in seqs]
     datasets = [load_dataset("sim", "DiTer++-like", root / "gmm", root / "motion.json",
                              {v: root / "models" / v for v in ("plain", "gmm", "supervised")})]
     run = load_run(root, root / "params.yaml", root / "timings", ["numpy", "scipy", "no-such-package-xyz"])
@@ -267,7 +289,8 @@ def test_long_csv_has_every_metric(synthetic):
     # 2 sequences x 7 variants x 2 metrics + 7 variants x 2 outage metrics on seq_b
     # + per sequence the selected labels' edge errors (4) and PGO share (the synthetic labels
     # carry no ICP/PGO candidate columns, so only the selected label is scored)
-    assert len(df) == 2 * 7 * 2 + 7 * 2 + 2 * 5
+    # + the pgo bias rows: 6 end estimates each, seq_a (with truth) 6 true values and 5 errors more
+    assert len(df) == 2 * 7 * 2 + 7 * 2 + 2 * 5 + 2 * 6 + 11
     lo = df[df.variant == "lidar_only"]
     assert set(lo.metric) == {"ape_m", "rpe_m", "outage_ape_m", "outage_ape_in_outage_m"}
     assert lo[lo.metric == "rpe_m"].value.isna().all() and lo[lo.metric == "ape_m"].value.notna().all()
@@ -296,7 +319,8 @@ def test_every_figure_present(synthetic):
     ids = re.findall(r'<svg class="figure" data-figure="([^"]+)"', report.html)
     expected = {"trajectory-seq_a", "trajectory-seq_b", "box-seq_a", "box-seq_b", "outage-seq_b",
                 "gmm-occupancy-sim", "gmm-bic-sim", "motion-sim", "curves-sim-plain", "curves-sim-gmm",
-                "curves-sim-supervised", "label-shares"}
+                "curves-sim-supervised", "label-shares", "bias-gyro-seq_a", "bias-accel-seq_a", "bias-gyro-seq_b",
+                "bias-accel-seq_b"}
     assert set(ids) == expected
     assert "cannot be drawn" not in report.html
     assert "no-such-package-xyz</td><td>not installed" in report.html
@@ -304,16 +328,19 @@ def test_every_figure_present(synthetic):
 
 def test_report_builds_with_every_piece_missing(tmp_path):
     sequences = [load_sequence("lonely", "sim", "test", "", tmp_path / "nope", tmp_path / "gt.parquet",
-                               tmp_path / "labels.parquet", VARIANTS)]
+                               tmp_path / "labels.parquet", VARIANTS, pgo_path=tmp_path / "pgo.parquet",
+                               truth_path=tmp_path / "truth.parquet")]
     datasets = [load_dataset("sim", "", tmp_path / "gmm", tmp_path / "motion.json", {"plain": tmp_path / "m"})]
     run = load_run(tmp_path, tmp_path / "params.yaml", tmp_path / "timings", ["numpy"])
     html = build_report(sequences, datasets, run, VARIANTS, ReportParams()).html
     for what in ("trajectory figure of lonely", "APE box plot of lonely", "The outage scenario",
                  "GMM occupancy of sim", "BIC curve of sim", "motion distances of sim",
-                 "training curves of sim/plain", "params.yaml"):
+                 "training curves of sim/plain", "params.yaml", "IMU bias figures of lonely"):
         assert f"{what} cannot be drawn" in html, what
     assert "evaluation metrics" in html and "does not exist" in html  # the reason names the file
-    assert html.count('class="missing"') >= 8
+    assert html.count('class="missing"') >= 9
+    assert "pgo node biases" in html  # the reason names what is missing
+    assert "true biases" not in html  # no truth.parquet is not a missing piece (real recordings have none)
     assert "lonely" in html and "cannot be checked" in html
 
 
@@ -359,3 +386,80 @@ def test_edge_error_rows_measure_each_candidate_against_ground_truth():
     assert rows[("pseudo_labels", "edge_trans_median_m")] == pytest.approx(0.02, abs=1e-9)
     assert rows[("pseudo_labels", "pgo_share")] == pytest.approx(np.mean(lab["source"] == "pgo"))
     assert rows[("icp_edges", "edge_rot_median_rad")] == pytest.approx(0.0, abs=1e-9)
+
+
+def _svg(html, fig_id):
+    return re.search(rf'<svg class="figure" data-figure="{fig_id}".*?</svg>', html, re.S).group(0)
+
+
+def _bias_line(html, seq):
+    return re.search(rf'<p class="bias-check" data-sequence="{seq}">(.*?)</p>', html, re.S).group(1)
+
+
+def test_bias_section_reports_the_known_end_error(synthetic):
+    root, sequences, report = synthetic
+    g_ratio = np.linalg.norm(OFFSET[:3]) / np.linalg.norm(B0[:3])  # 2e-4 / 2.29e-3 = 8.7 %
+    a_ratio = np.linalg.norm(OFFSET[3:]) / np.linalg.norm(B0[3:])
+    line = _bias_line(report.html, "seq_a")
+    assert (f"gyro bias error |b_est - b_true| = {np.linalg.norm(OFFSET[:3]) * 1e3:.4f} mrad/s against the true "
+            f"turn-on bias |b_true(t0)| = {np.linalg.norm(B0[:3]) * 1e3:.4f} mrad/s: <b>{g_ratio * 100:.1f} %</b>, "
+            '<span class="claim-holds">holds</span> (claim: under 20 %)') in line
+    assert f"{a_ratio * 100:.1f} %, no claim" in line
+    assert _bias_line(report.html, "seq_b") == "seq_b: no ground truth."
+    assert '<section id="biases"><h2>IMU bias estimates (pgo stage)</h2>' in report.html
+    # metrics.csv: the estimate, truth and ratio at the last node
+    rows = {(r["sequence"], r["metric"]): r["value"] for r in report.metrics_rows if r["variant"] == "pgo"}
+    t_nodes, true_end, est_end = write_biases(root / "check", _gt().t_ns, with_truth=True)
+    for i, c in enumerate(BIAS_COLS):
+        u = "rad_s" if c.startswith("bg") else "m_s2"
+        assert rows[("seq_a", f"{c}_end_{u}")] == pytest.approx(est_end[i], rel=1e-12)
+        assert rows[("seq_a", f"true_{c}_end_{u}")] == pytest.approx(true_end[i], rel=1e-12, abs=1e-15)
+        assert ("seq_b", f"true_{c}_end_{u}") not in rows and ("seq_b", f"{c}_end_{u}") in rows
+    assert rows[("seq_a", "gyro_bias_err_pct")] == pytest.approx(g_ratio * 100, rel=1e-6)
+    assert rows[("seq_a", "gyro_bias_err_end_rad_s")] == pytest.approx(2e-4, rel=1e-6)
+    assert rows[("seq_a", "true_bg_turn_on_norm_rad_s")] == pytest.approx(np.linalg.norm(B0[:3]), rel=1e-12)
+    assert rows[("seq_a", "accel_bias_err_end_m_s2")] == pytest.approx(0.01, rel=1e-6)
+    assert ("seq_b", "gyro_bias_err_pct") not in rows
+
+
+def test_bias_plots_draw_estimate_and_dashed_truth_per_axis(synthetic):
+    _, _, report = synthetic
+    colors = ("#d62728", "#2ca02c", "#1f77b4")
+    for which, unit in (("gyro", "mrad/s"), ("accel", "m/s^2")):
+        fig = _svg(report.html, f"bias-{which}-seq_a")
+        assert f"bias [{unit}]</text>" in fig and "time from first node [s]</text>" in fig
+        for c in colors:  # per axis: the estimate solid, the truth dashed in the same colour
+            assert re.search(rf'<polyline fill="none" stroke="{c}" stroke-width="1.6" points=', fig)
+            assert re.search(rf'<polyline fill="none" stroke="{c}" stroke-width="1.6" stroke-dasharray="5,3" '
+                             "points=", fig)
+        assert fig.count("<polyline") == 6
+        nogt = _svg(report.html, f"bias-{which}-seq_b")
+        assert nogt.count("<polyline") == 3 and "stroke-dasharray=\"5,3\" points" not in nogt
+    # time axis from the first node: the x ticks start at 0 and the last node is 19.9 s after the first
+    fig = _svg(report.html, "bias-gyro-seq_a")
+    assert 'text-anchor="middle" font-size="11">0</text>' in fig
+    # gyro in mrad/s: the truth's z axis starts at 0.5 mrad/s and ends at 0.5 - 0.2 = 0.3 mrad/s;
+    # the y range spans the estimate's early transient (about 1e-3 rad/s = 1 mrad/s above the truth)
+    ticks = [float(v) for v in re.findall(r'text-anchor="end" font-size="11">([-\d.e]+)</text>', fig)]
+    assert min(ticks) >= -3 and max(ticks) <= 3 and max(ticks) >= 1
+
+
+def test_bias_claim_fails_and_degenerate_cases(tmp_path):
+    from kiss_imu.report.build import bias_check, bias_check_line
+    from kiss_imu.report.inputs import SequenceInputs, read_biases
+
+    t = _gt().t_ns  # 20 s: the estimate's early transient has died out by the end
+    write_biases(tmp_path, t, with_truth=True, offset=np.array([0.0, 6e-4, 0.0, 0.0, 0.0, 0.0]))
+    s = SequenceInputs("bad", "sim", "test", pgo_biases=read_biases(tmp_path / "pgo.parquet", "pgo"),
+                       bias_truth=read_biases(tmp_path / "truth.parquet", "truth"))
+    c = bias_check(s)
+    assert c.gyro[2] == pytest.approx(6e-4 / np.linalg.norm(B0[:3]), rel=1e-6)  # 26 %
+    line = bias_check_line(s, c)
+    assert f"<b>{c.gyro[2] * 100:.1f} %</b>" in line and '<span class="claim-fails">does not hold</span>' in line
+    # truth that ends before the last node: no comparison, said so
+    s.bias_truth = s.bias_truth.iloc[:1000]
+    assert "no ground truth at the last node" in bias_check_line(s, bias_check(s))
+    # an ideal IMU (zero true bias): the ratio is undefined, not a pass
+    s.bias_truth = read_biases(tmp_path / "truth.parquet", "truth").assign(**{c: 0.0 for c in BIAS_COLS})
+    line = bias_check_line(s, bias_check(s))
+    assert "cannot be checked" in line and "claim-holds" not in line

@@ -165,7 +165,7 @@ def test_report_in_headless_chromium(tmp_path):
     assert result["sequences"] == list(SEQS)
     assert result["missing"] == 0
     figs = {f["id"]: f for f in result["figs"]}
-    assert len(figs) == 12
+    assert len(figs) == 16  # 12 + the gyro and accelerometer bias plots of both sequences
     for fid, f in figs.items():
         assert f["w"] > 100 and f["h"] > 100 and f["drawn"] >= 3 and f["bbox"] > 0, fid
 

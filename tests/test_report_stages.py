@@ -72,6 +72,15 @@ def project(tmp_path_factory):
     write_table(imu, ext / "imu.parquet")
     write_table(gt, ext / "gt.parquet")
     write_table(icp, root / "data" / "icp" / "sim" / "train" / "circ.parquet")
+    # IMU biases for the report: the simulator's truth under the sequence's root (params `root: x`) and a pgo
+    # node table whose gyro estimate ends 1e-4 rad/s off a 1e-3 rad/s true bias (10 %)
+    b0 = {"bgx": 1e-3, "bgy": 0.0, "bgz": 0.0, "bax": 0.02, "bay": 0.0, "baz": -0.01}
+    write_table(pd.DataFrame({"t_ns": imu.t_ns, **{c: np.full(len(imu), v) for c, v in b0.items()}}),
+                root / "x" / "truth.parquet")
+    nodes = np.r_[icp.t_i_ns.to_numpy()[:1], icp.t_j_ns.to_numpy()]
+    write_table(pd.DataFrame({"node": np.arange(len(nodes), dtype=np.int32), "t_ns": nodes,
+                              **{c: np.full(len(nodes), v + (1e-4 if c == "bgx" else 0.0)) for c, v in b0.items()}}),
+                root / "data" / "pgo" / "sim" / "train" / "circ.parquet")
     for k, v in enumerate(("plain", "gmm")):
         save_model(build_network(NetworkParams(), seed=k), root / "models" / "sim" / v / "model.pt")
     return root
@@ -146,6 +155,12 @@ def test_evaluate_and_report_stages(project):
     assert df[(df.variant == "lidar_only") & (df.metric == "rpe_m")].value.isna().all()
     assert '<td class="name"><span class="variant">lidar_only</span></td><td class="name">LiDAR only (KISS-ICP)</td>' \
         in html
+    # the pgo stage's bias estimates against the truth found under the sequence's root
+    pgo = df[df.variant == "pgo"].set_index("metric").value
+    assert pgo["gyro_bias_err_pct"] == pytest.approx(10.0, rel=1e-9)
+    assert pgo["bgx_end_rad_s"] == pytest.approx(1.1e-3, rel=1e-12) and pgo["true_bgx_end_rad_s"] == 1e-3
+    assert 'data-figure="bias-gyro-circ"' in html and 'data-figure="bias-accel-circ"' in html
+    assert "mrad/s: <b>10.0 %</b>, <span class=\"claim-holds\">holds</span>" in html
     timings = pd.read_csv(root / "reports" / "timings.csv")
     assert "evaluate@circ" in set(timings.stage)
 

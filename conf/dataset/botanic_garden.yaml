@@ -11,6 +11,19 @@ datasets:
     platform: wheeled
     description: wheeled robot in a botanic garden, VLP-16 and a 400 Hz IMU (ROS1 bags)
     paper_name: Botanic Garden
+    # The IMU's noise model (Kalibr imu.yaml quantities). Datasheet values below; better, measure
+    # your unit: record it static for 2-3 h and run an Allan-variance tool (e.g. allan_variance_ros
+    # or imu_utils): the -1/2 slope read at tau = 1 s gives the noise density, the +1/2 slope at
+    # tau = 3 s the random walk. Kalibr's advice holds here too: inflate datasheet values a few
+    # times for a unit on a vibrating robot. The graph also rescales the information per
+    # recording from its own residuals (docs/math.md), but it starts from these.
+    imu_noise:  # Xsens MTi-680G datasheet: gyro 0.007 deg/s/sqrt(Hz), in-run bias 8 deg/h; accel 60 ug/sqrt(Hz)
+      gyro_noise_density: 1.22e-4    # rad/s/sqrt(Hz)
+      gyro_random_walk: 2.0e-5       # rad/s^2/sqrt(Hz) (not on the datasheet: a MTi-class value)
+      accel_noise_density: 5.9e-4    # m/s^2/sqrt(Hz)
+      accel_random_walk: 1.0e-4      # m/s^3/sqrt(Hz) (not on the datasheet: a MTi-class value)
+      gyro_bias_sigma: 0.003         # rad/s, turn-on spread
+      accel_bias_sigma: 0.05         # m/s^2
 dataset_names:
 - botanic_garden
 sequences:

@@ -11,6 +11,19 @@ datasets:
     platform: legged
     description: quadruped robot, Ouster LiDAR with its internal 100 Hz IMU
     paper_name: DiTer
+    # The IMU's noise model (Kalibr imu.yaml quantities). Datasheet values below; better, measure
+    # your unit: record it static for 2-3 h and run an Allan-variance tool (e.g. allan_variance_ros
+    # or imu_utils): the -1/2 slope read at tau = 1 s gives the noise density, the +1/2 slope at
+    # tau = 3 s the random walk. Kalibr's advice holds here too: inflate datasheet values a few
+    # times for a unit on a vibrating robot. The graph also rescales the information per
+    # recording from its own residuals (docs/math.md), but it starts from these.
+    imu_noise:  # the Ouster OS1's internal IMU, an ICM-20948-class MEMS part (its datasheet)
+      gyro_noise_density: 2.6e-4     # rad/s/sqrt(Hz) (0.015 deg/s/sqrt(Hz))
+      gyro_random_walk: 4.0e-5       # rad/s^2/sqrt(Hz)
+      accel_noise_density: 2.3e-3    # m/s^2/sqrt(Hz) (230 ug/sqrt(Hz))
+      accel_random_walk: 4.0e-4      # m/s^3/sqrt(Hz)
+      gyro_bias_sigma: 0.02          # rad/s: static offsets of 0.005-0.02 rad/s are common on these parts
+      accel_bias_sigma: 0.2          # m/s^2
 dataset_names:
 - diter
 sequences:

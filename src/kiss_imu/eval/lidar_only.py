@@ -28,7 +28,7 @@ import numpy as np
 from kiss_imu import lie
 from kiss_imu.errors import InputError
 from kiss_imu.graph import initial_states
-from kiss_imu.imu import cut_intervals, preintegrate
+from kiss_imu.imu import covered_span, preintegrate_stream
 
 log = logging.getLogger(__name__)
 
@@ -104,17 +104,24 @@ def constant_velocity_bridge(T: np.ndarray, t_i_ns: np.ndarray, t_j_ns: np.ndarr
 
 def start_attitude(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, t_i_ns: np.ndarray,
                    t_j_ns: np.ndarray, T: np.ndarray, usable: np.ndarray, gravity: float = 9.81,
-                   duration: float = 1.0, static_speed: float = 0.05, static_rate: float = 0.02) -> np.ndarray:
+                   duration: float = 1.0, static_speed: float = 0.05, static_rate: float = 0.02,
+                   integration: str = "midpoint") -> np.ndarray:
     """The pose graph's initial attitude R_w0 (kiss_imu.graph.initial_states) from these IMU samples.
 
-    Static start: the mean specific force; otherwise the first `duration` seconds of ICP + IMU.
+    Static start: the mean specific force; otherwise the first `duration` seconds of ICP + IMU. An
+    IMU that starts after the first scan gives the attitude at the first edge it covers, carried
+    back to node 0 along the ICP rotations (as the graph, which trims such edges, cannot).
     """
     t_i, t_j = np.asarray(t_i_ns, np.int64), np.asarray(t_j_ns, np.int64)
-    iv = cut_intervals(t_imu_ns, t_i, t_j)
-    pre = preintegrate(iv.gather(gyro), iv.gather(acc), iv.dt, iv.mask).numpy()
-    t_nodes = np.concatenate([t_i[:1], t_j])
-    init = initial_states(t_nodes, T, usable, pre, (0.0, 0.0, -gravity), duration, static_speed, static_rate)
-    return init.R[0]
+    span = covered_span(t_imu_ns, t_i, t_j, "lidar_only")
+    pre = preintegrate_stream(t_imu_ns, gyro, acc, t_i[span], t_j[span], integration=integration, jacobians=False)
+    t_nodes = np.concatenate([t_i[span][:1], t_j[span]])
+    init = initial_states(t_nodes, T[span], np.asarray(usable, bool)[span], pre, (0.0, 0.0, -gravity), duration,
+                          static_speed, static_rate)
+    R = init.R[0]
+    for k in range(span.start - 1, -1, -1):  # node k = node k+1 seen back through edge k
+        R = R @ T[k, :3, :3].T
+    return R
 
 
 def lidar_only(t_i_ns: np.ndarray, t_j_ns: np.ndarray, T: np.ndarray, ok: np.ndarray, R_start: np.ndarray,

@@ -50,6 +50,29 @@ def _scatter_add(target: np.ndarray, idx: np.ndarray, vals: np.ndarray) -> None:
     target += np.bincount(flat, weights=vals.reshape(-1), minlength=target.size).reshape(target.shape)
 
 
+_BAND_CACHE: dict = {}
+
+
+def _band_indices(n: int, D: int):
+    """Flat indices into abT (n D, 2 D) of the diagonal blocks' upper triangles (entries (a, b),
+    a <= b, in that order per node) and of the chain blocks (all D x D entries, row-major)."""
+    key = (n, D)
+    if key not in _BAND_CACHE:
+        U = 2 * D - 1
+        a, b = np.triu_indices(D)
+        k = np.arange(n)[:, None]
+        col = k * D + b[None, :]
+        d_idx = (col * (U + 1) + (U + a - b)[None, :]).ravel()
+        aa, bb = np.meshgrid(np.arange(D), np.arange(D), indexing="ij")
+        kc = np.arange(max(n - 1, 0))[:, None]
+        colc = (kc + 1) * D + bb.ravel()[None, :]
+        c_idx = (colc * (U + 1) + (U + aa.ravel() - bb.ravel() - D)[None, :]).ravel()
+        if len(_BAND_CACHE) > 8:
+            _BAND_CACHE.clear()
+        _BAND_CACHE[key] = (d_idx, c_idx, a, b)
+    return _BAND_CACHE[key]
+
+
 class NormalEquations:
     """H dx = -g accumulated from whitened factor Jacobians.
 
@@ -129,15 +152,16 @@ class NormalEquations:
         return self._solve_sparse(diag, i, j, H, rhs).reshape(self.n, D)
 
     def _solve_banded(self, diag, rhs):
-        # LAPACK's upper band storage ab[U + r - c, c] = A[r, c], built column block by column
-        # block: cols[k, b, q] holds ab[q, D k + b], one slice per in-block column b.
-        D = self.D
+        # LAPACK's upper band storage ab[U + r - c, c] = A[r, c], written as its transpose
+        # abT[c, U + r - c] (C order, so abT.T is the Fortran array LAPACK wants) with two
+        # scatters through index arrays cached per (n, D).
+        D, n = self.D, self.n
         U = 2 * D - 1  # half-bandwidth of a block-tridiagonal matrix
-        cols = np.zeros((self.n, D, U + 1))
-        for b in range(D):
-            cols[:, b, U - b:U + 1] = diag[:, :b + 1, b]
-            cols[1:, b, U - D - b:U - b] = self.chain[:, :, b]
-        ab = cols.reshape(self.n * D, U + 1).T  # Fortran-ordered, as LAPACK wants it
+        d_idx, c_idx, a, b = _band_indices(n, D)
+        abT = np.zeros((n * D, U + 1))
+        abT.ravel()[d_idx] = diag[:, a, b].ravel()
+        abT.ravel()[c_idx] = self.chain.ravel()
+        ab = abT.T
         try:
             with _one_blas_thread():
                 return scipy.linalg.solveh_banded(ab, rhs, lower=False, check_finite=False)

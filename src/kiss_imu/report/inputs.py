@@ -28,6 +28,10 @@ log = logging.getLogger(__name__)
 # What a loader may meet when a stage has not run or wrote something unexpected.
 LOAD_ERRORS = (KissImuError, OSError, ValueError, KeyError, TypeError, json.JSONDecodeError)
 POSE_COLUMNS = ["t_ns", "x", "y", "z", "qx", "qy", "qz", "qw"]
+# IMU bias columns of data/pgo/...parquet (per node) and data/raw/<seq>/truth.parquet (per IMU sample).
+GYRO_BIAS_COLUMNS = ["bgx", "bgy", "bgz"]  # rad/s
+ACCEL_BIAS_COLUMNS = ["bax", "bay", "baz"]  # m/s^2
+BIAS_COLUMNS = ["t_ns"] + GYRO_BIAS_COLUMNS + ACCEL_BIAS_COLUMNS
 
 
 @dataclass
@@ -41,6 +45,8 @@ class SequenceInputs:
     trajectories: dict[str, Trajectory] = field(default_factory=dict)
     outage_trajectories: dict[str, Trajectory] = field(default_factory=dict)
     labels: pd.DataFrame | None = None
+    pgo_biases: pd.DataFrame | None = None  # t_ns, bgx..baz per pgo node, sorted by t_ns
+    bias_truth: pd.DataFrame | None = None  # t_ns, bgx..baz per IMU sample (simulator's truth.parquet)
     problems: dict[str, str] = field(default_factory=dict)
 
     @property
@@ -91,8 +97,17 @@ def read_tum_trajectory(path: str | os.PathLike, name: str) -> Trajectory:
     return Trajectory(t, xyz, q, name)
 
 
+def read_biases(path: str | os.PathLike, what: str) -> pd.DataFrame:
+    """t_ns and the six bias columns of a table, sorted by time; an error names the file if one is missing."""
+    df = read_frame_checked(path, BIAS_COLUMNS, what=what)
+    return df.sort_values("t_ns", kind="stable").reset_index(drop=True)
+
+
 def load_sequence(key: str, dataset: str, role: str, paper_name: str, eval_dir: Path, gt_path: Path | None,
-                  labels_path: Path | None, variants: list[str]) -> SequenceInputs:
+                  labels_path: Path | None, variants: list[str], pgo_path: Path | None = None,
+                  truth_path: Path | None = None) -> SequenceInputs:
+    """pgo_path: the pgo stage's node table (bias estimates); truth_path: the simulator's truth.parquet,
+    absent for real recordings (then the bias section says "no ground truth", and nothing is missing)."""
     s = SequenceInputs(key, dataset, role, paper_name)
     s.metrics = _try(s.problems, "metrics", lambda: read_json_checked(eval_dir / "metrics.json", ["variants"],
                                                                       what="evaluation metrics"))
@@ -114,6 +129,10 @@ def load_sequence(key: str, dataset: str, role: str, paper_name: str, eval_dir: 
         s.labels = _try(s.problems, "labels", lambda: read_frame_checked(
             labels_path, ["t_i_ns", "t_j_ns", "source", "valid", "x", "y", "z", "qx", "qy", "qz", "qw"],
             what="pseudo-labels", all_columns=True))
+    if pgo_path is not None:
+        s.pgo_biases = _try(s.problems, "pgo biases", lambda: read_biases(pgo_path, "pgo node biases"))
+    if truth_path is not None and Path(truth_path).exists():
+        s.bias_truth = _try(s.problems, "true biases", lambda: read_biases(truth_path, "simulated truth"))
     return s
 
 

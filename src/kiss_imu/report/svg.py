@@ -60,20 +60,23 @@ def _tick_label(v: float) -> str:
 
 
 class _Axes:
-    def __init__(self, xlim, ylim, title: str, xlabel: str, ylabel: str, fig_id: str, log_y: bool = False):
+    def __init__(self, xlim, ylim, title: str, xlabel: str, ylabel: str, fig_id: str, log_y: bool = False,
+                 size: tuple[int, int] = (WIDTH, HEIGHT), legend_width: int = MARGIN["right"]):
         self.x0, self.x1 = xlim
         self.y0, self.y1 = ylim
         self.log_y = log_y
+        self.width, self.height = size
         self.left, self.top = MARGIN["left"], MARGIN["top"]
-        self.w = WIDTH - MARGIN["left"] - MARGIN["right"]
-        self.h = HEIGHT - MARGIN["top"] - MARGIN["bottom"]
+        self.w = self.width - MARGIN["left"] - legend_width
+        self.h = self.height - MARGIN["top"] - MARGIN["bottom"]
+        W, H = self.width, self.height
         self.parts: list[str] = [
             f'<svg class="figure" data-figure="{escape(fig_id)}" xmlns="http://www.w3.org/2000/svg" '
-            f'width="{WIDTH}" height="{HEIGHT}" viewBox="0 0 {WIDTH} {HEIGHT}" role="img">',
+            f'width="{W}" height="{H}" viewBox="0 0 {W} {H}" role="img">',
             f"<title>{escape(title)}</title>",
-            f'<rect x="0" y="0" width="{WIDTH}" height="{HEIGHT}" fill="#ffffff"/>',
-            f'<text x="{WIDTH / 2:.1f}" y="20" text-anchor="middle" font-size="14" font-weight="bold">'
-            f"{escape(title)}</text>",
+            f'<rect x="0" y="0" width="{W}" height="{H}" fill="#ffffff"/>',
+            f'<text x="{W / 2:.1f}" y="20" text-anchor="middle" font-size="{14 if W >= WIDTH else 12}" '
+            f'font-weight="bold">{escape(title)}</text>',
         ]
         self.xlabel, self.ylabel = xlabel, ylabel
         self.legend: list[tuple[str, str, bool, str]] = []
@@ -110,8 +113,8 @@ class _Axes:
             p.append(f'<line x1="{_f(x)}" y1="{self.top + self.h}" x2="{_f(x)}" y2="{self.top + self.h + 4}" stroke="#444"/>')
             p.append(f'<text x="{_f(x)}" y="{self.top + self.h + 17}" text-anchor="middle" font-size="11">'
                      f"{escape(lab)}</text>")
-        p.append(f'<text x="{self.left + self.w / 2:.1f}" y="{HEIGHT - 10}" text-anchor="middle" font-size="12">'
-                 f"{escape(self.xlabel)}</text>")
+        p.append(f'<text x="{self.left + self.w / 2:.1f}" y="{self.height - 10}" text-anchor="middle" '
+                 f'font-size="12">{escape(self.xlabel)}</text>')
         p.append(f'<text x="16" y="{self.top + self.h / 2:.1f}" text-anchor="middle" font-size="12" '
                  f'transform="rotate(-90 16 {self.top + self.h / 2:.1f})">{escape(self.ylabel)}</text>')
 
@@ -153,8 +156,10 @@ def decimate(n: int, max_points: int) -> np.ndarray:
 
 
 def line_chart(series: Sequence[Series], title: str, xlabel: str, ylabel: str, fig_id: str,
-               equal_aspect: bool = False, log_y: bool = False, max_points: int = 2000) -> str:
-    """Polylines, one per series (NaN values break a line); equal_aspect for top-down trajectories."""
+               equal_aspect: bool = False, log_y: bool = False, max_points: int = 2000,
+               size: tuple[int, int] = (WIDTH, HEIGHT), legend_width: int = MARGIN["right"]) -> str:
+    """Polylines, one per series (NaN values break a line); equal_aspect for top-down trajectories.
+    size (width, height) and legend_width (the right margin) in pixels: smaller figures side by side."""
     xs = [np.asarray(s.x, dtype=np.float64) for s in series]
     ys = [np.asarray(s.y, dtype=np.float64) for s in series]
     if log_y:
@@ -165,13 +170,13 @@ def line_chart(series: Sequence[Series], title: str, xlabel: str, ylabel: str, f
         pos = pos if len(pos) else np.array([1.0])
         ylim = (float(pos.min()) / 1.5, float(pos.max()) * 1.5)
     if equal_aspect:
-        w = WIDTH - MARGIN["left"] - MARGIN["right"]
-        h = HEIGHT - MARGIN["top"] - MARGIN["bottom"]
+        w = size[0] - MARGIN["left"] - legend_width
+        h = size[1] - MARGIN["top"] - MARGIN["bottom"]
         scale = max((xlim[1] - xlim[0]) / w, (ylim[1] - ylim[0]) / h)
         cx, cy = sum(xlim) / 2, sum(ylim) / 2
         xlim = (cx - scale * w / 2, cx + scale * w / 2)
         ylim = (cy - scale * h / 2, cy + scale * h / 2)
-    ax = _Axes(xlim, ylim, title, xlabel, ylabel, fig_id, log_y)
+    ax = _Axes(xlim, ylim, title, xlabel, ylabel, fig_id, log_y, size, legend_width)
     ax.frame()
     for i, (s, x, y) in enumerate(zip(series, xs, ys)):
         color = s.color or PALETTE[i % len(PALETTE)]

@@ -1,0 +1,104 @@
+"""Consistency of the IMU factors' information against the simulator's truth: NEES per degree of freedom.
+
+    python benchmarks/bench_imu_nees.py
+
+For every simulated sequence of params.yaml with an extracted IMU, pgo edges and the simulator's
+truth (data/raw/<seq>/truth.parquet: true states and true biases), each edge's raw IMU is
+preintegrated exactly as the graph does (pgo.integration, at the TRUE bias at t_i, so what is
+left is the unit's noise, vibration and unmodelled errors) and its error against the true motion,
+
+    e = [Log(dR^T R_i^T R_j), R_i^T (v_j - v_i - g dt) - dv, R_i^T (p_j - p_i - v_i dt - g dt^2/2) - dp],
+
+is scored under the covariance the graph uses: eq. 5 from the dataset's noise model
+(datasets.<name>.imu_noise), per block (rotation 3, velocity 3, position 3: each under its marginal
+covariance) and all 9. A consistent model reads near 1 (mean); > 1 is over-confident. The columns
+`vce_*` give the same after the pgo stage's variance-component factors (reports/pgo/<seq>.json),
+which the graph estimated from its own residuals without ground truth.
+
+Writes reports/bench_imu_nees.md and .csv.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "stages"))
+REPORTS = ROOT / "reports"
+
+
+def block_nees(e: np.ndarray, cov: np.ndarray) -> dict[str, np.ndarray]:
+    out = {}
+    for name, sl in (("rot", slice(0, 3)), ("vel", slice(3, 6)), ("pos", slice(6, 9)), ("all", slice(0, 9))):
+        eb = e[:, sl]
+        out[name] = np.einsum("ei,ei->e", eb, np.linalg.solve(cov[:, sl, sl], eb[..., None])[..., 0]) / eb.shape[1]
+    return out
+
+
+def main() -> None:
+    import layout
+    import _stage
+    from kiss_imu import lie
+    from kiss_imu.config import load_params
+    from kiss_imu.imu import preintegrate_stream
+    from kiss_imu.io.scans import read_imu
+
+    params = load_params(ROOT / "params.yaml")
+    rows = []
+    for seq, info in params.sequences.items():
+        truth_file = ROOT / info.root / "truth.parquet"
+        pgo_file = layout.pgo_path(params, seq)
+        if not truth_file.exists() or not pgo_file.exists():
+            continue
+        imu = read_imu(layout.extract_dir(params, seq))
+        nodes = pd.read_parquet(pgo_file)
+        t = nodes["t_ns"].to_numpy(np.int64)
+        truth = pd.read_parquet(truth_file)
+        tt = truth["t_ns"].to_numpy(np.int64)
+        k = np.searchsorted(tt, t)
+        if np.any(tt[np.minimum(k, len(tt) - 1)] != t):  # scan times are not truth samples: nearest
+            k = np.clip(np.searchsorted(tt, t), 1, len(tt) - 1)
+            k = np.where(np.abs(tt[k - 1] - t) < np.abs(tt[k] - t), k - 1, k)
+        tr = truth.iloc[k]
+        R = lie.quat_to_matrix(tr[["qx", "qy", "qz", "qw"]].to_numpy(np.float64))
+        p, v = tr[["x", "y", "z"]].to_numpy(np.float64), tr[["vx", "vy", "vz"]].to_numpy(np.float64)
+        bias = tr[["bgx", "bgy", "bgz", "bax", "bay", "baz"]].to_numpy(np.float64)
+        noise = _stage.imu_noise(params, seq)
+        pre = preintegrate_stream(imu["t_ns"].to_numpy(np.int64), imu[["gx", "gy", "gz"]].to_numpy(np.float64),
+                                  imu[["ax", "ay", "az"]].to_numpy(np.float64), t[:-1], t[1:], eta=noise.eta,
+                                  bias=bias[:-1], integration=params.pgo.integration, jacobians=False)
+        g = np.array([0.0, 0.0, -params.pgo.gravity])
+        dt = pre.dt_total[:, None]
+        Rit = np.swapaxes(R[:-1], 1, 2)
+        e = np.hstack([lie.so3_log(np.swapaxes(pre.dR, 1, 2) @ Rit @ R[1:]),
+                       np.einsum("nij,nj->ni", Rit, v[1:] - v[:-1] - g * dt) - pre.dv,
+                       np.einsum("nij,nj->ni", Rit, p[1:] - p[:-1] - v[:-1] * dt - 0.5 * g * dt * dt) - pre.dp])
+        n = block_nees(e, pre.cov)
+        side = REPORTS / "pgo" / f"{seq}.json"
+        scale = json.loads(side.read_text()) if side.exists() else {}
+        s_rot, s_tr = scale.get("variance_scale_imu_rot", np.nan), scale.get("variance_scale_imu_trans", np.nan)
+        rows.append({"sequence": seq, "edges": len(e), "rot_mean": n["rot"].mean(), "vel_mean": n["vel"].mean(),
+                     "pos_mean": n["pos"].mean(), "all_mean": n["all"].mean(), "rot_median": np.median(n["rot"]),
+                     "vel_median": np.median(n["vel"]), "vce_imu_rot": s_rot, "vce_imu_trans": s_tr,
+                     "rot_mean_after_vce": n["rot"].mean() / s_rot, "vel_mean_after_vce": n["vel"].mean() / s_tr})
+        print(f"{seq:24s} NEES/dof rot {n['rot'].mean():8.2f} vel {n['vel'].mean():8.2f} pos {n['pos'].mean():8.2f} "
+              f"all {n['all'].mean():8.2f}  (VCE imu rot {s_rot:.3g})", flush=True)
+    if not rows:
+        raise SystemExit("no simulated sequence with pgo artifacts and truth.parquet: run `dvc repro pgo` first")
+    df = pd.DataFrame(rows)
+    REPORTS.mkdir(exist_ok=True)
+    df.to_csv(REPORTS / "bench_imu_nees.csv", index=False)
+    md = ("# NEES per dof of the IMU factors under the unit's noise model (deltas at the true bias)\n\n"
+          "Consistent: mean 1. `vce_*`: the pgo stage's variance factors (no ground truth); "
+          "`*_after_vce`: the mean divided by them.\n\n" + df.to_markdown(index=False, floatfmt=".3g") + "\n")
+    (REPORTS / "bench_imu_nees.md").write_text(md)
+    print(md)
+
+
+if __name__ == "__main__":
+    main()
