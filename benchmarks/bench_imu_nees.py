@@ -11,16 +11,15 @@ left is the unit's noise, vibration and unmodelled errors) and its error against
 
 is scored under the covariance the graph uses: eq. 5 from the dataset's noise model
 (datasets.<name>.imu_noise), per block (rotation 3, velocity 3, position 3: each under its marginal
-covariance) and all 9. A consistent model reads near 1 (mean); > 1 is over-confident. The columns
-`vce_*` give the same after the pgo stage's variance-component factors (reports/pgo/<seq>.json),
-which the graph estimated from its own residuals without ground truth.
+covariance) and all 9. A consistent model reads near 1 (mean); > 1 is over-confident. The graph
+uses the unit's model as it is (its variance-component estimation rescales the ICP factors only:
+docs/math.md); this table is how far that model is from the simulated unit's real errors.
 
 Writes reports/bench_imu_nees.md and .csv.
 """
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -79,23 +78,19 @@ def main() -> None:
                        np.einsum("nij,nj->ni", Rit, v[1:] - v[:-1] - g * dt) - pre.dv,
                        np.einsum("nij,nj->ni", Rit, p[1:] - p[:-1] - v[:-1] * dt - 0.5 * g * dt * dt) - pre.dp])
         n = block_nees(e, pre.cov)
-        side = REPORTS / "pgo" / f"{seq}.json"
-        scale = json.loads(side.read_text()) if side.exists() else {}
-        s_rot, s_tr = scale.get("variance_scale_imu_rot", np.nan), scale.get("variance_scale_imu_trans", np.nan)
         rows.append({"sequence": seq, "edges": len(e), "rot_mean": n["rot"].mean(), "vel_mean": n["vel"].mean(),
                      "pos_mean": n["pos"].mean(), "all_mean": n["all"].mean(), "rot_median": np.median(n["rot"]),
-                     "vel_median": np.median(n["vel"]), "vce_imu_rot": s_rot, "vce_imu_trans": s_tr,
-                     "rot_mean_after_vce": n["rot"].mean() / s_rot, "vel_mean_after_vce": n["vel"].mean() / s_tr})
+                     "vel_median": np.median(n["vel"])})
         print(f"{seq:24s} NEES/dof rot {n['rot'].mean():8.2f} vel {n['vel'].mean():8.2f} pos {n['pos'].mean():8.2f} "
-              f"all {n['all'].mean():8.2f}  (VCE imu rot {s_rot:.3g})", flush=True)
+              f"all {n['all'].mean():8.2f}", flush=True)
     if not rows:
         raise SystemExit("no simulated sequence with pgo artifacts and truth.parquet: run `dvc repro pgo` first")
     df = pd.DataFrame(rows)
     REPORTS.mkdir(exist_ok=True)
     df.to_csv(REPORTS / "bench_imu_nees.csv", index=False)
     md = ("# NEES per dof of the IMU factors under the unit's noise model (deltas at the true bias)\n\n"
-          "Consistent: mean 1. `vce_*`: the pgo stage's variance factors (no ground truth); "
-          "`*_after_vce`: the mean divided by them.\n\n" + df.to_markdown(index=False, floatfmt=".3g") + "\n")
+          "Consistent: mean 1. Command: `.venv/bin/python benchmarks/bench_imu_nees.py`.\n\n"
+          + df.to_markdown(index=False, floatfmt=".3g") + "\n")
     (REPORTS / "bench_imu_nees.md").write_text(md)
     print(md)
 

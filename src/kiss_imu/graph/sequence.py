@@ -14,8 +14,8 @@ then every edge's t_j); edge e joins nodes e and e+1. Per edge:
   eq. 11's overlap times kappa; Huber-robust by default.
 The first node has a prior on its state and on its biases (the gyro's measured over a static
 start where there is one, else zero with the unit's turn-on spread). Then, per recording,
-variance-component estimation (graph/variance.py) rescales the ICP and the IMU information
-so that each group's residuals match its redundancy, and the graph is solved again.
+variance-component estimation (graph/variance.py) rescales the ICP rotation and translation
+information so that each group's residuals match its redundancy, and the graph is solved again.
 Edges the IMU stream does not cover (a recording whose IMU starts late or stops early) are
 trimmed at the ends, logged and counted.
 """
@@ -298,11 +298,13 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
     kw = dict(robust=solver.robust, robust_scale=solver.robust_scale, gravity=g, max_iterations=solver.max_iterations,
               rel_tol=solver.rel_tol, window=solver.window or None, bias_factors=bias_f, repreintegration=repre,
               window_prior_info=np.eye(15) * solver.window_prior)
-    # Variance components per recording: ICP rotation and translation, IMU rotation and
-    # velocity/position, each rescaled on its own (their models err by different factors).
-    groups = {"icp": [("icp_rot", slice(0, 3)), ("icp_trans", slice(3, 6))],
-              "imu": [("imu_rot", slice(0, 3)), ("imu_trans", slice(3, 9))]}
-    scales = {g: 1.0 for parts in groups.values() for g, _ in parts}
+    # Variance components per recording, for the ICP factors: their registration information is a
+    # white-noise model of errors that are mostly systematic, so its scale is what is unknown;
+    # rotation and translation err by different factors. The IMU keeps its unit's model: its
+    # velocity/position residuals have no redundancy (the free velocities absorb them) and its
+    # rotation group absorbs ICP's correlated rotation errors (docs/math.md, measured).
+    groups = {"icp": [("icp_rot", slice(0, 3)), ("icp_trans", slice(3, 6))]}
+    scales = {"icp_rot": 1.0, "icp_trans": 1.0}
     res = solve_chain(t_nodes, init, pose_f if len(pose_f) else None, imu_f, prior,
                       variance=groups if solver.variance_estimation > 0 else False, **kw)
     iterations, rounds = res.iterations, []
@@ -318,15 +320,14 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
         for name, f in factors.items():
             scales[name] *= f
         pose_f = replace(pose_f, info=_block_scaled(icp_info[ui], [scales["icp_rot"]] * 3 + [scales["icp_trans"]] * 3))
-        imu_f = replace(imu_f, info=_block_scaled(imu_info, [scales["imu_rot"]] * 3 + [scales["imu_trans"]] * 6))
         res = solve_chain(t_nodes, res.states, pose_f if len(pose_f) else None, imu_f, prior, variance=groups, **kw)
         iterations += res.iterations
     X = res.states
     log.info("%s: ICP %s, IMU %s: %d nodes, %d ICP factors (%d withheld, %d without information), "
-             "variance factors ICP rot %.3g trans %.3g, IMU rot %.3g trans %.3g, cost %.4g in %d iterations (%s), "
-             "%d IMU factors integrated again", source, icp_mode, imu_mode, len(t_nodes), len(ui), int(withheld.sum()),
-             missing, scales["icp_rot"], scales["icp_trans"], scales["imu_rot"], scales["imu_trans"], res.cost,
-             iterations, "converged" if res.converged else "NOT converged", res.repreintegrated)
+             "ICP variance factors rot %.3g trans %.3g, cost %.4g in %d iterations (%s), %d IMU factors integrated "
+             "again", source, icp_mode, imu_mode, len(t_nodes), len(ui), int(withheld.sum()), missing,
+             scales["icp_rot"], scales["icp_trans"], res.cost, iterations,
+             "converged" if res.converged else "NOT converged", res.repreintegrated)
     repairs = {**Repairs(r_icp.nan_overlap, r_imu.floored_covariances).as_dict(), "icp_without_information": missing,
                "edges_trimmed_start": trimmed[0], "edges_trimmed_end": trimmed[1]}
     summary = {"nodes": int(len(t_nodes)), "icp_factors": int(len(ui)), "icp_failed": int((~edges.ok).sum()),
