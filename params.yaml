@@ -310,8 +310,8 @@ train:
     gru_layers: 1
     gyro_scale: 0.017453292519943295
     acc_scale: 0.1
-    gyro_eta_init: 0.0001
-    acc_eta_init: 0.01
+    gyro_eta_init: null
+    acc_eta_init: null
     gyro_eta_floor: 1.0e-10
     acc_eta_floor: 1.0e-08
     eta_log_range: 12.0

@@ -202,6 +202,8 @@ def _child(fn, n, tol):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
+    ap.add_argument("--gtsam-max", type=int, default=10000,
+                    help="largest chain gtsam is run on (its LM takes minutes beyond 10k bias-aware nodes)")
     ap.add_argument("--rel-tol", type=float, default=None,
                     help="relative cost-decrease tolerance of both solvers (default: params' pgo.rel_tol default)")
     args = ap.parse_args()
@@ -214,6 +216,10 @@ def main():
     for n in args.sizes:
         row = {"nodes": n}
         for name in ("ours", "gtsam"):
+            if name == "gtsam" and n > args.gtsam_max:
+                row[name] = dict(build_s=np.nan, solve_s=np.nan, iterations=0, cost=np.nan, peak_mb=np.nan, p=None,
+                                 skipped=True)
+                continue
             with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as ex:
                 try:
                     row[name] = ex.submit(_child, f"run_{name}", n, tol).result()
@@ -257,6 +263,9 @@ def write_report(results, thr, tol):
     crashed = [str(r["nodes"]) for r in results for k in ("ours", "gtsam") if r[k].get("crashed")]
     if crashed:
         lines += ["", f"nan = the solver's process died (segfault) at n = {', '.join(crashed)}."]
+    skipped = [str(r["nodes"]) for r in results if r["gtsam"].get("skipped")]
+    if skipped:
+        lines += ["", f"gtsam not run at n = {', '.join(skipped)} (--gtsam-max)."]
     lines += ["", "| preintegration | IMU samples/s |", "|---|---|"]
     for name, rate in thr:
         lines.append(f"| {name} | {rate:,.0f} |")

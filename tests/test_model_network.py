@@ -36,7 +36,7 @@ def test_initial_scales_match_the_airimu_convention():
     """At init corrections are of order 1 deg/s and 0.1 m/s^2 but not above (RMS between a
     twentieth of the head scale and the scale: the raw IMU is not swamped), and eta is
     near its initial density (within a factor 1.5) everywhere."""
-    c = NetworkParams()
+    c = NetworkParams(gyro_eta_init=1e-4, acc_eta_init=1e-2)
     net = build_network(c, seed=0)
     x = torch.from_numpy(_imu(np.random.default_rng(1), 2000)).float().reshape(20, 100, 6)
     with torch.no_grad():
@@ -52,7 +52,8 @@ def test_initial_scales_match_the_airimu_convention():
 
 
 def test_eta_is_positive_and_floored_even_for_extreme_head_outputs():
-    c = NetworkParams(gyro_eta_floor=1e-9, acc_eta_floor=1e-7, eta_log_range=12.0)
+    c = NetworkParams(gyro_eta_init=1e-4, acc_eta_init=1e-2, gyro_eta_floor=1e-9, acc_eta_floor=1e-7,
+                      eta_log_range=12.0)
     net = build_network(c, seed=0)
     with torch.no_grad():
         net.eta_head.bias.fill_(-1e4)
@@ -127,3 +128,12 @@ def test_infer_stream_equals_windowed_forward_and_is_causal():
     imu2[60:] += 3.0
     sig2, _ = infer_stream(net, imu2, chunk=20)
     np.testing.assert_array_equal(sig[:60], sig2[:60])
+
+
+def test_unset_eta_init_starts_at_a_generic_units_noise_model():
+    """Unset (the default), eta starts at a MEMS unit's datasheet densities; the train stage replaces
+    them with the dataset's own noise model (tests/test_train_stage.py)."""
+    from kiss_imu.config.dataset import GENERIC_MEMS
+    net = build_network(NetworkParams(), seed=0)
+    np.testing.assert_allclose(net.eta_init.numpy(), [GENERIC_MEMS["gyro_noise_density"] ** 2] * 3
+                               + [GENERIC_MEMS["accel_noise_density"] ** 2] * 3)

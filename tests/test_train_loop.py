@@ -61,7 +61,9 @@ def test_learned_corrections_recover_a_constant_bias_and_scale_factor():
     IMU-only position errors drop tenfold."""
     err = dict(gyro_bias=(0.01, -0.02, 0.015), gyro_scale=0.02, acc_bias=(0.1, -0.15, 0.2), acc_scale=0.03)
     seq, true = simulate(duration_s=40.0, **err)
-    p = TrainParams(epochs=8, batch_size=32, val_fraction=0.2, epsilon=1e-3, device="cpu")
+    # a loose initial density: this simulated unit's errors are far above any datasheet's noise
+    p = TrainParams(epochs=8, batch_size=32, val_fraction=0.2, epsilon=1e-3, device="cpu",
+                    network=NetworkParams(gyro_eta_init=1e-4, acc_eta_init=1e-2))
     ds = build_interval_set([seq], p.network.context)
     train, val = _split(ds, p)
     res = fit(train, val, p)

@@ -29,10 +29,12 @@ class NetworkParams(Section):
                               description="rad/s per unit of the gyro correction head (AirIMU-like: 1 deg/s)")
     acc_scale: float = Field(0.1, gt=0, le=10.0,
                              description="m/s^2 per unit of the accelerometer correction head (0.1 m/s^2)")
-    gyro_eta_init: float = Field(1e-4, gt=0, le=1.0,
-                                 description="gyro noise density eta at init, (rad/s)^2/Hz; variance = eta/dt")
-    acc_eta_init: float = Field(1e-2, gt=0, le=100.0,
-                                description="accelerometer noise density eta at init, (m/s^2)^2/Hz")
+    gyro_eta_init: float | None = Field(None, gt=0, le=1.0,
+                                        description="gyro noise density eta at init, (rad/s)^2/Hz; variance = eta/dt; "
+                                        "null: the dataset's noise model, gyro_noise_density^2")
+    acc_eta_init: float | None = Field(None, gt=0, le=100.0,
+                                       description="accelerometer noise density eta at init, (m/s^2)^2/Hz; null: "
+                                       "accel_noise_density^2 of the dataset's noise model")
     gyro_eta_floor: float = Field(1e-10, gt=0, le=1e-2, description="lower bound of the gyro eta, (rad/s)^2/Hz")
     acc_eta_floor: float = Field(1e-8, gt=0, le=1.0, description="lower bound of the accelerometer eta, (m/s^2)^2/Hz")
     eta_log_range: float = Field(12.0, gt=0, le=30.0,

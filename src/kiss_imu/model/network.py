@@ -28,6 +28,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from kiss_imu.config.dataset import GENERIC_MEMS
+
 from kiss_imu.config.train import NetworkParams
 from kiss_imu.errors import ArtifactError
 from kiss_imu.io.artifacts import atomic_path
@@ -73,7 +75,10 @@ class ImuNet(nn.Module):
         nn.init.zeros_(self.eta_head.bias)
         self.register_buffer("in_scale", torch.tensor([1 / _GYRO_NORM] * 3 + [1 / _ACC_NORM] * 3))
         self.register_buffer("out_scale", torch.tensor([c.gyro_scale] * 3 + [c.acc_scale] * 3))
-        self.register_buffer("eta_init", torch.tensor([c.gyro_eta_init] * 3 + [c.acc_eta_init] * 3))
+        # Unset: a generic MEMS unit's densities (the train stage sets the dataset's noise model).
+        g0 = c.gyro_eta_init if c.gyro_eta_init is not None else GENERIC_MEMS["gyro_noise_density"] ** 2
+        a0 = c.acc_eta_init if c.acc_eta_init is not None else GENERIC_MEMS["accel_noise_density"] ** 2
+        self.register_buffer("eta_init", torch.tensor([g0] * 3 + [a0] * 3))
         self.register_buffer("eta_floor", torch.tensor([c.gyro_eta_floor] * 3 + [c.acc_eta_floor] * 3))
 
     def forward(self, m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
