@@ -65,6 +65,8 @@ def sequence_rows(params, seq: str, network: str) -> dict | None:
     if gt is None:
         return None
     gyro, acc, eta = ev.corrected_imu(info.dataset, network, imu, {})
+    import _stage
+    noise = _stage.imu_noise(params, seq)
     base = ev.weights_for("adaptive", params)
     fixed = ev.weights_for("fixed", params)
     row = {"sequence": seq, "role": info.role, "network": network}
@@ -72,7 +74,8 @@ def sequence_rows(params, seq: str, network: str) -> dict | None:
         for imu_mode in ("fixed", "adaptive"):
             w = type(base)(**{**base.__dict__, "w_icp": fixed.w_icp, "w_rot": fixed.w_rot, "w_vel": fixed.w_vel,
                               "w_pos": fixed.w_pos, "icp": icp, "imu": imu_mode})
-            res = fuse(t_imu, gyro, acc, eta, edges, w, None, ev.solver_for(params))
+            res = fuse(t_imu, gyro, acc, edges, noise, w, eta=eta, solver=ev.solver_for(params),
+                       bias_prior_scale=params.pgo.learned_bias_prior_scale)
             est = Trajectory(res.t_ns, res.p, Rotation.from_matrix(res.R).as_quat(), "est")
             row[f"ape_icp_{icp}_imu_{imu_mode}_m"] = ape_errors(gt, est, "origin", params.evaluate.max_time_diff_s).mean
     iv = cut_intervals(t_imu, edges.t_i_ns, edges.t_j_ns)
