@@ -267,7 +267,6 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
                                       mode=weights.imu_information if imu_mode == "adaptive" else "full",
                                       min_variance=weights.min_variance, source=f"{source}: IMU covariance")
     edge_info = edges.info
-    missing = 0
     if edge_info is None:
         edge_info = np.broadcast_to(np.diag(np.repeat([solver.icp_fallback_sigma_rot ** -2,
                                                        solver.icp_fallback_sigma_trans ** -2], 3)),

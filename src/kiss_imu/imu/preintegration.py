@@ -160,33 +160,28 @@ def _prefix_products(E: torch.Tensor) -> torch.Tensor:
     return P
 
 
-def _compose_affine(A: torch.Tensor, Q: torch.Tensor):
-    """The covariance steps S -> A_k S A_k^T + Q_k (k = 0..K-1, in order) as one map (A, Q).
-
-    Composition is associative -- (A1, Q1) then (A2, Q2) is (A2 A1, A2 Q1 A2^T + Q2) -- so
-    adjacent pairs are merged until one map is left (log2 K rounds). Padding steps are identities.
-    """
+def _merge_pairs(A: torch.Tensor, X: torch.Tensor, merge):
+    """Steps (A_k, X_k), k = 0..K-1 in order, merged pairwise into one (log2 K rounds); an odd
+    count is padded with an identity step (A = I, X = 0). merge(A1, X1, A2, X2) -> (A, X) must
+    be associative."""
     while A.shape[1] > 1:
         if A.shape[1] % 2:
             eye = torch.eye(A.shape[-1], dtype=A.dtype).expand(A.shape[0], 1, *A.shape[2:])
             A = torch.cat([A, eye], 1)
-            Q = torch.cat([Q, torch.zeros_like(Q[:, :1])], 1)
-        A1, A2, Q1, Q2 = A[:, 0::2], A[:, 1::2], Q[:, 0::2], Q[:, 1::2]
-        A, Q = A2 @ A1, A2 @ Q1 @ A2.transpose(-1, -2) + Q2
-    return A[:, 0], Q[:, 0]
+            X = torch.cat([X, torch.zeros_like(X[:, :1])], 1)
+        A, X = merge(A[:, 0::2], X[:, 0::2], A[:, 1::2], X[:, 1::2])
+    return A[:, 0], X[:, 0]
+
+
+def _compose_affine(A: torch.Tensor, Q: torch.Tensor):
+    """The covariance steps S -> A_k S A_k^T + Q_k (k = 0..K-1, in order) as one map (A, Q):
+    (A1, Q1) then (A2, Q2) is (A2 A1, A2 Q1 A2^T + Q2)."""
+    return _merge_pairs(A, Q, lambda A1, Q1, A2, Q2: (A2 @ A1, A2 @ Q1 @ A2.transpose(-1, -2) + Q2))
 
 
 def _compose_linear(A: torch.Tensor, C: torch.Tensor) -> torch.Tensor:
-    """x_K of x_{k+1} = A_k x_k + C_k from x_0 = 0, all k at once (pairwise merging as in
-    `_compose_affine`: (A1, C1) then (A2, C2) is (A2 A1, A2 C1 + C2))."""
-    while A.shape[1] > 1:
-        if A.shape[1] % 2:
-            eye = torch.eye(A.shape[-1], dtype=A.dtype).expand(A.shape[0], 1, *A.shape[2:])
-            A = torch.cat([A, eye], 1)
-            C = torch.cat([C, torch.zeros_like(C[:, :1])], 1)
-        A1, A2, C1, C2 = A[:, 0::2], A[:, 1::2], C[:, 0::2], C[:, 1::2]
-        A, C = A2 @ A1, A2 @ C1 + C2
-    return C[:, 0]
+    """x_K of x_{k+1} = A_k x_k + C_k from x_0 = 0: (A1, C1) then (A2, C2) is (A2 A1, A2 C1 + C2)."""
+    return _merge_pairs(A, C, lambda A1, C1, A2, C2: (A2 @ A1, A2 @ C1 + C2))[1]
 
 
 def preintegrate_stream(t_imu_ns, gyro, acc, t_start_ns, t_end_ns, *, eta=None, bias=None,
