@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-import torch
 
 from kiss_imu import graph
 from kiss_imu.graph.sequence import Edges, Solver, Weights, nodes_frame, solve_sequence
