@@ -1,7 +1,9 @@
 """evaluate@<seq>: fused trajectories of every variant and the paper's metrics (Section III-D, IV).
 
-For each variant in params.variants: correct the IMU with the variant's network (none for
-baseline), run the whole-sequence PGO with fixed (baseline, plain, gmm) or adaptive eq. 11
+lidar_only, the reference every row is read against: the ICP edges chained, no IMU
+(kiss_imu.eval.lidar_only). For every other variant in params.variants: correct the IMU with the
+variant's network (none for baseline), solve the sequence's bias-aware graph
+(kiss_imu.graph.sequence.solve_sequence) with fixed (baseline, plain, gmm) or adaptive eq. 11
 weights (adaptive, full, supervised), write <variant>.tum; where ground truth exists,
 measure APE (first pose aligned), APE after SE3 alignment with evo as cross-check, RPE
 (0.2 s protocol) and IMU-only drift. With evaluate.outages set for the sequence, the PGO
