@@ -55,7 +55,7 @@ def sequence_rows(params, seq: str, network: str) -> dict | None:
     import layout
     from kiss_imu.eval.fusion import fuse
     from kiss_imu.eval.metrics import Trajectory, ape_errors, ground_truth_states
-    from kiss_imu.imu import cut_intervals, density_to_variance, preintegrate
+    from kiss_imu.imu import covered_span, preintegrate_stream
     from scipy.spatial.transform import Rotation
 
     info = params.sequences[seq]
@@ -78,11 +78,11 @@ def sequence_rows(params, seq: str, network: str) -> dict | None:
                        bias_prior_scale=params.pgo.learned_bias_prior_scale)
             est = Trajectory(res.t_ns, res.p, Rotation.from_matrix(res.R).as_quat(), "est")
             row[f"ape_icp_{icp}_imu_{imu_mode}_m"] = ape_errors(gt, est, "origin", params.evaluate.max_time_diff_s).mean
-    iv = cut_intervals(t_imu, edges.t_i_ns, edges.t_j_ns)
-    e = iv.gather(eta)
-    pre = preintegrate(iv.gather(gyro), iv.gather(acc), iv.dt, iv.mask, density_to_variance(e[..., :3], iv.dt),
-                       density_to_variance(e[..., 3:], iv.dt)).numpy()
-    row.update(calibration(pre, ground_truth_states(gt, edges.t_nodes), edges, params.pgo.gravity))
+    # the edges the IMU covers, integrated as the graph does (pgo.integration)
+    covered = edges.subset(covered_span(t_imu, edges.t_i_ns, edges.t_j_ns, seq))
+    pre = preintegrate_stream(t_imu, gyro, acc, covered.t_i_ns, covered.t_j_ns, eta=eta,
+                              integration=params.pgo.integration, jacobians=False)
+    row.update(calibration(pre, ground_truth_states(gt, covered.t_nodes), covered, params.pgo.gravity))
     return row
 
 
