@@ -124,7 +124,8 @@ def refresh_inputs(params, seq: str, imu) -> label_refresh.RefreshInputs:
     pgo = states_from_nodes(nodes)
     return label_refresh.RefreshInputs(seq, imu[0], imu[1], t, T, ok, s_icp, scans, T_il, pgo,
                                        labels["source"].to_numpy(str), _stage.imu_noise(params, seq),
-                                       information_from_table(icp) if has_information(icp) else None)
+                                       information_from_table(icp) if has_information(icp) else None,
+                                       icp["fail_reason"].to_numpy(str) == "degenerate" if "fail_reason" in icp else None)
 
 
 def make_refresher(params, imus, weight_fns):

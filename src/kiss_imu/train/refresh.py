@@ -55,6 +55,7 @@ class RefreshInputs:
     sources: np.ndarray  # (E,) 'icp' | 'pgo' of the labels in use
     noise: ImuNoise  # the dataset's IMU noise model (bias random walk and prior)
     icp_info: np.ndarray | None = None  # (E, 6, 6) each edge's registration information (None: fallback)
+    icp_degenerate: np.ndarray | None = None  # (E,) flagged for a degenerate scene only (kept in the graph)
 
 
 @dataclass(frozen=True)
@@ -84,7 +85,7 @@ def refresh_sequence(net: ImuNet, inp: RefreshInputs, s: RefreshSettings) -> Ref
     n_edges = len(t) - 1
     idx = np.arange(n_edges)
     edges = Edges(t[:-1], t[1:], np.asarray(inp.icp_T), np.asarray(inp.s_icp, np.float64),
-                  np.asarray(inp.icp_ok, bool), inp.icp_info)
+                  np.asarray(inp.icp_ok, bool), inp.icp_info, inp.icp_degenerate)
     warm = graph.States(inp.pgo.R, inp.pgo.p, inp.pgo.v)  # the corrected IMU carries (almost) no bias
     res = solve_sequence(inp.t_imu_ns, corrected[:, :3], corrected[:, 3:], edges, inp.noise,
                          Weights("adaptive", icp="fixed", w_icp=s.w_icp), eta=eta, solver=s.solver, init=warm,
