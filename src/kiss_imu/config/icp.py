@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from kiss_imu.config.base import Section
 
@@ -14,7 +14,16 @@ class IcpParams(Section):
         "kiss_icp", description="registration backend: KISS-ICP (scan-to-map) or small_gicp (scan-to-scan)")
     max_range: float = Field(100.0, gt=0, le=1000, description="points farther than this (m) are dropped")
     min_range: float = Field(0.0, ge=0, le=100, description="points closer than this (m) are dropped (robot body)")
-    deskew: bool = Field(True, description="motion-compensate each sweep from its per-point times")
+    deskew: Literal["imu", "constant_velocity", "none"] = Field(
+        "imu", description="motion-compensate each sweep from its per-point times: with the gyro's rotation and "
+                           "the previous relative pose's velocity (imu), KISS-ICP's constant velocity, or not")
+    imu_max_gap: float = Field(0.05, gt=0, le=10,
+                               description="IMU gap (s) inside a sweep beyond which it is deskewed at constant "
+                                           "velocity instead (counted repair)")
+    static_speed: float = Field(0.05, ge=0, le=10, description="imu deskew: leading edges slower than this (m/s) "
+                                                               "and turning less than static_rate are the static "
+                                                               "start, whose mean gyro rate is the bias")
+    static_rate: float = Field(0.02, ge=0, le=10, description="imu deskew: static start turn rate bound (rad/s)")
     min_points: int = Field(100, ge=3, le=10_000_000,
                             description="a scan with fewer points in range is not registered (edge flagged)")
     max_speed: float = Field(10.0, gt=0, le=100,
@@ -48,11 +57,25 @@ class IcpParams(Section):
         description="floor (m) of the point-to-plane residual std that scales each edge's information: "
                     "about a LiDAR's range noise (1 cm), so a near-perfect fit does not give unbounded information")
 
+    @field_validator("deskew", mode="before")
+    @classmethod
+    def _deskew_bool(cls, v):
+        # params.yaml before 'imu' existed said true/false
+        return {True: "constant_velocity", False: "none"}.get(v, v) if isinstance(v, bool) else v
+
     @model_validator(mode="after")
     def _ranges(self) -> "IcpParams":
         if self.min_range >= self.max_range:
             raise ValueError(f"min_range = {self.min_range} must be below max_range = {self.max_range}")
         return self
+
+
+class RefineParams(Section):
+    """The refine stage (its own section, so that editing it reruns only refine and what follows)."""
+
+    enabled: bool = Field(True, description="after the pgo stage, deskew every sweep again with the graph's "
+                                            "trajectory, register again and re-solve the graph on those edges; "
+                                            "off: the refine stage passes the icp and pgo artifacts through")
 
 
 class OverlapParams(Section):

@@ -33,7 +33,7 @@ class SmallGicpBackend:
         r2 = np.einsum("ij,ij->i", xyz, xyz)
         keep = (r2 <= p.max_range**2) & (r2 >= p.min_range**2)
         pts = np.asarray(xyz[keep], dtype=np.float64)
-        if p.deskew and dt_s is not None:
+        if p.deskew != "none" and dt_s is not None:
             # Normalised over the whole sweep (as KISS-ICP does), not over the points kept: the
             # crop may leave points of a single time (0/0), and the sweep's span is the motion's.
             s = ((dt_s - dt_s.min()) / np.ptp(dt_s))[keep]

@@ -33,7 +33,7 @@ class KissIcpBackend:
         cfg = load_config(None)
         cfg.data.max_range = params.max_range
         cfg.data.min_range = params.min_range
-        cfg.data.deskew = params.deskew
+        cfg.data.deskew = params.deskew != "none"  # imu: the constant-velocity fallback
         cfg.mapping.voxel_size = params.voxel_size
         cfg.mapping.max_points_per_voxel = params.max_points_per_voxel
         cfg.registration.max_num_iterations = params.max_iterations

@@ -24,6 +24,7 @@ from kiss_imu.config.icp import IcpParams, OverlapParams
 from kiss_imu.errors import InputError
 from kiss_imu.lidar.backend import Backend
 from kiss_imu.lidar.edge_extras import EdgeExtras, ExtrasProcess, WorkerError
+from kiss_imu.lidar.imu_deskew import FALLBACK_REPAIR
 from kiss_imu.lidar.information import INFO_COLUMNS, INLIERS_COLUMN, SIGMA_COLUMN, info_lidar_to_imu, info_upper
 from kiss_imu.lidar.transforms import invert, lidar_to_imu, matrix_to_pose, rotation_angle
 
@@ -79,13 +80,16 @@ class OdometryResult:
 
 def run_odometry(scans: Iterable[tuple[int, np.ndarray, np.ndarray]], t_ns: np.ndarray, T_imu_lidar: np.ndarray,
                  icp: IcpParams, ov: OverlapParams, backend: Backend | None = None,
-                 source: str = "scans", workers: int = 1) -> OdometryResult:
+                 source: str = "scans", workers: int = 1, deskewer=None) -> OdometryResult:
     """Register scans in order; `t_ns[i]` is scan i's time (its last point), `T_imu_lidar` the extrinsic.
 
     `scans` yields (i, xyz (N, 3) LiDAR frame, dt_s (N,) seconds from the scan start), as
     kiss_imu.io.scans.ScanReader does. `source` names the input in error messages. `workers`:
     1 computes overlap, degeneracy and information in one worker process beside the registration,
-    0 in-process (same edges, bit for bit).
+    0 in-process (same edges, bit for bit). `deskewer` (kiss_imu.lidar.imu_deskew: GyroDeskew,
+    TrajectoryDeskew) moves each sweep's points to its last point's time before registration (the
+    backend's own deskew off); where it cannot (None), the backend deskews at constant velocity
+    and the repair is counted.
     """
     t_ns = np.asarray(t_ns, dtype=np.int64)
     if np.any(np.diff(t_ns) <= 0):
@@ -103,6 +107,7 @@ def run_odometry(scans: Iterable[tuple[int, np.ndarray, np.ndarray]], t_ns: np.n
     extras = ExtrasProcess(icp, ov) if workers else EdgeExtras(icp, ov)
     pending: deque = deque()  # (edge fields, scan index of its result) in scan order
     prev_pose = None
+    prev_T_imu = None  # the previous edge in the IMU frame: the deskewer's velocity
     prev_scan_reasons: list[str] = []  # a scan not registered taints both of its edges
     expected = 0
     failed = True
@@ -124,7 +129,17 @@ def run_odometry(scans: Iterable[tuple[int, np.ndarray, np.ndarray]], t_ns: np.n
                 pose = backend.predict() if prev_pose is not None else np.eye(4)
                 points, n_used, iterations = np.empty((0, 3)), n_in_range, 0
             else:
-                reg = backend.register(xyz, dt_s)
+                pts, times = xyz, dt_s
+                if deskewer is not None and dt_s is not None:
+                    moved = deskewer(i, xyz, dt_s, prev_T_imu)
+                    if moved is None:
+                        out.repairs[FALLBACK_REPAIR] += 1
+                        log.log(logging.WARNING if out.repairs[FALLBACK_REPAIR] <= 5 else logging.DEBUG,
+                                "%s: scan %d: no IMU/trajectory over the sweep; deskewed at constant velocity",
+                                source, i)
+                    else:
+                        pts, times = moved, None
+                reg = backend.register(pts, times)
                 pose, points, n_used, iterations = reg.pose, reg.points, reg.n_points, reg.iterations
                 if not reg.converged:
                     edge_reasons.append(NOT_CONVERGED)
@@ -135,6 +150,9 @@ def run_odometry(scans: Iterable[tuple[int, np.ndarray, np.ndarray]], t_ns: np.n
                         pose = prev_pose if prev_pose is not None else np.eye(4)
             out.times.append(time.perf_counter() - start)  # registration only (extras run beside it)
             T_l = None if prev_pose is None else invert(prev_pose) @ pose
+            prev_T_imu = None if T_l is None else lidar_to_imu(T_l, T_imu_lidar)
+            if deskewer is not None:
+                deskewer.observe(i, prev_T_imu)
             if workers:
                 extras.submit(points, T_l)
                 task = i
