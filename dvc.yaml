@@ -64,6 +64,30 @@ stages:
       outs:
         - data/pgo/${item.dataset}/${item.role}/${key}.parquet
 
+  refine:
+    foreach: ${sequences}
+    do:
+      cmd: python stages/refine.py ${key}
+      deps:
+        - stages/refine.py
+        - src/kiss_imu/lie.py
+        - src/kiss_imu/lidar
+        - src/kiss_imu/imu
+        - src/kiss_imu/graph
+        - src/kiss_imu/information
+        - data/extract/${item.dataset}/${item.role}/${key}
+        - data/icp/${item.dataset}/${item.role}/${key}.parquet
+        - data/pgo/${item.dataset}/${item.role}/${key}.parquet
+      params:
+        - refine
+        - icp
+        - overlap
+        - pgo
+        - datasets.${item.dataset}
+      outs:
+        - data/refine/icp/${item.dataset}/${item.role}/${key}.parquet
+        - data/refine/pgo/${item.dataset}/${item.role}/${key}.parquet
+
   select:
     foreach: ${sequences}
     do:
@@ -75,8 +99,8 @@ stages:
         - src/kiss_imu/graph
         - src/kiss_imu/lie.py
         - data/extract/${item.dataset}/${item.role}/${key}
-        - data/icp/${item.dataset}/${item.role}/${key}.parquet
-        - data/pgo/${item.dataset}/${item.role}/${key}.parquet
+        - data/refine/icp/${item.dataset}/${item.role}/${key}.parquet
+        - data/refine/pgo/${item.dataset}/${item.role}/${key}.parquet
       params:
         - overlap
         - pgo
@@ -124,8 +148,8 @@ stages:
       - src/kiss_imu/model
       - src/kiss_imu/train
       - data/extract/${item.dataset}/train
-      - data/icp/${item.dataset}/train
-      - data/pgo/${item.dataset}/train
+      - data/refine/icp/${item.dataset}/train
+      - data/refine/pgo/${item.dataset}/train
       - data/labels/${item.dataset}/train
       - data/gmm/${item.dataset}
     params:
@@ -155,7 +179,7 @@ stages:
         - src/kiss_imu/model
         - models/${item.dataset}
         - data/extract/${item.dataset}/${item.role}/${key}
-        - data/icp/${item.dataset}/${item.role}/${key}.parquet
+        - data/refine/icp/${item.dataset}/${item.role}/${key}.parquet
       params:
         - sequences.${key}
         - datasets.${item.dataset}
@@ -176,8 +200,7 @@ stages:
       - data/gmm
       - data/motion
       - data/labels
-      - data/icp
-      - data/pgo
+      - data/refine/pgo
       - models
     params:
       - report

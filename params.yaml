@@ -214,7 +214,10 @@ icp:
   backend: kiss_icp
   max_range: 100.0
   min_range: 0.0
-  deskew: true
+  deskew: imu
+  imu_max_gap: 0.05
+  static_speed: 0.05
+  static_rate: 0.02
   min_points: 100
   max_speed: 10.0
   max_rotation_rate: 6.0
@@ -239,6 +242,8 @@ overlap:
   voxel_size: 0.2
   distance: 0.3
   max_range: 100.0
+refine:
+  enabled: true
 pgo:
   w_icp: 1.0
   w_rot: 1.0

@@ -3,11 +3,12 @@
     python benchmarks/bench_icp.py                  # speed: simulate one bag, time both, overlap evals/s
     python benchmarks/bench_icp.py --accuracy       # accuracy of data/icp/** against ground truth
     python benchmarks/bench_icp.py --sim-accuracy   # accuracy of both backends on simulator sequences
+    python benchmarks/bench_icp.py --deskew [KEY..] # deskew modes side by side on data/extract/** + floor
 
 Speed: one simulated VLP-16-class sequence (conf/dataset/<preset>.yaml, default tiny/wheeled_train)
 is written as a ROS1 bag and extracted; then, in one run, on the same machine, each as its own
-process: our icp stage's work (ScanReader over the extracted scans + run_odometry, edges with
-overlap and degeneracy; by default in one forked worker process beside the registration, and
+process: our icp stage's work (ScanReader over the extracted scans + run_odometry with the stage's
+default imu deskew, edges with overlap and degeneracy; by default in one forked worker process beside the registration, and
 in-process) and `kiss_icp_pipeline BAG --topic T` (which also decodes the bag), with 1
 registration thread and with 2 / automatic threads. Writes reports/bench_icp.md/.csv.
 
@@ -15,6 +16,16 @@ Accuracy: for every sequence of params.yaml with an icp artifact and ground trut
 (data/extract/.../gt.parquet), per-edge translation/rotation errors (kiss_imu.lidar.edge_errors)
 split into feature-rich / degenerate (simulator truth.parquet's `degenerate`) / static edges.
 Writes reports/icp_accuracy.md/.csv/.json.
+
+Deskew: for every simulated sequence of params.yaml with extracted scans (after `dvc repro` or
+`dvc repro extract`), the same sweeps registered the same way (KISS-ICP, the stage's params
+otherwise) with each deskew: `none`, `constant_velocity`, `imu` (the icp stage's default), `imu`
+followed by the refinement pass (the pgo graph solved on the imu edges, then every sweep deskewed
+with it: what the refine stage does), and the floor: every point moved with the simulator's true
+motion (benchmark only; no stage reads it). Per mode: per-pair translation (median, p95) and
+rotation (median) errors against the simulator's truth, the share of the constant-velocity ->
+floor gap each closes, and wall time per scan (deskew + registration + edge extras in the
+stage's worker). Writes reports/bench_icp_deskew.md/.csv.
 """
 
 from __future__ import annotations
@@ -51,12 +62,14 @@ def _worker(extract_dir: str, threads: int, workers: int) -> None:
     `workers` 1 = the stage's default (overlap + degeneracy in one forked worker process), 0 = in-process.
     """
     from kiss_imu.config.icp import IcpParams, OverlapParams
-    from kiss_imu.io.scans import ScanReader, read_extrinsic
+    from kiss_imu.io.scans import ScanReader, read_extrinsic, read_imu
+    from kiss_imu.lidar.imu_deskew import first_pass_deskewer
     from kiss_imu.lidar.odometry import run_odometry
 
     reader = ScanReader(extract_dir)
-    res = run_odometry(iter(reader), reader.index["t_end_ns"].to_numpy(), read_extrinsic(extract_dir),
-                       IcpParams(num_threads=threads), OverlapParams(), workers=workers)
+    icp, T_il, t_end = IcpParams(num_threads=threads), read_extrinsic(extract_dir), reader.index["t_end_ns"].to_numpy()
+    deskewer = first_pass_deskewer(icp, read_imu(extract_dir), reader.index["t_start_ns"].to_numpy(), t_end, T_il)
+    res = run_odometry(iter(reader), t_end, T_il, icp, OverlapParams(), workers=workers, deskewer=deskewer)
     print(json.dumps({"edges": res.edges.num_rows, "failed": res.summary()["failed"]}))
 
 
@@ -249,12 +262,96 @@ def sim_accuracy(preset: str, keys: list[str]) -> None:
     _table(rows, "icp_accuracy_sim", f"ICP edge errors per 0.1 s pair on simulator sequences ({preset} preset)")
 
 
+class _TruthDeskew:
+    """The floor: each point moved with the simulator's true motion to its sweep's last point."""
+
+    def __init__(self, traj, t0_ns: int, t_start_ns, t_end_ns, T_imu_lidar):
+        self.traj, self.t0 = traj, t0_ns
+        self.t_start, self.t_end, self.T = np.asarray(t_start_ns), np.asarray(t_end_ns), T_imu_lidar
+
+    def observe(self, i, T_imu) -> None:
+        pass
+
+    def __call__(self, i, xyz, dt_s, T_prev):
+        t_pt = self.t_start[i] + np.round(dt_s * 1e9).astype(np.int64)
+        u, inv = np.unique(t_pt, return_inverse=True)
+        st = self.traj.state((np.append(u, self.t_end[i]) - self.t0) / 1e9)  # simulator time: s from the start
+        R, p = st.rot.as_matrix(), st.p
+        R_rel = np.einsum("ji,njk->nik", R[-1], R[:-1])
+        p_rel = (p[:-1] - p[-1]) @ R[-1]
+        x = xyz @ self.T[:3, :3].T + self.T[:3, 3]
+        x = np.einsum("nij,nj->ni", R_rel[inv], x) + p_rel[inv]
+        return (x - self.T[:3, 3]) @ self.T[:3, :3]
+
+
+def deskew_modes(keys: list[str]) -> None:
+    import layout
+    from kiss_imu.config import load_params
+    from kiss_imu.graph.sequence import run_pgo
+    from kiss_imu.information import ImuNoise
+    from kiss_imu.io.artifacts import read_frame_checked
+    from kiss_imu.io.scans import ScanReader, read_extrinsic, read_imu
+    from kiss_imu.lidar.accuracy import POSE, edge_errors, summarise
+    from kiss_imu.lidar.imu_deskew import FALLBACK_REPAIR, TrajectoryDeskew, first_pass_deskewer
+    from kiss_imu.lidar.odometry import run_odometry
+    from kiss_imu.sim.simulate import build
+
+    params = load_params(ROOT / "params.yaml")
+    keys = keys or [k for k in params.sequences if k in params.simulation.sequences]
+    rows = []
+    for key in keys:
+        d = layout.extract_dir(params, key)
+        if not (d / "scans.parquet").exists():
+            raise SystemExit(f"{d}: no extracted scans; run `dvc repro extract@{key}` first")
+        reader, T_il, imu = ScanReader(d), read_extrinsic(d), read_imu(d)
+        gt = read_frame_checked(d / "gt.parquet", ["t_ns", *POSE])
+        ts, te = reader.index["t_start_ns"].to_numpy(), reader.index["t_end_ns"].to_numpy()
+        icp = params.icp.model_copy(update={"deskew": "imu"})
+        truth = _TruthDeskew(build(params.simulation, key).traj, int(imu["t_ns"].iloc[0]), ts, te, T_il)
+        res: dict = {}
+
+        def run(mode, deskew, deskewer):
+            start = time.perf_counter()
+            out = run_odometry(iter(reader), te, T_il, icp.model_copy(update={"deskew": deskew}), params.overlap,
+                               source=key, deskewer=deskewer)
+            wall = time.perf_counter() - start
+            res[mode] = (summarise(edge_errors(out.edges.to_pandas(), gt)), wall / reader.n,
+                         out.repairs.get(FALLBACK_REPAIR, 0))
+            return out
+
+        run("none", "none", None)
+        run("constant_velocity", "constant_velocity", None)
+        first = run("imu", "imu", first_pass_deskewer(icp, imu, ts, te, T_il))
+        ds = params.datasets[params.sequences[key].dataset]
+        nodes = run_pgo(imu, first.edges.to_pandas(), params.pgo, ImuNoise.from_params(ds.imu_noise), source=key).nodes
+        run("imu + refine", "imu", TrajectoryDeskew(imu, nodes, ts, te, T_il, icp.imu_max_gap,
+                                                    gravity=params.pgo.gravity))
+        run("floor (true motion)", "imu", truth)
+        cv, fl = res["constant_velocity"][0], res["floor (true motion)"][0]
+        for mode, (s_, per_scan, fallbacks) in res.items():
+            def closed(m):
+                gap = cv[m] - fl[m]
+                return 100.0 * (cv[m] - s_[m]) / gap if gap > 0 else float("nan")
+            rows.append({"sequence": key, "deskew": mode, "pairs": s_["n"],
+                         "trans_median_cm": 100 * s_["trans_median_m"], "trans_p95_cm": 100 * s_["trans_p95_m"],
+                         "rot_median_deg": np.rad2deg(s_["rot_median_rad"]),
+                         "trans_gap_closed_pct": closed("trans_median_m"), "rot_gap_closed_pct": closed("rot_median_rad"),
+                         "ms_per_scan": 1e3 * per_scan, "cv_fallbacks": fallbacks})
+        print(pd.DataFrame([r for r in rows if r["sequence"] == key]).to_string(index=False), flush=True)
+    _table(rows, "bench_icp_deskew", "Deskew modes per sequence: per-pair errors vs the simulator's truth "
+                                     "(gap closed: share of constant_velocity -> floor), KISS-ICP, "
+                                     f"{os.cpu_count()} cores")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--accuracy", action="store_true", help="errors of data/icp/** against ground truth")
     ap.add_argument("--sim-accuracy", nargs="*", metavar="KEY",
                     help="errors of both backends on simulator sequences of --preset (in-process, no bag); "
                          "KEY@SCENE drives KEY through another scene")
+    ap.add_argument("--deskew", nargs="*", metavar="KEY",
+                    help="deskew modes side by side on the extracted sequences of params.yaml (default: all "
+                         "simulated ones), with the true-motion floor")
     ap.add_argument("--preset", default="tiny", help="conf/dataset preset holding the benchmark sequence")
     ap.add_argument("--sequence", default="wheeled_train", help="simulation sequence key (VLP-16 class)")
     ap.add_argument("--overlap-evals", type=int, default=300)
@@ -266,6 +363,8 @@ def main() -> None:
         _worker(a.worker, a.threads, a.workers)
     elif a.accuracy:
         accuracy()
+    elif a.deskew is not None:
+        deskew_modes(a.deskew)
     elif a.sim_accuracy is not None:
         sim_accuracy(a.preset, a.sim_accuracy or ["wheeled_train", "wheeled_train@open", "wheeled_open",
                                                   "quadruped_train"])

@@ -5,6 +5,7 @@ defaults:
   - simulation: default
   - icp: default
   - overlap: default
+  - refine: default
   - pgo: default
   - gmm: default
   - train: default

@@ -103,7 +103,7 @@ def sequence_inputs(params, seq: str):
     """(t_imu ns, raw IMU (N, 6), ICP Edges, ground truth Trajectory or None) of one sequence."""
     ext = layout.extract_dir(params, seq)
     imu_df = read_frame_checked(ext / "imu.parquet", IMU_COLUMNS, what="IMU")
-    icp_file = layout.icp_path(params, seq)
+    icp_file = layout.refined_icp_path(params, seq)
     edges = Edges.from_table(read_frame_checked(icp_file, EDGE_COLUMNS, what="ICP edges", all_columns=True),
                              str(icp_file))
     gt_file = ext / "gt.parquet"

@@ -43,6 +43,17 @@ def pgo_path(params: Params, seq: str) -> Path:
     return DATA / "pgo" / _group(params, seq) / f"{seq}.parquet"
 
 
+def refined_icp_path(params: Params, seq: str) -> Path:
+    """The refine stage's edges (a copy of the icp stage's with refine.enabled off): what select,
+    train and evaluate read."""
+    return DATA / "refine" / "icp" / _group(params, seq) / f"{seq}.parquet"
+
+
+def refined_pgo_path(params: Params, seq: str) -> Path:
+    """The graph re-solved on the refined edges (a copy of the pgo stage's with refine.enabled off)."""
+    return DATA / "refine" / "pgo" / _group(params, seq) / f"{seq}.parquet"
+
+
 def labels_path(params: Params, seq: str) -> Path:
     return DATA / "labels" / _group(params, seq) / f"{seq}.parquet"
 

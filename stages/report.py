@@ -27,7 +27,7 @@ def main(params, argv):
                                # evaluate copies the ground truth it measured against: one dependency less
                                layout.eval_dir(params, key) / "gt.tum",
                                layout.labels_path(params, key), params.variants,
-                               pgo_path=layout.pgo_path(params, key),
+                               pgo_path=layout.refined_pgo_path(params, key),
                                # the simulator writes truth.parquet next to the recording; real data has none
                                truth_path=(layout.ROOT / s.root) / "truth.parquet")
                  for key, s in params.sequences.items()]

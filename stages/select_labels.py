@@ -20,8 +20,8 @@ def main(params: Params, argv: list[str]) -> None:
     key = _stage.one_key(argv, params.sequences, "sequences")
     extract_dir = layout.extract_dir(params, key)
     reader = ScanReader(extract_dir)
-    edges = read_frame_checked(layout.icp_path(params, key), EDGE_COLUMNS, what="ICP edges")
-    nodes = read_frame_checked(layout.pgo_path(params, key), NODE_COLUMNS, what="PGO nodes")
+    edges = read_frame_checked(layout.refined_icp_path(params, key), EDGE_COLUMNS, what="ICP edges")
+    nodes = read_frame_checked(layout.refined_pgo_path(params, key), NODE_COLUMNS, what="PGO nodes")
     ov = params.overlap
     labels, summary = select_sequence(
         reader, edges, nodes, read_extrinsic(extract_dir), ov.voxel_size, ov.distance, ov.max_range,

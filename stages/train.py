@@ -64,7 +64,7 @@ def sequence_states(params, seq: str, variant: str):
         gt = read_frame_checked(gt_file, GT_COLUMNS, what="ground truth")
         return ground_truth_states(gt, labels["t_i_ns"].to_numpy(np.int64), labels["t_j_ns"].to_numpy(np.int64),
                                    where=str(gt_file)), gt_file
-    pgo_file = layout.pgo_path(params, seq)
+    pgo_file = layout.refined_pgo_path(params, seq)
     nodes = read_frame_checked(pgo_file, NODE_COLUMNS, what="PGO nodes")
     if len(nodes) == 0:
         raise InputError(f"PGO nodes {pgo_file}: empty; expected one state per scan")
@@ -94,7 +94,7 @@ def refresh_inputs(params, seq: str, imu) -> label_refresh.RefreshInputs:
     from kiss_imu.lidar import lidar_pose_from_imu, overlap, prepare
 
     ext = layout.extract_dir(params, seq)
-    icp_file, pgo_file = layout.icp_path(params, seq), layout.pgo_path(params, seq)
+    icp_file, pgo_file = layout.refined_icp_path(params, seq), layout.refined_pgo_path(params, seq)
     icp = read_frame_checked(icp_file, ("t_i_ns", "t_j_ns", "x", "y", "z", "qx", "qy", "qz", "qw", "ok"),
                              what="ICP edges", all_columns=True)
     nodes = read_frame_checked(pgo_file, NODE_COLUMNS, what="PGO nodes").sort_values("node")

@@ -22,6 +22,8 @@ def _expected(params, name: str, key: str) -> set[str]:
         return {rel(layout.icp_path(params, key))}
     if name == "pgo":
         return {rel(layout.pgo_path(params, key))}
+    if name == "refine":
+        return {rel(layout.refined_icp_path(params, key)), rel(layout.refined_pgo_path(params, key))}
     if name == "select":
         return {rel(layout.labels_path(params, key))}
     if name == "gmm":
@@ -50,7 +52,7 @@ def test_dvc_outs_match_layout():
         outs = {str(Path(o.def_path)) for o in st.outs}
         assert outs == _expected(params, name, key), st.addressing
         seen.add(name)
-    assert seen == {"simulate", "extract", "icp", "pgo", "select", "gmm", "motion", "train",
+    assert seen == {"simulate", "extract", "icp", "pgo", "refine", "select", "gmm", "motion", "train",
                     "evaluate", "report"}
     n_seq = len(params.sequences)
     n_names = sum(1 for s in stages if s.addressing.startswith("extract@"))

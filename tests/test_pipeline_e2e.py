@@ -105,11 +105,26 @@ def test_evaluation_param_dirties_only_evaluate_and_report(project):
     assert sum(name.startswith("evaluate@") for name in status) == len(params["sequences"])
 
 
+def test_refine_param_dirties_only_refine_and_what_reads_it(project):
+    params_path = project / "params.yaml"
+    original = params_path.read_text()
+    params = yaml.safe_load(original)
+    params["refine"]["enabled"] = False
+    params_path.write_text(yaml.safe_dump(params, sort_keys=False))
+    try:
+        status = yaml.safe_load(_run(["dvc", "status", "--json"], project) or "{}") or {}
+    finally:
+        params_path.write_text(original)
+    names = {name.split("@")[0] for name in status}
+    assert names == {"refine", "select", "train", "evaluate", "report"}, sorted(status)
+    assert sum(name.startswith("refine@") for name in status) == len(params["sequences"])
+
+
 def test_forced_rerun_is_byte_identical(project):
     before = _lock_outs(project)
     params = yaml.safe_load((project / "params.yaml").read_text())
     seq = next(iter(params["sequences"]))
-    for stage in (f"simulate@{seq}", f"extract@{seq}", f"icp@{seq}"):
+    for stage in (f"simulate@{seq}", f"extract@{seq}", f"icp@{seq}", f"refine@{seq}"):
         _run(["dvc", "repro", "-f", "-s", stage], project)
     after = _lock_outs(project)
     assert before == after

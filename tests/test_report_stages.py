@@ -71,7 +71,7 @@ def project(tmp_path_factory):
     ext = root / "data" / "extract" / "sim" / "train" / "circ"
     write_table(imu, ext / "imu.parquet")
     write_table(gt, ext / "gt.parquet")
-    write_table(icp, root / "data" / "icp" / "sim" / "train" / "circ.parquet")
+    write_table(icp, root / "data" / "refine" / "icp" / "sim" / "train" / "circ.parquet")
     # IMU biases for the report: the simulator's truth under the sequence's root (params `root: x`) and a pgo
     # node table whose gyro estimate ends 1e-4 rad/s off a 1e-3 rad/s true bias (10 %)
     b0 = {"bgx": 1e-3, "bgy": 0.0, "bgz": 0.0, "bax": 0.02, "bay": 0.0, "baz": -0.01}
@@ -80,7 +80,7 @@ def project(tmp_path_factory):
     nodes = np.r_[icp.t_i_ns.to_numpy()[:1], icp.t_j_ns.to_numpy()]
     write_table(pd.DataFrame({"node": np.arange(len(nodes), dtype=np.int32), "t_ns": nodes,
                               **{c: np.full(len(nodes), v + (1e-4 if c == "bgx" else 0.0)) for c, v in b0.items()}}),
-                root / "data" / "pgo" / "sim" / "train" / "circ.parquet")
+                root / "data" / "refine" / "pgo" / "sim" / "train" / "circ.parquet")
     for k, v in enumerate(("plain", "gmm")):
         save_model(build_network(NetworkParams(), seed=k), root / "models" / "sim" / v / "model.pt")
     return root

@@ -147,11 +147,11 @@ def test_train_stage_refreshes_labels_and_records_the_switch_share(tree):
     q = matrix_to_quat(T[:, :3, :3])
     write_table(pd.DataFrame({"edge": np.arange(len(T), dtype=np.int32), "t_i_ns": t[:-1], "t_j_ns": t[1:],
                               "x": T[:, 0, 3], "y": T[:, 1, 3], "z": T[:, 2, 3], "qx": q[:, 0], "qy": q[:, 1],
-                              "qz": q[:, 2], "qw": q[:, 3], "ok": True}), layout.icp_path(params, "s1"))
+                              "qz": q[:, 2], "qw": q[:, 3], "ok": True}), layout.refined_icp_path(params, "s1"))
     qn = matrix_to_quat(R)
     write_table(pd.DataFrame({"node": np.arange(len(t), dtype=np.int32), "t_ns": t, "x": p[:, 0], "y": p[:, 1],
                               "z": p[:, 2], "qx": qn[:, 0], "qy": qn[:, 1], "qz": qn[:, 2], "qw": qn[:, 3],
-                              "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2]}), layout.pgo_path(params, "s1"))
+                              "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2]}), layout.refined_pgo_path(params, "s1"))
     train_stage.main(params, ["d", "plain"])
     curves = pd.read_csv(layout.model_dir("d", "plain") / "curves.csv")
     assert curves["refreshed"].tolist() == [False, True]
@@ -162,8 +162,8 @@ def test_train_stage_refreshes_labels_and_records_the_switch_share(tree):
     assert np.isfinite(curves["val_loss"]).all()
     # The pgo stage trims the edges outside the IMU stream: the refresh keeps the edges it kept
     # (before, node and edge counts had to match exactly and any trimmed recording failed).
-    nodes = pd.read_parquet(layout.pgo_path(params, "s1")).iloc[2:]
-    write_table(nodes.assign(node=np.arange(len(nodes), dtype=np.int32)), layout.pgo_path(params, "s1"))
+    nodes = pd.read_parquet(layout.refined_pgo_path(params, "s1")).iloc[2:]
+    write_table(nodes.assign(node=np.arange(len(nodes), dtype=np.int32)), layout.refined_pgo_path(params, "s1"))
     imu = pd.read_parquet(ext / "imu.parquet")
     inp = train_stage.refresh_inputs(params, "s1", (imu["t_ns"].to_numpy(), imu.iloc[:, 1:].to_numpy()))
     np.testing.assert_array_equal(inp.node_t_ns, t[2:])

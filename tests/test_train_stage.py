@@ -57,7 +57,7 @@ def tree(tmp_path, monkeypatch):
     node = pd.DataFrame({"node": np.arange(len(t), dtype=np.int32), "t_ns": t, "x": p[:, 0], "y": p[:, 1],
                          "z": p[:, 2], "qx": qn[:, 0], "qy": qn[:, 1], "qz": qn[:, 2], "qw": qn[:, 3],
                          "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2]})
-    write_table(node, layout.pgo_path(params, "s1"))
+    write_table(node, layout.refined_pgo_path(params, "s1"))
     # GMM windows of 0.2 s; the second half of the sequence weighs 3x the first.
     w0 = np.arange(seq.t_ns[0], seq.t_ns[-1] - 200_000_000, 200_000_000)
     weights = pd.DataFrame({"sequence": "s1", "t_start_ns": w0, "t_end_ns": w0 + 200_000_000,
@@ -77,7 +77,7 @@ def test_both_label_anchors_read_the_same_ideal_labels_alike(tree):
     params, _, _ = tree
     from kiss_imu.train.dataset import pseudo_label_states
     labels = pd.read_parquet(layout.labels_path(params, "s1"))
-    nodes = pd.read_parquet(layout.pgo_path(params, "s1"))
+    nodes = pd.read_parquet(layout.refined_pgo_path(params, "s1"))
     a = pseudo_label_states(labels, nodes, anchor="chain")
     b = pseudo_label_states(labels, nodes, anchor="pgo")
     assert a.usable.all() and b.usable.all()

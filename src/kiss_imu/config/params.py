@@ -17,7 +17,7 @@ from kiss_imu.config.base import Section
 from kiss_imu.config.dataset import DatasetParams
 from kiss_imu.config.evaluate import EvaluateParams, ReportParams
 from kiss_imu.config.gmm import GmmParams
-from kiss_imu.config.icp import IcpParams, OverlapParams
+from kiss_imu.config.icp import IcpParams, OverlapParams, RefineParams
 from kiss_imu.config.pgo import PgoParams
 from kiss_imu.config.sequence import SequenceParams
 from kiss_imu.config.sim import SimulationParams
@@ -37,6 +37,7 @@ class Params(Section):
     variants: list[str] = list(ALL_VARIANTS)
     icp: IcpParams = Field(default_factory=IcpParams)
     overlap: OverlapParams = Field(default_factory=OverlapParams)
+    refine: RefineParams = Field(default_factory=RefineParams)
     pgo: PgoParams = Field(default_factory=PgoParams)
     gmm: GmmParams = Field(default_factory=GmmParams)
     train: TrainParams = Field(default_factory=TrainParams)

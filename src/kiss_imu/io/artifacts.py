@@ -76,6 +76,15 @@ def write_table(table: pa.Table | Any, path: str | os.PathLike) -> Path:
     return Path(path)
 
 
+def copy_file(src: str | os.PathLike, path: str | os.PathLike) -> Path:
+    """Copy an artifact byte for byte, atomically (a stage that passes its input through)."""
+    if not Path(src).is_file():
+        raise ArtifactError(f"{src}: missing; expected the artifact to copy to {path}")
+    with atomic_path(path) as tmp:
+        shutil.copyfile(src, tmp)
+    return Path(path)
+
+
 def write_npz(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
     """Write arrays to an uncompressed .npz atomically (uncompressed: memory-mappable members)."""
     with atomic_path(path, suffix=".npz") as tmp:
