@@ -216,7 +216,7 @@ icp:
   min_range: 0.0
   deskew: imu
   imu_max_gap: 0.05
-  static_speed: 0.05
+  static_speed: 0.15
   static_rate: 0.02
   min_points: 100
   max_speed: 10.0

@@ -30,8 +30,8 @@ def main(params: Params, argv: list[str]) -> None:
     result = run_odometry(scans, t_ns, T_imu_lidar, params.icp, params.overlap, source=str(extract_dir),
                           deskewer=deskewer)
     write_table(result.edges, layout.icp_path(params, key))
-    write_json({"sequence": key, "backend": params.icp.backend, "deskew": params.icp.deskew, "scans": reader.n, **result.summary()},
-               layout.REPORTS / "icp" / f"{key}.json")
+    write_json({"sequence": key, "backend": params.icp.backend, "deskew": params.icp.deskew, "scans": reader.n,
+                **result.summary()}, layout.REPORTS / "icp" / f"{key}.json")
 
 
 if __name__ == "__main__":

@@ -136,23 +136,32 @@ def test_trajectory_deskew_follows_a_swaying_body_to_under_a_millimetre():
 def test_static_start_measures_the_gyro_bias_and_then_holds_it():
     m = Motion(lambda t: np.tile(np.eye(3), (len(np.atleast_1d(t)), 1, 1)), lambda t: np.zeros((len(np.atleast_1d(t)), 3)))
     bias = np.array([0.012, -0.007, 0.003])
-    imu = m.imu(-0.1, 2.0, bias_g=bias)
+    imu = m.imu(-0.2, 2.0, bias_g=bias)
     rng = np.random.default_rng(0)
     imu[["gx", "gy", "gz"]] += rng.normal(0, 1e-3, (len(imu), 3))
     t_end = np.arange(0.0, 1.5, 0.1)
+    t = imu["t_ns"].to_numpy()
+    mean_to = lambda k: imu.loc[(t >= _ns(t_end[0] - 0.1)) & (t <= _ns(t_end[k])), ["gx", "gy", "gz"]].mean().to_numpy()  # noqa: E731
     d = GyroDeskew(imu, _ns(t_end - 0.1), _ns(t_end), T_IL, 0.05, 0.05, 0.02)
+    # Taken to start still: the first sweep is deskewed with the mean rate over itself.
+    np.testing.assert_allclose(d.bias, mean_to(0), atol=1e-15)
+    d.observe(0, None)
     for i in range(1, 8):
         d.observe(i, np.eye(4))
-    t = imu["t_ns"].to_numpy()
-    still = (t >= _ns(0.0)) & (t <= _ns(t_end[7]))
-    np.testing.assert_allclose(d.bias, imu.loc[still, ["gx", "gy", "gz"]].mean().to_numpy(), atol=1e-15)
+        np.testing.assert_allclose(d.bias, mean_to(i + 1), atol=1e-15)  # for the next sweep
     assert np.abs(d.bias - bias).max() < 5e-4
     moving = np.eye(4)
-    moving[0, 3] = 0.1  # 1 m/s: the static start is over
+    moving[0, 3] = 0.1  # 1 m/s: the static start is over, it ended with edge 7
     d.observe(8, moving)
+    np.testing.assert_allclose(d.bias, mean_to(7), atol=1e-15)
     held = d.bias.copy()
     d.observe(9, np.eye(4))
     np.testing.assert_array_equal(d.bias, held)
+    # Moving from the first edge: no static start, no bias.
+    d = GyroDeskew(imu, _ns(t_end - 0.1), _ns(t_end), T_IL, 0.05, 0.05, 0.02)
+    d.observe(0, None)
+    d.observe(1, moving)
+    np.testing.assert_array_equal(d.bias, np.zeros(3))
 
 
 def test_gyro_deskew_answers_none_outside_the_imu_and_across_a_gap():

@@ -4,7 +4,7 @@ max_range: 100.0             # points farther than this are dropped [m]
 min_range: 0.0               # points closer than this are dropped (robot body) [m]
 deskew: imu                  # imu (gyro rotation + previous edge's velocity) | constant_velocity (KISS-ICP's) | none
 imu_max_gap: 0.05            # an IMU gap over this inside a sweep: that sweep at constant velocity (counted) [s]
-static_speed: 0.05           # imu deskew: leading edges slower than this [m/s] ...
+static_speed: 0.15           # imu deskew: leading edges slower than this [m/s] (a still VLP-16 in clutter: up to 1 cm per pair) ...
 static_rate: 0.02            # ... and turning slower than this [rad/s] are the static start (its mean gyro = bias)
 min_points: 100              # scans with fewer points in range are not registered; their edge is flagged
 max_speed: 10.0              # fastest platform speed [m/s]; faster edges are flagged implausible

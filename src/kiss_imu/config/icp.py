@@ -20,9 +20,11 @@ class IcpParams(Section):
     imu_max_gap: float = Field(0.05, gt=0, le=10,
                                description="IMU gap (s) inside a sweep beyond which it is deskewed at constant "
                                            "velocity instead (counted repair)")
-    static_speed: float = Field(0.05, ge=0, le=10, description="imu deskew: leading edges slower than this (m/s) "
+    static_speed: float = Field(0.15, ge=0, le=10, description="imu deskew: leading edges slower than this (m/s) "
                                                                "and turning less than static_rate are the static "
-                                                               "start, whose mean gyro rate is the bias")
+                                                               "start, whose mean gyro rate is the bias (a still "
+                                                               "16-beam sensor in clutter registers with up to 1 cm "
+                                                               "per 0.1 s pair)")
     static_rate: float = Field(0.02, ge=0, le=10, description="imu deskew: static start turn rate bound (rad/s)")
     min_points: int = Field(100, ge=3, le=10_000_000,
                             description="a scan with fewer points in range is not registered (edge flagged)")

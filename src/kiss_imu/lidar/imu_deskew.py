@@ -60,9 +60,10 @@ class _ImuStream:
 class GyroDeskew:
     """First pass: rotation from the gyro, translation from the previous relative pose's velocity.
 
-    The gyro bias is the mean rate over the static start, while every edge so far has been still
-    (translation under static_speed * dt, rotation under static_rate * dt, as the pgo stage's
-    static start), then held; with no static start it stays 0 (logged).
+    The gyro bias is the mean rate since the first scan for as long as every edge so far has been
+    still (translation under static_speed * dt, rotation under static_rate * dt), then held: the
+    static start. Until the first edge refutes it the recording is taken to start still, so the
+    first sweeps are already deskewed with that running mean; with no static start it is 0 (logged).
     """
 
     def __init__(self, imu: pd.DataFrame, t_start_ns: np.ndarray, t_end_ns: np.ndarray, T_imu_lidar: np.ndarray,
@@ -72,29 +73,34 @@ class GyroDeskew:
         self.t_end_ns = np.asarray(t_end_ns, np.int64)
         self.T_imu_lidar = np.asarray(T_imu_lidar, np.float64)
         self.static_speed, self.static_rate = static_speed, static_rate
-        self.bias = np.zeros(3)
         self._still = True
         self._still_end_ns: int | None = None
+        self.bias = self._mean_rate(self.t_end_ns[0])
 
     def observe(self, i: int, T_imu: np.ndarray | None) -> None:
-        """Edge i - 1 -> i (the IMU-frame relative pose) was registered: extend the static start."""
-        if T_imu is None or not self._still:
+        """Scan i was registered; T_imu is edge i - 1 -> i (IMU frame), None for the first scan."""
+        if not self._still:
             return
-        dt = (self.t_end_ns[i] - self.t_end_ns[i - 1]) * 1e-9
-        still = (np.linalg.norm(T_imu[:3, 3]) < self.static_speed * dt
-                 and np.linalg.norm(Rotation.from_matrix(T_imu[:3, :3]).as_rotvec()) < self.static_rate * dt)
-        if not still:
-            self._still = False
-            if self._still_end_ns is None:
-                log.warning("no static start: the gyro bias used for deskewing is 0 until the refinement pass")
-            else:
-                log.info("static start %.2f s: gyro bias for deskewing %s rad/s",
-                         (self._still_end_ns - self.t_end_ns[0]) * 1e-9, np.array2string(self.bias, precision=5))
-            return
-        self._still_end_ns = int(self.t_end_ns[i])
-        m = (self.imu.t_ns >= self.t_end_ns[0]) & (self.imu.t_ns <= self._still_end_ns)
-        if m.any():
-            self.bias = self.imu.gyro[m].mean(axis=0)
+        if T_imu is not None:
+            dt = (self.t_end_ns[i] - self.t_end_ns[i - 1]) * 1e-9
+            still = (np.linalg.norm(T_imu[:3, 3]) < self.static_speed * dt
+                     and np.linalg.norm(Rotation.from_matrix(T_imu[:3, :3]).as_rotvec()) < self.static_rate * dt)
+            if not still:
+                self._still = False
+                self.bias = np.zeros(3) if self._still_end_ns is None else self._mean_rate(self._still_end_ns)
+                if self._still_end_ns is None:
+                    log.warning("no static start: the gyro bias used for deskewing is 0 until the refinement pass")
+                else:
+                    log.info("static start %.2f s: gyro bias for deskewing %s rad/s",
+                             (self._still_end_ns - self.t_end_ns[0]) * 1e-9, np.array2string(self.bias, precision=5))
+                return
+            self._still_end_ns = int(self.t_end_ns[i])
+        # Still so far (or nothing refutes it yet): the mean rate up to the next sweep's end.
+        self.bias = self._mean_rate(self.t_end_ns[min(i + 1, len(self.t_end_ns) - 1)])
+
+    def _mean_rate(self, t_ns) -> np.ndarray:
+        m = (self.imu.t_ns >= self.t_start_ns[0]) & (self.imu.t_ns <= t_ns)
+        return self.imu.gyro[m].mean(axis=0) if m.any() else np.zeros(3)
 
     def __call__(self, i: int, xyz: np.ndarray, dt_s: np.ndarray, T_prev_imu: np.ndarray | None) -> np.ndarray | None:
         t_ref = int(self.t_end_ns[i])
