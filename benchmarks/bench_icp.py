@@ -1,7 +1,7 @@
 """Benchmark of the icp stage, side by side with KISS-ICP's own `kiss_icp_pipeline`, plus accuracy.
 
     python benchmarks/bench_icp.py                  # speed: simulate one bag, time both, overlap evals/s
-    python benchmarks/bench_icp.py --accuracy       # accuracy of data/icp/** against ground truth
+    python benchmarks/bench_icp.py --accuracy       # accuracy of data/icp/** and data/refine/icp/** vs truth
     python benchmarks/bench_icp.py --sim-accuracy   # accuracy of both backends on simulator sequences
     python benchmarks/bench_icp.py --deskew [KEY..] # deskew modes side by side on data/extract/** + floor
 
@@ -12,7 +12,7 @@ default imu deskew, edges with overlap and degeneracy; by default in one forked 
 in-process) and `kiss_icp_pipeline BAG --topic T` (which also decodes the bag), with 1
 registration thread and with 2 / automatic threads. Writes reports/bench_icp.md/.csv.
 
-Accuracy: for every sequence of params.yaml with an icp artifact and ground truth
+Accuracy: for every sequence of params.yaml with an icp (and refine) artifact and ground truth
 (data/extract/.../gt.parquet), per-edge translation/rotation errors (kiss_imu.lidar.edge_errors)
 split into feature-rich / degenerate (simulator truth.parquet's `degenerate`) / static edges.
 Writes reports/icp_accuracy.md/.csv/.json.
@@ -168,8 +168,10 @@ def accuracy() -> None:
 
     params = load_params(ROOT / "params.yaml")
     rows, out = [], {}
-    for key in params.sequences:
-        icp_path, gt_path = layout.icp_path(params, key), layout.extract_dir(params, key) / "gt.parquet"
+    for key, (stage, icp_path) in ((k, p) for k in params.sequences
+                                   for p in (("icp", layout.icp_path(params, k)),
+                                             ("refine", layout.refined_icp_path(params, k)))):
+        gt_path = layout.extract_dir(params, key) / "gt.parquet"
         if not icp_path.exists() or not gt_path.exists():
             continue
         edges = read_frame_checked(icp_path, ["edge", "t_i_ns", "t_j_ns", *POSE, "ok", "degeneracy"])
@@ -188,9 +190,9 @@ def accuracy() -> None:
                            ("static", static), ("all", np.ones(len(err), bool))):
             s = summarise(err[mask])
             s["degeneracy_median"] = float(np.median(edges["degeneracy"][mask])) if mask.any() else None
-            out.setdefault(key, {})[name] = s
+            out.setdefault(f"{key} {stage}", {})[name] = s
             if s["n"]:
-                rows.append({"sequence": key, "edges": name, "n": s["n"],
+                rows.append({"sequence": key, "stage": stage, "edges": name, "n": s["n"],
                              "trans_median_cm": 100 * s["trans_median_m"], "trans_p95_cm": 100 * s["trans_p95_m"],
                              "rot_median_deg": np.rad2deg(s["rot_median_rad"]),
                              "rot_p95_deg": np.rad2deg(s["rot_p95_rad"]),
