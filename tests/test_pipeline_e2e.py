@@ -115,9 +115,16 @@ def test_refine_param_dirties_only_refine_and_what_reads_it(project):
         status = yaml.safe_load(_run(["dvc", "status", "--json"], project) or "{}") or {}
     finally:
         params_path.write_text(original)
-    names = {name.split("@")[0] for name in status}
-    assert names == {"refine", "select", "train", "evaluate", "report"}, sorted(status)
+    # Changed directly: the refine stage of every sequence, not icp or pgo (its own params section).
+    assert {name.split("@")[0] for name in status} == {"refine"}, sorted(status)
     assert sum(name.startswith("refine@") for name in status) == len(params["sequences"])
+    # Downstream, the stages that read refine's outputs (and so rerun after it): select, train,
+    # evaluate, report; icp and pgo do not.
+    from dvc.repo import Repo
+    with Repo(str(project)) as repo:
+        readers = {st.addressing.split("@")[0] for st in repo.index.stages
+                   if any(str(d.def_path).startswith("data/refine") for d in st.deps)}
+    assert readers == {"select", "train", "evaluate", "report"}, sorted(readers)
 
 
 def test_forced_rerun_is_byte_identical(project):
