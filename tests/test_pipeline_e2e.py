@@ -122,7 +122,7 @@ def test_refine_param_dirties_only_refine_and_what_reads_it(project):
     # evaluate, report; icp and pgo do not.
     from dvc.repo import Repo
     with Repo(str(project)) as repo:
-        readers = {st.addressing.split("@")[0] for st in repo.index.stages
+        readers = {st.name.split("@")[0] for st in repo.index.stages
                    if any(str(d.def_path).startswith("data/refine") for d in st.deps)}
     assert readers == {"select", "train", "evaluate", "report"}, sorted(readers)
 
