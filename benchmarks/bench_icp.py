@@ -265,7 +265,8 @@ def sim_accuracy(preset: str, keys: list[str]) -> None:
 
 
 class _TruthDeskew:
-    """The floor: each point moved with the simulator's true motion to its sweep's last point."""
+    """The floor: each point moved with the simulator's true motion to its sweep's last point
+    (a SweepMotion with a knot at every point time, so apply() is exact there)."""
 
     def __init__(self, traj, t0_ns: int, t_start_ns, t_end_ns, T_imu_lidar):
         self.traj, self.t0 = traj, t0_ns
@@ -275,15 +276,16 @@ class _TruthDeskew:
         pass
 
     def __call__(self, i, xyz, dt_s, T_prev):
+        from kiss_imu.lidar.deskew import SweepMotion
+
         t_pt = self.t_start[i] + np.round(dt_s * 1e9).astype(np.int64)
-        u, inv = np.unique(t_pt, return_inverse=True)
+        u = np.unique(t_pt)
         st = self.traj.state((np.append(u, self.t_end[i]) - self.t0) / 1e9)  # simulator time: s from the start
         R, p = st.rot.as_matrix(), st.p
-        R_rel = np.einsum("ji,njk->nik", R[-1], R[:-1])
-        p_rel = (p[:-1] - p[-1]) @ R[-1]
-        x = xyz @ self.T[:3, :3].T + self.T[:3, 3]
-        x = np.einsum("nij,nj->ni", R_rel[inv], x) + p_rel[inv]
-        return (x - self.T[:3, 3]) @ self.T[:3, :3]
+        still = np.zeros((len(u), 3))
+        motion = SweepMotion(tau=(u - self.t_end[i]) * 1e-9, R=np.einsum("ji,njk->nik", R[-1], R[:-1]),
+                             p=(p[:-1] - p[-1]) @ R[-1], w=still, u=still)
+        return motion.apply(xyz, (t_pt - self.t_end[i]) * 1e-9, self.T)
 
 
 def deskew_modes(keys: list[str]) -> None:

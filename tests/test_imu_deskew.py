@@ -10,6 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from kiss_imu.config.icp import IcpParams, OverlapParams
 from kiss_imu.lidar.accuracy import edge_errors, summarise
+from kiss_imu.lidar.deskew import trajectory_motion
 from kiss_imu.lidar.imu_deskew import FALLBACK_REPAIR, GyroDeskew, TrajectoryDeskew
 from kiss_imu.lidar.odometry import run_odometry
 from kiss_imu.lidar.transforms import invert, matrix_to_pose, pose_to_matrix
@@ -129,6 +130,18 @@ def test_trajectory_deskew_follows_a_swaying_body_to_under_a_millimetre():
         if i:  # constant velocity cannot follow the sway: millimetres to centimetres
             T_prev = invert(pose_to_matrix(nodes[POSE].to_numpy()[i - 1])) @ pose_to_matrix(nodes[POSE].to_numpy()[i])
             assert np.linalg.norm(gyro_only(i, xyz, dt, T_prev) - truth, axis=1).max() > 3e-3
+    # The motion itself: knot poses relative to the last scan's, against the truth.
+    t_ref = t_end[7]
+    ref = m.state(t_ref)
+    taus = np.linspace(-0.1, 0.0, 23)
+    win = d.imu.window(_ns(t_ref - 0.1), _ns(t_ref), _ns(t_ref))
+    motion = trajectory_motion(win[0], win[1], win[2], -0.1, {**m.state(t_end[6], bg, ba), "tau": -0.1},
+                               {**ref, "bg": bg, "ba": ba})
+    R, p = motion.pose_at(taus)
+    R_true = np.einsum("ji,njk->nik", ref["R"], m.rot(t_ref + taus))
+    p_true = (m.pos(t_ref + taus) - ref["p"]) @ ref["R"]
+    assert np.abs(p - p_true).max() < 2e-5
+    assert np.linalg.norm(Rotation.from_matrix(np.swapaxes(R_true, 1, 2) @ R).as_rotvec(), axis=1).max() < 3e-5
     # A graph state the trajectory does not have: no deskew (the odometry falls back and counts it).
     assert TrajectoryDeskew(imu, nodes.iloc[:3], _ns(t_start), _ns(t_end), T_IL, 0.05)(5, xyz, dt, None) is None
 
