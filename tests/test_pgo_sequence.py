@@ -155,3 +155,27 @@ def test_run_pgo_recovers_the_simulators_trajectory_from_noisy_edges(key, ideal)
     # With an ideal IMU only the edges' rotation noise tilts the graph; the raw IMU's
     # accelerometer bias (up to 0.16 m/s^2 here, ~0.9 deg) is not a state of the graph.
     assert tilt[0] < (0.05 if ideal else 1.0) and tilt.max() < (0.5 if ideal else 3.0)
+
+
+def test_fixed_graph_uses_the_larger_of_model_and_in_motion_densities():
+    from kiss_imu.information import in_motion_densities
+    rng = np.random.default_rng(43)
+    imu, R, p, v = _recording(rng, seconds=4.0)
+    t = imu["t_ns"].to_numpy() * 1e-9
+    vib = np.sqrt(2) * 0.5 * np.sin(2 * np.pi * 13.0 * t)  # vibration the ICP edges do not see
+    for c in ("ax", "ay", "az"):
+        imu[c] = imu[c] + vib
+    edges, _ = _edges(rng, R, p, np.full(6, 1e-3), int(imu["t_ns"].iloc[-1]))
+    m = in_motion_densities(imu["t_ns"].to_numpy(), imu[["gx", "gy", "gz"]].to_numpy(),
+                            imu[["ax", "ay", "az"]].to_numpy(), 0.1)
+    assert m.accel > 100 * EXACT.accel_noise_density  # the vibration dominates the exact unit's model
+    rec = run_pgo(imu, edges, PgoParams(), EXACT)
+    assert rec.summary["imu_noise"]["accel_noise_density"] == m.accel
+    assert rec.summary["imu_noise"]["gyro_noise_density"] == max(m.gyro, EXACT.gyro_noise_density)
+    # Exactly the graph of the model raised by hand, and not the model's own graph.
+    by_hand = run_pgo(imu, edges, PgoParams(imu_noise="model"), EXACT.at_least(m.gyro, m.accel))
+    pd.testing.assert_frame_equal(rec.nodes, by_hand.nodes, check_exact=True)
+    model = run_pgo(imu, edges, PgoParams(imu_noise="model"), EXACT)
+    assert model.summary["imu_noise"]["in_motion"] is None
+    assert model.summary["imu_noise"]["accel_noise_density"] == EXACT.accel_noise_density
+    assert np.abs(model.nodes[["vx", "vy", "vz"]].to_numpy() - rec.nodes[["vx", "vy", "vz"]].to_numpy()).max() > 1e-4

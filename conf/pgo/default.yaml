@@ -10,6 +10,7 @@ integration: midpoint  # IMU step: midpoint (second order) | zoh (eq. 3 as print
 icp_fallback_sigma_rot: 0.002    # rad, for ICP edges whose artifact carries no information
 icp_fallback_sigma_trans: 0.02   # m
 variance_estimation: 3 # rounds of per-recording variance-component estimation (0 = the models as they are)
+imu_noise: recording # IMU white noise: max(model, the recording's in-motion densities) | model (docs/math.md)
 repreintegrate_gyro: 0.001  # rad/s: integrate an IMU factor again once its gyro bias moved this far
 repreintegrate_acc: 0.01    # m/s^2: the same for the accelerometer bias
 learned_bias_prior_scale: 0.5  # a learned IMU correction leaves a residual bias: its prior = turn-on spread x this

@@ -23,8 +23,12 @@ class PgoParams(Section):
                                           "whose artifact carries no registration information")
     icp_fallback_sigma_trans: float = Field(2e-2, gt=0, le=10.0, description="ICP translation sigma [m] for such edges")
     variance_estimation: int = Field(3, ge=0, le=20, description="rounds of variance-component estimation: per "
-                                     "recording, rescale the ICP and IMU information so that their residuals "
-                                     "match their redundancy (0 = use the models as they are)")
+                                     "recording, rescale the ICP rotation and translation information so that "
+                                     "their residuals match their redundancy (0 = use the models as they are)")
+    imu_noise: Literal["recording", "model"] = Field(
+        "recording", description="IMU white-noise densities of fixed-weight graphs: 'recording' = the larger of the "
+        "dataset's model and what the recording's IMU measures in motion above one LiDAR interval's band "
+        "(vibration, impacts; information/in_motion.py); 'model' = datasets.<name>.imu_noise as it is")
     repreintegrate_gyro: float = Field(1e-3, gt=0, le=1.0, description="integrate an IMU factor again when its gyro "
                                        "bias estimate moved this far [rad/s] from the one it was integrated with")
     repreintegrate_acc: float = Field(1e-2, gt=0, le=10.0, description="the same for the accelerometer bias [m/s^2]")

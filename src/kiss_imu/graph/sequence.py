@@ -6,7 +6,8 @@ of the evaluate stage (``solve_sequence``). Nodes are the ICP scan times (the fi
 then every edge's t_j); edge e joins nodes e and e+1. Per edge:
 - an IMU factor, bias-aware: preintegrated (midpoint steps by default) at a bias estimate with
   first-order bias Jacobians, integrated again when the estimate moves past a tolerance; its
-  information from the covariance propagated from the unit's noise densities (fixed variants)
+  information from the covariance propagated from the unit's noise densities, their white noise
+  raised to what the recording measures in motion (fixed variants, `pgo.imu_noise: recording`),
   or from the network's (adaptive variants), times w2..w4 or tau;
 - a bias random-walk factor from the unit's random-walk densities and the interval length;
 - an ICP between-pose factor where the edge is usable (ok, not withheld by an outage, with a
@@ -35,7 +36,8 @@ from kiss_imu.graph.factors import BiasFactors, ImuFactors, PoseFactors, Prior, 
 from kiss_imu.graph.init import initial_states, static_edges
 from kiss_imu.graph.lm import Repreintegration, solve_chain
 from kiss_imu.imu import covered_span, preintegrate_stream
-from kiss_imu.information import ImuNoise, Repairs, adaptive_icp_information, icp_information, imu_information
+from kiss_imu.information import (ImuNoise, Repairs, adaptive_icp_information, icp_information, imu_information,
+                                  in_motion_densities)
 from kiss_imu.information.table import has_information, information_from_table
 
 log = logging.getLogger(__name__)
@@ -156,6 +158,7 @@ class Solver:
     repreintegrate_acc: float = 1e-2
     static_speed: float = 0.05
     static_rate: float = 0.02
+    imu_noise: str = "recording"
 
     @classmethod
     def from_params(cls, p) -> "Solver":
@@ -249,7 +252,18 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
     n_edges = len(edges)
     t_nodes = edges.t_nodes
     g = np.array([0.0, 0.0, -solver.gravity])
-    eta_used = eta if imu_mode == "adaptive" else noise.eta
+    measured = None
+    if imu_mode == "fixed" and solver.imu_noise == "recording":
+        # What one interval cannot resolve (vibration, impacts) is noise to this graph: the model's
+        # white-noise densities, raised to the recording's in-motion ones (information/in_motion.py).
+        measured = in_motion_densities(t_imu, gyro, acc, float(np.median((edges.t_j_ns - edges.t_i_ns) * 1e-9)))
+    graph_noise = noise if measured is None else noise.at_least(measured.gyro, measured.accel)
+    if measured is not None:
+        log.info("%s: IMU white noise in motion gyro %.3g (model %.3g) rad/s/sqrt(Hz), accel %.3g (model %.3g) "
+                 "m/s^2/sqrt(Hz): the graph uses gyro %.3g, accel %.3g", source, measured.gyro,
+                 noise.gyro_noise_density, measured.accel, noise.accel_noise_density,
+                 graph_noise.gyro_noise_density, graph_noise.accel_noise_density)
+    eta_used = eta if imu_mode == "adaptive" else graph_noise.eta
     integrate = lambda k, bias, with_cov: preintegrate_stream(  # noqa: E731
         t_imu, gyro, acc, edges.t_i_ns[k], edges.t_j_ns[k], eta=eta_used if with_cov else None, bias=bias,
         integration=solver.integration)
@@ -332,7 +346,11 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
     summary = {"nodes": int(len(t_nodes)), "icp_factors": int(len(ui)), "icp_failed": int((~edges.ok).sum()),
                "icp_degenerate_used": int((usable & ~edges.ok).sum()), "imu_factors": int(n_edges), "edges_trimmed": int(sum(trimmed)), "static_start_s": T_static,
                **{f"variance_scale_{g}": v for g, v in scales.items()},
-               "variance_rounds": rounds, "cost": res.cost, "iterations": int(iterations),
+               "variance_rounds": rounds,
+               "imu_noise": {"source": "model" if measured is None else "max(model, in motion)",
+                             "gyro_noise_density": graph_noise.gyro_noise_density,
+                             "accel_noise_density": graph_noise.accel_noise_density,
+                             "in_motion": None if measured is None else measured.as_dict()}, "cost": res.cost, "iterations": int(iterations),
                "converged": bool(res.converged), "repreintegrated": int(res.repreintegrated), "costs": res.costs}
     return SequenceResult(t_nodes, X, int(len(ui)), int(withheld.sum()), bool(res.converged), int(iterations),
                           repairs, summary)

@@ -10,7 +10,7 @@ first node's bias where no static start measures it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -37,6 +37,12 @@ class ImuNoise:
     def from_params(cls, p) -> "ImuNoise":
         return cls(p.gyro_noise_density, p.gyro_random_walk, p.accel_noise_density, p.accel_random_walk,
                    p.gyro_bias_sigma, p.accel_bias_sigma)
+
+    def at_least(self, gyro_noise_density: float, accel_noise_density: float) -> "ImuNoise":
+        """This model with each white-noise density raised to the given one where that is larger
+        (the in-motion densities of a recording, information/in_motion.py); bias terms kept."""
+        return replace(self, gyro_noise_density=max(self.gyro_noise_density, float(gyro_noise_density)),
+                       accel_noise_density=max(self.accel_noise_density, float(accel_noise_density)))
 
     @property
     def eta(self) -> np.ndarray:
