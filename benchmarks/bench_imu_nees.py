@@ -9,11 +9,10 @@ left is the unit's noise, vibration and unmodelled errors) and its error against
 
     e = [Log(dR^T R_i^T R_j), R_i^T (v_j - v_i - g dt) - dv, R_i^T (p_j - p_i - v_i dt - g dt^2/2) - dp],
 
-is scored under the covariance the graph uses: eq. 5 from the dataset's noise model
-(datasets.<name>.imu_noise), per block (rotation 3, velocity 3, position 3: each under its marginal
-covariance) and all 9. A consistent model reads near 1 (mean); > 1 is over-confident. The graph
-uses the unit's model as it is (its variance-component estimation rescales the ICP factors only:
-docs/math.md); this table is how far that model is from the simulated unit's real errors.
+is scored under two covariances (eq. 5): from the dataset's noise model as it is
+(datasets.<name>.imu_noise) and from that model raised to the recording's in-motion densities (what
+the graph uses with pgo.imu_noise: recording; imu/in_motion.py), per block (rotation 3, velocity 3, position 3: each under its marginal
+covariance) and all 9. A consistent model reads near 1 (mean); > 1 is over-confident, < 1 conservative.
 
 Writes reports/bench_imu_nees.md and .csv.
 """
@@ -45,6 +44,7 @@ def main() -> None:
     from kiss_imu import lie
     from kiss_imu.config import load_params
     from kiss_imu.imu import preintegrate_stream
+    from kiss_imu.imu import in_motion_densities
     from kiss_imu.io.scans import read_imu
 
     params = load_params(ROOT / "params.yaml")
@@ -68,28 +68,36 @@ def main() -> None:
         p, v = tr[["x", "y", "z"]].to_numpy(np.float64), tr[["vx", "vy", "vz"]].to_numpy(np.float64)
         bias = tr[["bgx", "bgy", "bgz", "bax", "bay", "baz"]].to_numpy(np.float64)
         noise = _stage.imu_noise(params, seq)
-        pre = preintegrate_stream(imu["t_ns"].to_numpy(np.int64), imu[["gx", "gy", "gz"]].to_numpy(np.float64),
-                                  imu[["ax", "ay", "az"]].to_numpy(np.float64), t[:-1], t[1:], eta=noise.eta,
-                                  bias=bias[:-1], integration=params.pgo.integration, jacobians=False)
+        t_imu = imu["t_ns"].to_numpy(np.int64)
+        gyro, acc = imu[["gx", "gy", "gz"]].to_numpy(np.float64), imu[["ax", "ay", "az"]].to_numpy(np.float64)
+        measured = in_motion_densities(t_imu, gyro, acc, float(np.median(np.diff(t)) * 1e-9))
+        models = {"model": noise}
+        if measured is not None:  # what the graph uses with pgo.imu_noise: recording
+            models["recording"] = noise.at_least(measured.gyro, measured.accel)
         g = np.array([0.0, 0.0, -params.pgo.gravity])
-        dt = pre.dt_total[:, None]
         Rit = np.swapaxes(R[:-1], 1, 2)
-        e = np.hstack([lie.so3_log(np.swapaxes(pre.dR, 1, 2) @ Rit @ R[1:]),
-                       np.einsum("nij,nj->ni", Rit, v[1:] - v[:-1] - g * dt) - pre.dv,
-                       np.einsum("nij,nj->ni", Rit, p[1:] - p[:-1] - v[:-1] * dt - 0.5 * g * dt * dt) - pre.dp])
-        n = block_nees(e, pre.cov)
-        rows.append({"sequence": seq, "edges": len(e), "rot_mean": n["rot"].mean(), "vel_mean": n["vel"].mean(),
-                     "pos_mean": n["pos"].mean(), "all_mean": n["all"].mean(), "rot_median": np.median(n["rot"]),
-                     "vel_median": np.median(n["vel"])})
-        print(f"{seq:24s} NEES/dof rot {n['rot'].mean():8.2f} vel {n['vel'].mean():8.2f} pos {n['pos'].mean():8.2f} "
-              f"all {n['all'].mean():8.2f}", flush=True)
+        for name, model in models.items():
+            pre = preintegrate_stream(t_imu, gyro, acc, t[:-1], t[1:], eta=model.eta, bias=bias[:-1],
+                                      integration=params.pgo.integration, jacobians=False)
+            dt = pre.dt_total[:, None]
+            e = np.hstack([lie.so3_log(np.swapaxes(pre.dR, 1, 2) @ Rit @ R[1:]),
+                           np.einsum("nij,nj->ni", Rit, v[1:] - v[:-1] - g * dt) - pre.dv,
+                           np.einsum("nij,nj->ni", Rit, p[1:] - p[:-1] - v[:-1] * dt - 0.5 * g * dt * dt) - pre.dp])
+            n = block_nees(e, pre.cov)
+            rows.append({"sequence": seq, "noise": name, "gyro_density": model.gyro_noise_density,
+                         "accel_density": model.accel_noise_density, "edges": len(e), "rot_mean": n["rot"].mean(),
+                         "vel_mean": n["vel"].mean(), "pos_mean": n["pos"].mean(), "all_mean": n["all"].mean(),
+                         "rot_median": np.median(n["rot"]), "vel_median": np.median(n["vel"])})
+            print(f"{seq:24s} {name:9s} NEES/dof rot {n['rot'].mean():8.2f} vel {n['vel'].mean():8.2f} "
+                  f"pos {n['pos'].mean():8.2f} all {n['all'].mean():8.2f}", flush=True)
     if not rows:
         raise SystemExit("no simulated sequence with pgo artifacts and truth.parquet: run `dvc repro pgo` first")
     df = pd.DataFrame(rows)
     REPORTS.mkdir(exist_ok=True)
     df.to_csv(REPORTS / "bench_imu_nees.csv", index=False)
-    md = ("# NEES per dof of the IMU factors under the unit's noise model (deltas at the true bias)\n\n"
-          "Consistent: mean 1. Command: `.venv/bin/python benchmarks/bench_imu_nees.py`.\n\n"
+    md = ("# NEES per dof of the IMU factors (deltas at the true bias)\n\n"
+          "noise: `model` = datasets.<name>.imu_noise as it is; `recording` = its white noise raised to the "
+          "recording's in-motion densities (what the graph uses, pgo.imu_noise). Consistent: mean 1. Command: `.venv/bin/python benchmarks/bench_imu_nees.py`.\n\n"
           + df.to_markdown(index=False, floatfmt=".3g") + "\n")
     (REPORTS / "bench_imu_nees.md").write_text(md)
     print(md)

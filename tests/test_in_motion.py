@@ -1,11 +1,12 @@
-"""In-motion IMU densities (information/in_motion.py) against closed forms of the quadratic
+"""In-motion IMU densities (imu/in_motion.py) against closed forms of the quadratic
 Savitzky-Golay residual, and their use in the graph (pgo.imu_noise)."""
 
 import numpy as np
 import pytest
 from scipy.signal import freqz, savgol_coeffs
 
-from kiss_imu.information import ImuNoise, in_motion_densities
+from kiss_imu.imu import in_motion_densities
+from kiss_imu.information import ImuNoise
 
 DT_NS = 10_000_000  # 100 Hz
 WINDOW = 0.1  # one LiDAR interval: 11 samples

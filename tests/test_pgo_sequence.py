@@ -158,7 +158,7 @@ def test_run_pgo_recovers_the_simulators_trajectory_from_noisy_edges(key, ideal)
 
 
 def test_fixed_graph_uses_the_larger_of_model_and_in_motion_densities():
-    from kiss_imu.information import in_motion_densities
+    from kiss_imu.imu import in_motion_densities
     rng = np.random.default_rng(43)
     imu, R, p, v = _recording(rng, seconds=4.0)
     t = imu["t_ns"].to_numpy() * 1e-9

@@ -28,7 +28,7 @@ class PgoParams(Section):
     imu_noise: Literal["recording", "model"] = Field(
         "recording", description="IMU white-noise densities of fixed-weight graphs: 'recording' = the larger of the "
         "dataset's model and what the recording's IMU measures in motion above one LiDAR interval's band "
-        "(vibration, impacts; information/in_motion.py); 'model' = datasets.<name>.imu_noise as it is")
+        "(vibration, impacts; imu/in_motion.py); 'model' = datasets.<name>.imu_noise as it is")
     repreintegrate_gyro: float = Field(1e-3, gt=0, le=1.0, description="integrate an IMU factor again when its gyro "
                                        "bias estimate moved this far [rad/s] from the one it was integrated with")
     repreintegrate_acc: float = Field(1e-2, gt=0, le=10.0, description="the same for the accelerometer bias [m/s^2]")

@@ -35,9 +35,8 @@ from kiss_imu.errors import InputError
 from kiss_imu.graph.factors import BiasFactors, ImuFactors, PoseFactors, Prior, States
 from kiss_imu.graph.init import initial_states, static_edges
 from kiss_imu.graph.lm import Repreintegration, solve_chain
-from kiss_imu.imu import covered_span, preintegrate_stream
-from kiss_imu.information import (ImuNoise, Repairs, adaptive_icp_information, icp_information, imu_information,
-                                  in_motion_densities)
+from kiss_imu.imu import covered_span, in_motion_densities, preintegrate_stream
+from kiss_imu.information import ImuNoise, Repairs, adaptive_icp_information, icp_information, imu_information
 from kiss_imu.information.table import has_information, information_from_table
 
 log = logging.getLogger(__name__)
@@ -255,7 +254,7 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
     measured = None
     if imu_mode == "fixed" and solver.imu_noise == "recording":
         # What one interval cannot resolve (vibration, impacts) is noise to this graph: the model's
-        # white-noise densities, raised to the recording's in-motion ones (information/in_motion.py).
+        # white-noise densities, raised to the recording's in-motion ones (imu/in_motion.py).
         measured = in_motion_densities(t_imu, gyro, acc, float(np.median((edges.t_j_ns - edges.t_i_ns) * 1e-9)))
     graph_noise = noise if measured is None else noise.at_least(measured.gyro, measured.accel)
     if measured is not None:

@@ -1,8 +1,10 @@
-"""IMU preintegration (eq. 3), world propagation (eq. 4) and covariance propagation (eq. 5)."""
+"""IMU preintegration (eq. 3), world propagation (eq. 4), covariance propagation (eq. 5) and the
+stream's own in-motion noise densities."""
 
 from kiss_imu.imu.covariance import density_to_variance
+from kiss_imu.imu.in_motion import InMotionDensities, in_motion_densities
 from kiss_imu.imu.intervals import Intervals, covered_span, cut_intervals
 from kiss_imu.imu.preintegration import GRAVITY, INTEGRATIONS, Preintegrated, preintegrate, preintegrate_stream, propagate
 
 __all__ = ["Intervals", "cut_intervals", "covered_span", "Preintegrated", "preintegrate", "preintegrate_stream",
-           "propagate", "density_to_variance", "GRAVITY", "INTEGRATIONS"]
+           "propagate", "density_to_variance", "GRAVITY", "INTEGRATIONS", "InMotionDensities", "in_motion_densities"]

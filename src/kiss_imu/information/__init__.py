@@ -2,14 +2,13 @@
 
 Below both the graph (graph/sequence.py) and the evaluation (eval/): the IMU's noise model
 (`ImuNoise`: a Kalibr-style imu.yaml), the information of IMU factors from a propagated
-covariance (its white-noise densities raised to the recording's in-motion ones), of ICP factors from each edge's registration information (eq. 11's overlap and
+covariance, of ICP factors from each edge's registration information (eq. 11's overlap and
 kappa as dimensionless multipliers on it), and of the bias random walk.
 """
 
 from kiss_imu.information.builders import (Repairs, adaptive_icp_information, floor_covariance, icp_information,
                                            imu_information)
 from kiss_imu.information.imu_noise import ImuNoise
-from kiss_imu.information.in_motion import InMotionDensities, in_motion_densities
 
-__all__ = ["ImuNoise", "InMotionDensities", "in_motion_densities", "Repairs", "imu_information", "icp_information", "adaptive_icp_information",
+__all__ = ["ImuNoise", "Repairs", "imu_information", "icp_information", "adaptive_icp_information",
            "floor_covariance"]
