@@ -179,3 +179,15 @@ def test_fixed_graph_uses_the_larger_of_model_and_in_motion_densities():
     assert model.summary["imu_noise"]["in_motion"] is None
     assert model.summary["imu_noise"]["accel_noise_density"] == EXACT.accel_noise_density
     assert np.abs(model.nodes[["vx", "vy", "vz"]].to_numpy() - rec.nodes[["vx", "vy", "vz"]].to_numpy()).max() > 1e-4
+
+
+def test_start_attitude_prior_fixes_yaw_and_holds_tilt_only_as_well_as_the_accel_bias_allows():
+    from kiss_imu.graph.sequence import start_attitude_information
+    R0 = lie.so3_exp(np.array([[0.3, -0.2, 1.1]]))[0]
+    info = start_attitude_information(R0, 1e4, 9.81, 0.5)
+    u = R0.T @ np.array([0.0, 0.0, 1.0])  # world z seen in the body tangent
+    w, V = np.linalg.eigh(info)
+    np.testing.assert_allclose(w, [(9.81 / 0.5) ** 2] * 2 + [1e4], rtol=1e-12)
+    assert abs(abs(V[:, 2] @ u) - 1) < 1e-12  # the stiff direction is the yaw
+    # A small turn-on spread: tilt as firm as the yaw prior, never firmer.
+    np.testing.assert_allclose(start_attitude_information(R0, 1e4, 9.81, 1e-3), 1e4 * np.eye(3), atol=1e-8)

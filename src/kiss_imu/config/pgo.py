@@ -39,7 +39,8 @@ class PgoParams(Section):
                                 "static_rate counts as the static start (gravity and the gyro bias prior)")
     static_rate: float = Field(0.02, gt=0, le=1.0, description="rotation rate bound of the static start [rad/s]")
     # Prior on the first node (fixes the gauge: position, yaw; anchors the gravity-aligned attitude).
-    prior_rot: float = Field(1e4, gt=0, le=1e14, description="prior information on the first node's attitude [1/rad^2]")
+    prior_rot: float = Field(1e4, gt=0, le=1e14, description="prior information on the first node's yaw [1/rad^2]; roll and pitch get "
+                             "(gravity / the unit's accel turn-on spread)^2, at most this")
     prior_vel: float = Field(1e2, gt=0, le=1e14, description="prior information on the first node's velocity [s^2/m^2]")
     prior_pos: float = Field(1e6, gt=0, le=1e14, description="prior information on the first node's position [1/m^2]")
     robust: Literal["none", "huber", "cauchy"] = Field("huber", description="robust kernel on ICP factors")

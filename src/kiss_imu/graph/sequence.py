@@ -13,8 +13,9 @@ then every edge's t_j); edge e joins nodes e and e+1. Per edge:
 - an ICP between-pose factor where the edge is usable (ok, not withheld by an outage, with a
   finite positive-definite information): each edge's registration information times w1, or
   eq. 11's overlap times kappa; Huber-robust by default.
-The first node has a prior on its state and on its biases (the gyro's measured over a static
-start where there is one, else zero with the unit's turn-on spread). Then, per recording,
+The first node has a prior on its state (its yaw fixes the gauge; its roll and pitch only as well as
+the accelerometer's turn-on bias allows) and on its biases (the gyro's measured over a static start
+where there is one, else zero with the unit's turn-on spread). Then, per recording,
 variance-component estimation (graph/variance.py) rescales the ICP rotation and translation
 information so that each group's residuals match its redundancy, and the graph is solved again.
 Edges the IMU stream does not cover (a recording whose IMU starts late or stops early) are
@@ -41,7 +42,7 @@ from kiss_imu.information.table import has_information, information_from_table
 
 log = logging.getLogger(__name__)
 
-__all__ = ["EDGE_COLUMNS", "NODE_COLUMNS", "Edges", "Weights", "Solver", "SequenceResult",
+__all__ = ["EDGE_COLUMNS", "NODE_COLUMNS", "Edges", "Weights", "Solver", "SequenceResult", "start_attitude_information",
            "PgoOutput", "edges_to_poses", "solve_sequence", "run_pgo", "nodes_frame", "states_from_nodes"]
 
 EDGE_COLUMNS = ["edge", "t_i_ns", "t_j_ns", "x", "y", "z", "qx", "qy", "qz", "qw", "ok"]
@@ -222,6 +223,20 @@ def _positive_definite(info: np.ndarray) -> np.ndarray:
     return out
 
 
+def start_attitude_information(R0: np.ndarray, prior_rot: float, gravity: float, accel_bias_sigma: float) -> np.ndarray:
+    """3x3 prior information on the first node's attitude (body-frame tangent, Log(R0^T R)).
+
+    Yaw is the gauge: `prior_rot` about world z. Roll and pitch come from gravity, which the
+    accelerometer measures only up to its bias: a horizontal bias b reads as a tilt of b / g, and
+    only later rotations tell the two apart. So the tilt's information is (g / sigma_b)^2 from the
+    unit's turn-on spread (at most prior_rot); pinning it tighter at a start estimate that carries
+    the bias held the whole graph at a wrong tilt (docs/math.md)."""
+    u = np.asarray(R0, np.float64).T @ np.array([0.0, 0.0, 1.0])
+    uu = np.outer(u, u)
+    tilt = min(prior_rot, (gravity / accel_bias_sigma) ** 2)
+    return prior_rot * uu + tilt * (np.eye(3) - uu)
+
+
 def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edges: Edges, noise: ImuNoise,
                    weights: Weights, *, eta: np.ndarray | None = None, withheld: np.ndarray | None = None,
                    solver: Solver = Solver(), bias_prior_scale: float = 1.0, init: States | None = None,
@@ -303,8 +318,10 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
     gyro_sigma = None
     if n_still:  # the static start measured the gyro bias: its sigma is the noise averaged over it
         gyro_sigma = float(np.hypot(noise.gyro_noise_density / np.sqrt(T_static), noise.gyro_random_walk * np.sqrt(T_static)))
-    prior = Prior(init.R[0].copy(), init.p[0].copy(), init.v[0].copy(),
-                  np.diag([solver.prior_rot] * 3 + [solver.prior_vel] * 3 + [solver.prior_pos] * 3), 0,
+    prior_info = np.diag([solver.prior_rot] * 3 + [solver.prior_vel] * 3 + [solver.prior_pos] * 3)
+    prior_info[:3, :3] = start_attitude_information(init.R[0], solver.prior_rot, solver.gravity,
+                                                    noise.accel_bias_sigma * bias_prior_scale)
+    prior = Prior(init.R[0].copy(), init.p[0].copy(), init.v[0].copy(), prior_info, 0,
                   b0, noise.bias_prior_information(gyro_sigma, bias_prior_scale))
     repre = Repreintegration(lambda k, b: integrate(k, b, False), solver.repreintegrate_gyro, solver.repreintegrate_acc)
     kw = dict(robust=solver.robust, robust_scale=solver.robust_scale, gravity=g, max_iterations=solver.max_iterations,
