@@ -63,11 +63,63 @@ def validate_cmd(path: Annotated[Path, typer.Argument(help="params file")] = Pat
 
 
 @app.command("inspect")
-def inspect_cmd(bag: Annotated[Path, typer.Argument(help="a ROS1 .bag, or a ROS2 bag directory / .mcap / .db3")]) -> None:
-    """Print a bag's topics, types, counts, rates and each PointCloud2 topic's fields."""
+def inspect_cmd(
+    bag: Annotated[Path, typer.Argument(help="a ROS1 .bag, or a ROS2 bag directory / .mcap / .db3")],
+    lidar_topic: Annotated[Optional[str], typer.Option(help="PointCloud2 topic for the entry")] = None,
+    imu_topic: Annotated[Optional[str], typer.Option(help="Imu topic for the entry")] = None,
+    params: Annotated[Path, typer.Option(help="params file (its directory roots the paths)")] = Path("params.yaml"),
+) -> None:
+    """Print a bag's topics, fields, what a sample of sweeps and IMU messages implies, and its entry."""
     from kiss_imu.io.inspect import inspect_bag
+    from kiss_imu.onboard.entry import Choices
+    from kiss_imu.onboard.report import format_entry, format_survey
+    from kiss_imu.onboard.survey import survey_bag
     try:
-        typer.echo(inspect_bag(bag))
+        s = survey_bag(bag)
+        text = [inspect_bag(bag), *format_survey(s),
+                *format_entry(s, Choices(lidar_topic=lidar_topic, imu_topic=imu_topic), params.resolve().parent)]
+        typer.echo("\n".join(text))
+    except KissImuError as exc:
+        _fail(exc)
+
+
+@app.command("add")
+def add_cmd(
+    bag: Annotated[Path, typer.Argument(help="a ROS1 .bag, or a ROS2 bag directory")],
+    dataset: Annotated[str, typer.Option(help="dataset the sequence belongs to (new or existing)")],
+    role: Annotated[str, typer.Option(help="train (seen) or test (unseen)")],
+    key: Annotated[Optional[str], typer.Option(help="sequence key (default: the bag's name)")] = None,
+    lidar_topic: Annotated[Optional[str], typer.Option(help="PointCloud2 topic, if the bag has several")] = None,
+    imu_topic: Annotated[Optional[str], typer.Option(help="Imu topic, if the bag has several")] = None,
+    extrinsic: Annotated[Optional[tuple[float, float, float, float, float, float, float]], typer.Option(
+        help="pose of the LiDAR in the IMU frame: x y z qx qy qz qw")] = None,
+    extrinsic_from_tf: Annotated[bool, typer.Option(help="take T_imu_lidar from /tf_static")] = False,
+    gt: Annotated[Optional[str], typer.Option(help="ground-truth file in the recording's directory (or topic)")] = None,
+    gt_format: Annotated[str, typer.Option(help="tum | kitti | csv | topic")] = "tum",
+    gt_frame: Annotated[str, typer.Option(help="whose pose the ground truth gives: imu | lidar")] = "imu",
+    gt_times: Annotated[Optional[str], typer.Option(help="KITTI: times file")] = None,
+    accel_unit: Annotated[Optional[str], typer.Option(help="m/s^2 | g (default: from |a| at rest)")] = None,
+    gyro_unit: Annotated[Optional[str], typer.Option(help="rad/s | deg/s (default rad/s)")] = None,
+    time_unit: Annotated[Optional[str], typer.Option(help="unit of the per-point time: s | ms | us | ns")] = None,
+    platform: Annotated[str, typer.Option(help="new dataset: wheeled | legged | handheld")] = "wheeled",
+    imu_noise_like: Annotated[Optional[str], typer.Option(
+        help="new dataset: copy imu_noise from this dataset of params.yaml or conf/dataset preset")] = None,
+    imu_noise: Annotated[Optional[tuple[float, float, float, float, float, float]], typer.Option(
+        help="new dataset: gyro_noise_density gyro_random_walk accel_noise_density accel_random_walk "
+             "gyro_bias_sigma accel_bias_sigma")] = None,
+    params: Annotated[Path, typer.Option(help="params file to append to")] = Path("params.yaml"),
+    conf: Annotated[Path, typer.Option(help="config directory (presets for --imu-noise-like)")] = Path("conf"),
+) -> None:
+    """Append a validated sequences.<key> entry for BAG (and its dataset, if new) to params.yaml."""
+    from kiss_imu.onboard.add import add_recording
+    from kiss_imu.onboard.entry import Choices
+    choices = Choices(dataset=dataset, role=role, key=key, lidar_topic=lidar_topic, imu_topic=imu_topic,
+                      extrinsic=list(extrinsic) if extrinsic else None, extrinsic_from_tf=extrinsic_from_tf,
+                      gt=gt, gt_format=gt_format, gt_frame=gt_frame, gt_times=gt_times, accel_unit=accel_unit,
+                      gyro_unit=gyro_unit, time_unit=time_unit)
+    try:
+        typer.echo(add_recording(bag, choices, params, conf, platform, imu_noise_like,
+                                 list(imu_noise) if imu_noise else None))
     except KissImuError as exc:
         _fail(exc)
 
