@@ -5,47 +5,21 @@ does nothing, editing one sequence's seed dirties only that sequence's stages (a
 aggregate stages downstream of it), and rerunning a stage gives byte-identical outputs.
 """
 
-import os
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import yaml
 
-ROOT = Path(__file__).resolve().parent.parent
-BIN = Path(sys.executable).parent
+from scratch import BIN, copy_project, run
 
 pytestmark = pytest.mark.slow
 
 
-def _run(cmd, cwd, timeout=900):
-    env = {k: v for k, v in os.environ.items() if not k.lower().startswith("kiss_icp_")}
-    env["PATH"] = f"{BIN}:{env.get('PATH', '')}"
-    env["DVC_NO_ANALYTICS"] = "1"
-    res = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
-    assert res.returncode == 0, f"{' '.join(cmd)} failed:\n{res.stdout[-4000:]}\n{res.stderr[-4000:]}"
-    return res.stdout + res.stderr
-
-
 @pytest.fixture(scope="module")
 def project(tmp_path_factory):
-    dst = tmp_path_factory.mktemp("proj")
-    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT,
-                           capture_output=True, text=True, check=True).stdout.split()
-    for f in files:
-        src = ROOT / f
-        if src.is_file():
-            (dst / f).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dst / f)
-    for p in ("dvc.lock",):
-        (dst / p).unlink(missing_ok=True)
-    _run(["git", "init", "-q"], dst)
-    _run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "add", "-A"], dst)
-    _run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init"], dst)
-    _run([str(BIN / "kiss-imu"), "params", "dataset=tiny"], dst)
-    _run(["dvc", "repro"], dst, timeout=1200)
+    dst = copy_project(tmp_path_factory.mktemp("proj"))
+    run([str(BIN / "kiss-imu"), "params", "dataset=tiny"], dst)
+    run(["dvc", "repro"], dst, timeout=1200)
     return dst
 
 
@@ -69,7 +43,7 @@ def test_repro_writes_every_artifact(project):
 
 
 def test_second_repro_is_noop_and_seed_edit_is_local(project):
-    out = _run(["dvc", "status"], project)
+    out = run(["dvc", "status"], project)
     assert "up to date" in out.lower(), out
     params_path = project / "params.yaml"
     original = params_path.read_text()
@@ -78,7 +52,7 @@ def test_second_repro_is_noop_and_seed_edit_is_local(project):
     params["simulation"]["sequences"][seq]["seed"] += 1
     params_path.write_text(yaml.safe_dump(params, sort_keys=False))
     try:
-        status = yaml.safe_load(_run(["dvc", "status", "--json"], project) or "{}") or {}
+        status = yaml.safe_load(run(["dvc", "status", "--json"], project) or "{}") or {}
     finally:
         params_path.write_text(original)
     changed = set(status)
@@ -97,7 +71,7 @@ def test_evaluation_param_dirties_only_evaluate_and_report(project):
     params["evaluate"]["kappa_p"] *= 2
     params_path.write_text(yaml.safe_dump(params, sort_keys=False))
     try:
-        status = yaml.safe_load(_run(["dvc", "status", "--json"], project) or "{}") or {}
+        status = yaml.safe_load(run(["dvc", "status", "--json"], project) or "{}") or {}
     finally:
         params_path.write_text(original)
     names = {name.split("@")[0] for name in status}
@@ -112,7 +86,7 @@ def test_refine_param_dirties_only_refine_and_what_reads_it(project):
     params["refine"]["enabled"] = False
     params_path.write_text(yaml.safe_dump(params, sort_keys=False))
     try:
-        status = yaml.safe_load(_run(["dvc", "status", "--json"], project) or "{}") or {}
+        status = yaml.safe_load(run(["dvc", "status", "--json"], project) or "{}") or {}
     finally:
         params_path.write_text(original)
     # Changed directly: the refine stage of every sequence, not icp or pgo (its own params section).
@@ -132,6 +106,6 @@ def test_forced_rerun_is_byte_identical(project):
     params = yaml.safe_load((project / "params.yaml").read_text())
     seq = next(iter(params["sequences"]))
     for stage in (f"simulate@{seq}", f"extract@{seq}", f"icp@{seq}", f"refine@{seq}"):
-        _run(["dvc", "repro", "-f", "-s", stage], project)
+        run(["dvc", "repro", "-f", "-s", stage], project)
     after = _lock_outs(project)
     assert before == after

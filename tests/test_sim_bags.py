@@ -9,25 +9,12 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from kiss_imu.config.sim import SimulationParams
 from kiss_imu.io.tum import read_tum
 from kiss_imu.sim.bag_writer import ouster_points, velodyne_points
 from kiss_imu.sim.simulate import build, sweeps, write_sequence
+from simconf import sim_params
 
 DTYPES = {2: "u1", 4: "<u2", 6: "<u4", 7: "<f4", 8: "<f8"}
-
-
-def sim_params(fmt: str, layout: str, imu_errors: bool = False) -> SimulationParams:
-    vel = layout == "velodyne"
-    return SimulationParams.model_validate({
-        "scenes": {"g": {"kind": "garden", "margin_m": 10.0, "trees_per_ha": 150.0, "walls": 2}},
-        "platforms": {"p": {"kind": "wheeled" if vel else "quadruped", "speed_mps": 1.0}},
-        "units": {"u": {"rate_hz": 200.0, "topic": "/imu/data" if vel else "/ouster/imu"}},
-        "lidars": {"l": {"layout": layout, "beams": 16 if vel else 8, "columns": 120 if vel else 64,
-                         "topic": "/velodyne_points" if vel else "/ouster/points",
-                         "point_step": 22 if vel else 48}},
-        "sequences": {"s": {"scene": "g", "platform": "p", "unit": "u", "lidar": "l", "seed": 5,
-                            "duration_s": 3.5, "rest_s": 1.0, "format": fmt, "imu_errors": imu_errors}}})
 
 
 def read_all(bag: Path):

@@ -103,7 +103,8 @@ def survey_bag(path: str | Path, n_sweeps: int = 20, n_imu: int = 4000) -> BagSu
         imus = {t.topic: _survey_imu(reader, path, t.topic, t.count, n_imu) for t in topics if t.msgtype == IMU}
         edges: list = []
         tf = [c for c in reader.connections if c.topic == "/tf_static" and c.msgtype == TF]
-        for _, _, msg in iter_messages(reader, path, tf):
+        # An empty connection list would make rosbags read every message: only ask when there is one.
+        for _, _, msg in iter_messages(reader, path, tf) if tf else ():
             edges += _tf_edges(msg)
     return BagSurvey(path, clouds, imus, edges, n_sweeps, n_imu)
 

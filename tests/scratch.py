@@ -1,0 +1,38 @@
+"""A scratch copy of the project (tracked and untracked-not-ignored files, a fresh git repo) and a
+runner for its commands, for tests that run DVC or the CLI the way a user does."""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+
+
+def run(cmd, cwd, timeout=900, ok=True):
+    """Run `cmd` in `cwd` with the venv first on PATH; assert success (unless ok=False); stdout + stderr."""
+    env = {k: v for k, v in os.environ.items() if not k.lower().startswith("kiss_icp_")}
+    env["PATH"] = f"{BIN}:{env.get('PATH', '')}"
+    env["DVC_NO_ANALYTICS"] = "1"
+    res = subprocess.run([str(c) for c in cmd], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+    if ok:
+        assert res.returncode == 0, f"{' '.join(map(str, cmd))} failed:\n{res.stdout[-4000:]}\n{res.stderr[-4000:]}"
+    return res.stdout + res.stderr if ok else res
+
+
+def copy_project(dst: Path, drop=("dvc.lock",)) -> Path:
+    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT,
+                           capture_output=True, text=True, check=True).stdout.split()
+    for f in files:
+        src = ROOT / f
+        if src.is_file():
+            (dst / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst / f)
+    for p in drop:
+        (dst / p).unlink(missing_ok=True)
+    run(["git", "init", "-q"], dst)
+    run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "add", "-A"], dst)
+    run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init"], dst)
+    return dst
