@@ -109,3 +109,33 @@ def test_forced_rerun_is_byte_identical(project):
         run(["dvc", "repro", "-f", "-s", stage], project)
     after = _lock_outs(project)
     assert before == after
+
+
+def test_own_recording_walkthrough(project):
+    """README's walkthrough on the run graph: a recording added with `kiss-imu add` as a test sequence of
+    an existing dataset reruns only its own stages, the dataset's motion distances and the report."""
+    import re
+
+    from simconf import sim_params
+    from kiss_imu.sim.simulate import write_sequence
+    params_path = project / "params.yaml"
+    dataset = next(iter(yaml.safe_load(params_path.read_text())["datasets"]))
+    key = "own_mcap"
+    rec = project / "data" / "recordings" / key
+    rec.mkdir(parents=True)
+    write_sequence(sim_params("mcap", "ouster"), "s", rec)
+    assert "from_tf_static: true" in run([str(BIN / "kiss-imu"), "inspect", rec / "recording"], project)
+    original = params_path.read_text()
+    run([str(BIN / "kiss-imu"), "add", rec / "recording", "--dataset", dataset, "--role", "test", "--key", key,
+         "--gt", rec / "gt.tum"], project)
+    own = {f"{s}@{key}" for s in ("extract", "icp", "pgo", "refine", "select", "evaluate")}
+    try:
+        status = yaml.safe_load(run(["dvc", "status", "--json"], project) or "{}") or {}
+        assert set(status) == own | {"report"}, sorted(status)  # report: params `sequences` changed
+        ran = set(re.findall(r"Running stage '([^']+)'", run(["dvc", "repro"], project, timeout=600)))
+        assert ran == own | {f"motion@{dataset}", "report"}, sorted(ran)
+        assert key in (project / "reports" / "index.html").read_text()
+        metrics = project / "data" / "eval" / dataset / "test" / key / "metrics.json"
+        assert metrics.exists()
+    finally:
+        params_path.write_text(original)

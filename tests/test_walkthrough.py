@@ -1,7 +1,7 @@
 """README's "your own recording" walkthrough on a simulated bag of each format (ROS1, sqlite3, MCAP).
 
-Each case runs what a user types in a scratch copy of the project: `kiss-imu inspect BAG`, `kiss-imu add
-BAG ...`, then `dvc repro -s extract@<key>`, and checks (a) inspect reports the layout the simulator
+Each case runs what a user types in a scratch copy of the project: `kiss-imu inspect BAG` and `kiss-imu add
+BAG ...` (in-process, through the same typer app), then the extraction of the entry add wrote, and checks (a) inspect reports the layout the simulator
 wrote, (b) add appended an entry and left every other line of params.yaml as it was, (c) the entry
 extracts the bag correctly, (d) the stage graph after add differs from the one before only in the new
 sequence's stages and the dataset-level stages they feed: that set is what `dvc repro` reruns (DVC
@@ -15,11 +15,14 @@ import numpy as np
 import pytest
 import yaml
 
-from scratch import BIN, ROOT, copy_project, run
-from simconf import sim_params
-from kiss_imu.sim.simulate import write_sequence
+from typer.testing import CliRunner
 
-KISS = str(BIN / "kiss-imu")
+from scratch import ROOT, copy_project
+from simconf import sim_params
+from kiss_imu.cli import app
+from kiss_imu.config import load_params
+from kiss_imu.io.extract import extract_sequence
+from kiss_imu.sim.simulate import write_sequence
 PER_SEQUENCE = ("extract", "icp", "pgo", "refine", "select", "evaluate")
 
 
@@ -68,6 +71,19 @@ CASES = {  # format: (LiDAR layout, dataset (existing in params.yaml or new), ro
 }
 
 
+def kiss(args, cwd, code=0):
+    """`kiss-imu ARGS` run in `cwd`; asserts the exit code, returns the result (output: stdout + stderr)."""
+    import os
+    old = os.getcwd()
+    os.chdir(cwd)
+    try:
+        res = CliRunner().invoke(app, [str(a) for a in args])
+    finally:
+        os.chdir(old)
+    assert res.exit_code == code, (res.exit_code, res.output, res.exception)
+    return res
+
+
 @pytest.mark.parametrize("fmt", sorted(CASES))
 def test_inspect_add_extract(tmp_path, fmt):
     layout, dataset, role = CASES[fmt]
@@ -79,7 +95,7 @@ def test_inspect_add_extract(tmp_path, fmt):
     meta = write_sequence(sim, "s", rec_dir)
     bag = rec_dir / ("recording.bag" if fmt == "ros1" else "recording")
 
-    text = run([KISS, "inspect", bag], project)
+    text = kiss(["inspect", bag], project).output
     assert ("stamp: end" if layout == "velodyne" else "stamp: start") in text, text
     assert ("organised 8 x 64" if layout == "ouster" else "unorganised (height 1)") in text
     assert "-> unit m/s^2" in text
@@ -90,8 +106,8 @@ def test_inspect_add_extract(tmp_path, fmt):
     before_text = (project / "params.yaml").read_text()
     before = stage_signatures(project)
     extra = ["--imu-noise-like", "diter", "--platform", "legged"] if dataset == "own_legged" else []
-    out = run([KISS, "add", bag, "--dataset", dataset, "--role", role, "--key", key,
-               "--gt", rec_dir / "gt.tum", *extra], project)
+    out = kiss(["add", bag, "--dataset", dataset, "--role", role, "--key", key,
+                "--gt", rec_dir / "gt.tum", *extra], project).output
     assert f"added sequences.{key}" in out
     after_text = (project / "params.yaml").read_text()
     # Every line the user had is still there, in order (dataset_names grows by the new name).
@@ -110,8 +126,8 @@ def test_inspect_add_extract(tmp_path, fmt):
         expected |= {f"evaluate@{k}" for k, s in params["sequences"].items() if s["dataset"] == dataset}
     assert rerun_set(before, stage_signatures(project)) == expected
 
-    run(["dvc", "repro", "-s", f"extract@{key}"], project, timeout=300)
-    summary = json.loads((project / "data" / "extract" / dataset / role / key / "extract.json").read_text())
+    seq = load_params(project / "params.yaml").sequences[key]
+    summary = extract_sequence(project / seq.root / seq.bag, seq, tmp_path / "extract", project / seq.root, key)
     assert summary["lidar"]["scans_kept"] == meta["counts"]["sweeps"] == 35
     assert summary["extrinsic_source"] == "tf_static"
     np.testing.assert_allclose(np.reshape(summary["T_imu_lidar"], (4, 4))[:3, 3], T[:3], atol=1e-9)
@@ -129,12 +145,11 @@ def test_add_refuses_an_ambiguous_bag_naming_the_flag(tmp_path):
     project.mkdir()
     params = project / "params.yaml"
     params.write_text((ROOT / "params.yaml").read_text())
-    res = run([KISS, "add", rec.path, "--dataset", "wheeled", "--role", "test", "--extrinsic", "0", "0", "0",
-               "0", "0", "0", "1", "--params", params], project, ok=False)
-    assert res.returncode == 2
-    assert "--lidar-topic" in res.stderr and "/points" in res.stderr and "/points_rear" in res.stderr
+    res = kiss(["add", rec.path, "--dataset", "wheeled", "--role", "test", "--extrinsic", "0", "0", "0",
+                "0", "0", "0", "1", "--params", params], project, code=2)
+    assert "--lidar-topic" in res.output and "'/points'" in res.output and "'/points_rear'" in res.output
     assert params.read_text() == (ROOT / "params.yaml").read_text()
-    ok = run([KISS, "add", rec.path, "--dataset", "wheeled", "--role", "test", "--extrinsic", "0", "0", "0",
-              "0", "0", "0", "1", "--lidar-topic", "/points_rear", "--params", params], project)
-    assert "lidar /points_rear" in ok
+    ok = kiss(["add", rec.path, "--dataset", "wheeled", "--role", "test", "--extrinsic", "0", "0", "0",
+               "0", "0", "0", "1", "--lidar-topic", "/points_rear", "--params", params], project)
+    assert "lidar /points_rear" in ok.output
     assert yaml.safe_load(params.read_text())["sequences"]["rec"]["lidar"]["topic"] == "/points_rear"

@@ -1,0 +1,80 @@
+"""The committed dvc.lock is in step with params.yaml and dvc.yaml (README, 'dvc.lock').
+
+A fresh clone's `make run` rewrites dvc.lock from what it ran; it leaves `git status` clean only if
+the committed lock already says the same. Stage outputs' hashes cannot be checked without running
+the pipeline, but what a lock can fall behind on cheaply is checked here: the stages it lists, their
+commands, dependency and output paths, and every params value it recorded.
+"""
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _load(path: Path):
+    """Read YAML as DVC does (ruamel, YAML 1.2): PyYAML would read dvc.lock's 2e-05 as a string."""
+    from ruamel.yaml import YAML
+    return YAML(typ="safe", pure=True).load(path.read_text())
+
+
+@pytest.fixture(scope="module")
+def graph():
+    from dvc.dependency.param import ParamsDependency
+    from dvc.repo import Repo
+    lock = _load(ROOT / "dvc.lock")["stages"]
+    with Repo(str(ROOT)) as repo:
+        stages = {st.name: {"cmd": st.cmd,
+                            "deps": sorted(str(d.def_path) for d in st.deps if not isinstance(d, ParamsDependency)),
+                            "params": sorted(k for d in st.deps if isinstance(d, ParamsDependency) for k in d.params),
+                            "outs": sorted(str(o.def_path) for o in st.outs)}
+                  for st in repo.index.stages}
+    return lock, stages
+
+
+def _dotted(values, key):
+    for part in key.split("."):
+        values = values[part]
+    return values
+
+
+def test_lock_lists_exactly_the_stages_of_dvc_yaml(graph):
+    lock, stages = graph
+    assert sorted(lock) == sorted(stages), (sorted(set(stages) - set(lock)), sorted(set(lock) - set(stages)))
+    for name, st in stages.items():
+        assert lock[name]["cmd"] == st["cmd"], name
+        assert sorted(d["path"] for d in lock[name].get("deps", [])) == st["deps"], name
+        assert sorted(o["path"] for o in lock[name].get("outs", [])) == st["outs"], name
+
+
+def test_lock_params_equal_params_yaml(graph):
+    lock, stages = graph
+    params = _load(ROOT / "params.yaml")
+    for name, st in stages.items():
+        recorded = lock[name].get("params", {}).get("params.yaml", {})
+        assert sorted(recorded) == st["params"], name
+        for key, value in recorded.items():
+            assert value == _dotted(params, key), f"dvc.lock {name}: {key} = {value!r}, params.yaml has " \
+                                                  f"{_dotted(params, key)!r}: regenerate dvc.lock (make run)"
+
+
+def test_lock_source_dependencies_exist(graph):
+    """Dependencies that are tracked source (stages/, src/) exist: a renamed module leaves a stale lock."""
+    lock, _ = graph
+    for name, st in lock.items():
+        for d in st.get("deps", []):
+            if d["path"].startswith(("stages/", "src/")):
+                assert (ROOT / d["path"]).exists(), f"dvc.lock {name}: dependency {d['path']} does not exist"
+
+
+def test_gitignore_covers_what_make_run_writes(graph):
+    """Every output of every stage, and the side files stages write, are ignored by git: make run
+    leaves `git status` clean."""
+    import subprocess
+    _, stages = graph
+    paths = sorted({o for st in stages.values() for o in st["outs"]}) + [
+        "reports/timings/extract@x.json", "reports/icp/x.json", "reports/bench_icp.md", ".dvc/tmp/x", ".dvc/cache/x"]
+    res = subprocess.run(["git", "check-ignore", "--no-index", *paths], cwd=ROOT, capture_output=True, text=True)
+    ignored = set(res.stdout.split())
+    assert ignored == set(paths), sorted(set(paths) - ignored)
