@@ -68,6 +68,7 @@ def add_recording(bag: Path, choices: Choices, params_path: Path, conf: Path, pl
                  f"imu {entry.data['imu']['topic']}")
     lines.append("    your other lines are unchanged" if changed == 0 else
                  f"    note: {changed} of your existing lines were re-indented by the YAML round trip (values kept)")
-    lines.append(f"next: dvc repro   (runs extract@{entry.key} ... evaluate@{entry.key}, the dataset's "
-                 "gmm/motion/train stages it feeds, and report)")
+    feeds = "motion" if choices.role == "test" else "gmm, motion and train stages (and its evaluations)"
+    lines.append(f"next: dvc repro   (runs extract@{entry.key} ... evaluate@{entry.key}, the dataset's {feeds}, "
+                 "and report)")
     return "\n".join(lines)
