@@ -344,6 +344,44 @@ report:
   - [gmm, full]
   - [adaptive, full]
   significance: 0.05
+scaling:
+  default:
+    cpus: 1
+    memory_gb: 2
+  resources:
+    simulate:
+      cpus: 1
+      memory_gb: 2
+    extract:
+      cpus: 1
+      memory_gb: 2
+    icp:
+      cpus: 2
+      memory_gb: 2
+    pgo:
+      cpus: 1
+      memory_gb: 2
+    refine:
+      cpus: 2
+      memory_gb: 2
+    select:
+      cpus: 1
+      memory_gb: 2
+    gmm:
+      cpus: 1
+      memory_gb: 2
+    motion:
+      cpus: 1
+      memory_gb: 2
+    train:
+      cpus: 1
+      memory_gb: 4
+    evaluate:
+      cpus: 1
+      memory_gb: 2
+    report:
+      cpus: 1
+      memory_gb: 2
 sequences:
   wheeled_train:
     dataset: wheeled

@@ -11,6 +11,7 @@ defaults:
   - train: default
   - evaluate: default
   - report: default
+  - scaling: default
   - dataset: sim
   - _self_
 

@@ -19,6 +19,7 @@ from kiss_imu.config.evaluate import EvaluateParams, ReportParams
 from kiss_imu.config.gmm import GmmParams
 from kiss_imu.config.icp import IcpParams, OverlapParams, RefineParams
 from kiss_imu.config.pgo import PgoParams
+from kiss_imu.config.scaling import ScalingParams
 from kiss_imu.config.sequence import SequenceParams
 from kiss_imu.config.sim import SimulationParams
 from kiss_imu.config.train import TrainParams
@@ -43,6 +44,7 @@ class Params(Section):
     train: TrainParams = Field(default_factory=TrainParams)
     evaluate: EvaluateParams = Field(default_factory=EvaluateParams)
     report: ReportParams = Field(default_factory=ReportParams)
+    scaling: ScalingParams = Field(default_factory=ScalingParams)
 
     @model_validator(mode="after")
     def _cross_checks(self) -> "Params":
