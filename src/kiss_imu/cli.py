@@ -72,6 +72,31 @@ def inspect_cmd(bag: Annotated[Path, typer.Argument(help="a ROS1 .bag, or a ROS2
         _fail(exc)
 
 
+@app.command("repro")
+def repro_cmd(
+    targets: Annotated[Optional[list[str]], typer.Argument(help="stages or dvc.yaml files (default: all)")] = None,
+    jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="stages run at once as local processes")] = 1,
+    ray: Annotated[Optional[str], typer.Option(
+        "--ray", flag_value="auto", metavar="[ADDRESS]",
+        help="run each stage as a task on the Ray cluster at ADDRESS (alone: 'auto', the local one)")] = None,
+) -> None:
+    """Run the stale stages concurrently (DVC plans and records them, as `dvc repro` would)."""
+    from kiss_imu.repro import State, repro
+    try:
+        resources = None
+        if ray is not None:
+            from kiss_imu.config import load_params
+            scaling = load_params("params.yaml").scaling
+            resources = lambda stage: (scaling.for_stage(stage).cpus, scaling.for_stage(stage).memory_gb)  # noqa: E731
+        outcomes = repro(targets or [], jobs=jobs, use_ray=ray is not None, ray_address=ray, resources=resources)
+    except KissImuError as exc:
+        _fail(exc)
+    failed = [n for n, o in outcomes.items() if o.state in (State.FAILED, State.BLOCKED)]
+    if failed:
+        typer.echo(f"error: {len(failed)} stage(s) failed or not run: {', '.join(failed)}", err=True)
+        raise typer.Exit(1)
+
+
 def main() -> None:  # pragma: no cover - console entry
     sys.exit(app())
 

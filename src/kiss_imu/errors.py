@@ -15,3 +15,7 @@ class InputError(KissImuError):
 
 class ArtifactError(KissImuError):
     """An artifact written by an earlier stage is missing or has the wrong schema."""
+
+
+class ReproError(KissImuError):
+    """`kiss-imu repro` cannot plan, run or record a stage (names the stage and why)."""
