@@ -77,8 +77,8 @@ def repro_cmd(
     targets: Annotated[Optional[list[str]], typer.Argument(help="stages or dvc.yaml files (default: all)")] = None,
     jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="stages run at once as local processes")] = 1,
     ray: Annotated[Optional[str], typer.Option(
-        "--ray", flag_value="auto", metavar="[ADDRESS]",
-        help="run each stage as a task on the Ray cluster at ADDRESS (alone: 'auto', the local one)")] = None,
+        "--ray", metavar="ADDRESS",
+        help="run each stage as a task on the Ray cluster at ADDRESS ('auto': the one `ray start` began here)")] = None,
 ) -> None:
     """Run the stale stages concurrently (DVC plans and records them, as `dvc repro` would)."""
     from kiss_imu.repro import State, repro

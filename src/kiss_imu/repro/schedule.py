@@ -156,7 +156,7 @@ class Scheduler:
         self.outcomes[name].state = State.RUNNING
         self.outcomes[name].log = job.log
         self._running[self.executor.submit(job)] = name
-        self.progress.emit("start", name, f"({len(self._running)} running)")
+        self.progress.emit("start", name, f"({len(self._running)} in flight)")
 
     def _finish(self, name: str, fut: Future) -> None:
         out = self.outcomes[name]
