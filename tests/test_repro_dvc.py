@@ -4,6 +4,7 @@ real concurrency, failures that stop only their descendants, and a rerun that re
 import contextlib
 import hashlib
 import io
+import json
 from pathlib import Path
 
 import pytest
@@ -52,6 +53,10 @@ def test_parallel_run_leaves_the_lock_dvc_repro_leaves(tmp_path):
     assert run(["dvc", "status"], par).stdout.strip().startswith("Data and pipelines are up to date")
     # The stage commands saw DVC's environment.
     assert sorted((par / "ran" / p.name).read_text() for p in (par / "ran").iterdir()) == sorted(_lock_stages(par))
+    # The run's record for docs/scaling.md: every stage with its time, memory and CPU.
+    record = json.loads((par / "reports" / "repro" / "last_run.json").read_text())["stages"]
+    assert set(record) == set(_lock_stages(par))
+    assert all(r["state"] == "done" and r["cpu_seconds"] > 0 and r["max_rss_mb"] > 1 for r in record.values())
     clear_ran(par)
     again = repro(root=par, jobs=3, progress=_quiet())
     assert {o.state for o in again.values()} == {State.UNCHANGED} and ran(par) == []

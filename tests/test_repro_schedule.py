@@ -57,7 +57,7 @@ class FakeExecutor:
         def work():
             time.sleep(self.seconds.get(job.stage, 0.0))
             self.finished.append(job.stage)
-            return JobResult(job.stage, self.codes.get(job.stage, 0), 0.01, 1.0, "here")
+            return JobResult(job.stage, self.codes.get(job.stage, 0), 0.01, 1.0, 0.01, "here")
         return self._pool.submit(work)
 
     def cancel(self):

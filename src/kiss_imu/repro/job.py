@@ -30,6 +30,7 @@ class JobResult:
     returncode: int
     seconds: float
     max_rss_mb: float          # peak resident memory of the stage's process (its largest child)
+    cpu_seconds: float         # user + system time of the stage's processes: cores used = this / seconds
     host: str
 
 
@@ -46,7 +47,7 @@ def run_job(job: Job, on_spawn: Callable[[subprocess.Popen], None] | None = None
     log_path = Path(job.log)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     start = time.monotonic()
-    rc, rss_kb = 0, 0
+    rc, rss_kb, cpu = 0, 0, 0.0
     with log_path.open("w") as log:
         for cmd in job.commands:
             log.write(f"$ {cmd}\n")
@@ -56,10 +57,11 @@ def run_job(job: Job, on_spawn: Callable[[subprocess.Popen], None] | None = None
                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
             if on_spawn:
                 on_spawn(proc)
-            # wait4 gives the child's peak memory, which docs/scaling.md and the presets rest on.
+            # wait4 gives the child's peak memory and CPU time, which docs/scaling.md and the presets rest on.
             _, status, usage = os.wait4(proc.pid, 0)
             proc.returncode = rc = os.waitstatus_to_exitcode(status)
             rss_kb = max(rss_kb, usage.ru_maxrss)
+            cpu += usage.ru_utime + usage.ru_stime
             if rc != 0:
                 break
-    return JobResult(job.stage, rc, time.monotonic() - start, rss_kb / 1024.0, socket.gethostname())
+    return JobResult(job.stage, rc, time.monotonic() - start, rss_kb / 1024.0, cpu, socket.gethostname())

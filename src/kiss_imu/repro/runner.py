@@ -66,9 +66,10 @@ def repro(targets: Sequence[str] = (), *, root: str | Path = ".", jobs: int = 1,
 
 
 def _write_run(path: Path, outcomes: dict[str, Outcome], seconds: float) -> None:
-    """Per-stage state, seconds, peak memory and host of the last run (docs/scaling.md's source)."""
+    """Per-stage state, seconds, peak memory, CPU time and host of the last run (docs/scaling.md's source)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     rows = {name: {"state": o.state.value, "seconds": None if o.seconds is None else round(o.seconds, 3),
                    "max_rss_mb": None if o.max_rss_mb is None else round(o.max_rss_mb, 1),
+                   "cpu_seconds": None if o.cpu_seconds is None else round(o.cpu_seconds, 3),
                    "host": o.host, "message": o.message, "log": o.log} for name, o in outcomes.items()}
     path.write_text(json.dumps({"seconds": round(seconds, 3), "stages": rows}, indent=1) + "\n")

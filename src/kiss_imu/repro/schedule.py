@@ -70,6 +70,7 @@ class Outcome:
     message: str = ""
     log: str | None = None
     max_rss_mb: float | None = None
+    cpu_seconds: float | None = None
     host: str | None = None
 
 
@@ -93,7 +94,6 @@ class Scheduler:
         heapq.heapify(self._ready)
         self._queue: list[tuple[int, str]] = []
         self._running: dict[Future, str] = {}
-        self._jobs: dict[str, Job] = {}
         self._cursor = 0
 
     # -- main loop ---------------------------------------------------------------------------
@@ -152,7 +152,6 @@ class Scheduler:
             self.progress.emit("restored", name, "(from the run cache, or no command)")
             self._record(name)
             return
-        self._jobs[name] = job
         self.outcomes[name].state = State.RUNNING
         self.outcomes[name].log = job.log
         self._running[self.executor.submit(job)] = name
@@ -165,7 +164,7 @@ class Scheduler:
         except Exception as exc:  # noqa: BLE001 - a lost worker, a cancelled task
             self._fail(name, f"its task did not complete: {exc}")
             return
-        out.seconds, out.max_rss_mb, out.host = res.seconds, res.max_rss_mb, res.host
+        out.seconds, out.max_rss_mb, out.cpu_seconds, out.host = res.seconds, res.max_rss_mb, res.cpu_seconds, res.host
         if res.returncode != 0:
             self._fail(name, f"its command exited with status {res.returncode} after {res.seconds:.1f} s")
             return
