@@ -213,7 +213,5 @@ stages:
           cache: false
       - reports/metrics.csv:
           cache: false
-      - reports/timings.csv:
-          cache: false
       - reports/ttests.csv:
           cache: false

@@ -3,7 +3,9 @@
 Reads what exists and says in the page what does not, so it can run while other stages
 are unfinished. CSVs: metrics.csv (sequence, role, variant, metric, value; the pgo stage's
 end-of-sequence IMU bias estimates as variant `pgo`), ttests.csv
-(paired t-tests on per-pose APE), timings.csv (from reports/timings/*.json).
+(paired t-tests on per-pose APE). Beside them, not DVC outputs because they change between
+identical runs: run.html (git commit, package versions, stage timings) and timings.csv (from
+reports/timings/*.json).
 """
 
 from __future__ import annotations
@@ -40,6 +42,8 @@ def main(params, argv):
     write_text(report.html, layout.REPORTS / "index.html")
     write_text(csv_text(report.metrics_rows, METRICS_COLUMNS), layout.REPORTS / "metrics.csv")
     write_text(csv_text(report.ttest_rows, TTEST_COLUMNS), layout.REPORTS / "ttests.csv")
+    # Side files, not DVC outputs: they change between identical runs (docs/report.md).
+    write_text(report.run_html, layout.REPORTS / "run.html")
     write_text(csv_text(report.timing_rows, TIMING_COLUMNS), layout.REPORTS / "timings.csv")
 
 

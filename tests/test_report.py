@@ -323,7 +323,7 @@ def test_every_figure_present(synthetic):
                 "bias-accel-seq_b"}
     assert set(ids) == expected
     assert "cannot be drawn" not in report.html
-    assert "no-such-package-xyz</td><td>not installed" in report.html
+    assert "no-such-package-xyz</td><td>not installed" in report.run_html
 
 
 def test_report_builds_with_every_piece_missing(tmp_path):
@@ -463,3 +463,18 @@ def test_bias_claim_fails_and_degenerate_cases(tmp_path):
     s.bias_truth = read_biases(tmp_path / "truth.parquet", "truth").assign(**{c: 0.0 for c in BIAS_COLS})
     line = bias_check_line(s, bias_check(s))
     assert "cannot be checked" in line and "claim-holds" not in line
+
+
+def test_page_depends_on_params_and_data_only_and_provenance_goes_to_run_html(synthetic):
+    """index.html is a DVC output: another commit, other package versions and other stage times
+    must leave it byte-identical (a fresh clone's run rewrites the same dvc.lock)."""
+    from dataclasses import replace
+    root, sequences, report = synthetic
+    _, datasets, run = load_all(root, [(s.key, s.role) for s in sequences])
+    first = build_report(sequences, datasets, replace(run, commit="a" * 40), VARIANTS, ReportParams())
+    other = replace(run, commit="0" * 40, packages={"numpy": "0.0"},
+                    timings=[{"stage": "icp@seq_a", "seconds": 123.4}])
+    again = build_report(sequences, datasets, other, VARIANTS, ReportParams())
+    assert again.html == first.html == report.html
+    assert "a" * 40 in first.run_html and "0" * 40 in again.run_html and "0" * 40 not in again.html
+    assert "icp@seq_a</td><td>123.4" in again.run_html and 'href="run.html"' in report.html

@@ -42,6 +42,7 @@ class Report:
     metrics_rows: list[dict] = field(default_factory=list)
     ttest_rows: list[dict] = field(default_factory=list)
     timing_rows: list[dict] = field(default_factory=list)
+    run_html: str = ""  # provenance page (reports/run.html): commit, packages, stage timings
 
 
 def _guard(what: str, fn: Callable[[], str]) -> str:
@@ -458,8 +459,23 @@ def bias_rows(s: SequenceInputs) -> list[dict]:
 
 
 def metadata_section(run: RunInputs) -> str:
-    parts = [f"<p>git commit: <code>{escape(run.commit)}</code></p>"]
-    parts.append(table(["package", "version"], sorted(run.packages.items()), table_id="packages"))
+    """The params this page was built from. The run's provenance (commit, package versions, stage
+    wall times) goes to run.html instead: it changes from run to run, and this page is a DVC output
+    whose hash must depend on params and data only (a fresh clone's run then rewrites the same
+    dvc.lock)."""
+    parts = ['<p>Commit, package versions and stage timings of the run that wrote this page: '
+             '<a href="run.html">run.html</a> (and timings.csv).</p>']
+    if run.params_text:
+        parts.append(f"<h3>params.yaml</h3><pre>{escape(run.params_text)}</pre>")
+    else:
+        parts.append(missing("params.yaml", run.problems.get("params", "empty")))
+    return "\n".join(parts)
+
+
+def provenance_page(title: str, run: RunInputs) -> str:
+    """run.html: what made this run (not a DVC output; differs between identical runs)."""
+    parts = [f"<p>git commit: <code>{escape(run.commit)}</code></p>",
+             table(["package", "version"], sorted(run.packages.items()), table_id="packages")]
     if run.timings:
         parts.append(table(["stage", "seconds"], [[t["stage"], t["seconds"]] for t in run.timings],
                            table_id="timings"))
@@ -467,11 +483,7 @@ def metadata_section(run: RunInputs) -> str:
         parts.append(f'<p class="note">sum of stage times: {total:.1f} s</p>')
     else:
         parts.append(missing("The stage timing table", run.problems.get("timings", "no reports/timings/*.json yet")))
-    if run.params_text:
-        parts.append(f"<h3>params.yaml</h3><pre>{escape(run.params_text)}</pre>")
-    else:
-        parts.append(missing("params.yaml", run.problems.get("params", "empty")))
-    return "\n".join(parts)
+    return page(f"{title}: run", section("Run provenance", "\n".join(parts), "provenance"))
 
 
 def long_rows(sequences: list[SequenceInputs]) -> list[dict]:
@@ -555,4 +567,5 @@ def build_report(sequences: list[SequenceInputs], datasets: list[DatasetInputs],
     body.append(section("Run metadata", metadata_section(run), "metadata"))
     if problems:
         body.append(section("Missing inputs", table(["piece", "why"], sorted(problems.items())), "missing"))
-    return Report(page(params.title, "\n".join(body)), long_rows(sequences), ttest_rows, list(run.timings))
+    return Report(page(params.title, "\n".join(body)), long_rows(sequences), ttest_rows, list(run.timings),
+                  provenance_page(params.title, run))
