@@ -37,7 +37,8 @@ def _expected(params, name: str, key: str) -> set[str]:
     if name == "evaluate":
         return {rel(layout.eval_dir(params, key))}
     if name == "report":
-        return {rel(layout.REPORTS / n) for n in ("index.html", "metrics.csv", "ttests.csv")  # run.html, timings.csv: side files}
+        # run.html and timings.csv are side files: they change between identical runs
+        return {rel(layout.REPORTS / n) for n in ("index.html", "metrics.csv", "ttests.csv")}
     raise AssertionError(f"stage {name} unknown to this test")
 
 
