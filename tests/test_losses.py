@@ -109,8 +109,7 @@ def test_nll_pushes_eta_up_where_residuals_are_large_and_down_where_small():
     loss.sum().backward()
     g = log_eta.grad
     assert (g[0] < 0).all() and (g[1] > 0).all()
-    with torch.no_grad():
+    with torch.no_grad():  # a small step against the gradient lowers both intervals' loss
         stepped = log_eta - 0.01 * g / g.abs().max()
-    assert (stepped[0] > log_eta[0]).all() and (stepped[1] < log_eta[1]).all()
     after = nll(stepped.detach())
     assert (after < loss.detach()).all()

@@ -478,3 +478,20 @@ def test_page_depends_on_params_and_data_only_and_provenance_goes_to_run_html(sy
     assert again.html == first.html == report.html
     assert "a" * 40 in first.run_html and "0" * 40 in again.run_html and "0" * 40 not in again.html
     assert "icp@seq_a</td><td>123.4" in again.run_html and 'href="run.html"' in report.html
+
+
+def test_full_vs_baseline_claim_fails_on_one_sequence_even_when_another_lacks_ape():
+    nan = float("nan")
+    roles = {"a": "test", "b": "test", "c": "test"}
+    table = {"a": {"full": {"ape_m": 0.5}, "baseline": {"ape_m": 0.4}},  # fails
+             "b": {"full": {"ape_m": nan}, "baseline": {"ape_m": 0.4}},  # missing
+             "c": {"full": {"ape_m": 0.1}, "baseline": {"ape_m": 0.4}}}
+    c = check_claims(table, roles)[0]
+    assert c.status == "does not hold"
+    assert c.detail == "a: full 0.500 m vs baseline 0.400 m (APE missing on ['b'])"
+    table["a"]["full"]["ape_m"] = 0.3  # no failure left: the missing one decides
+    c = check_claims(table, roles)[0]
+    assert c.status == "cannot be checked" and "['b']" in c.detail
+    table["b"]["full"]["ape_m"] = 0.2
+    c = check_claims(table, roles)[0]
+    assert c.status == "holds" and c.detail.startswith("a: 0.300 m < 0.400 m")

@@ -80,15 +80,16 @@ def check_claims(table: dict[str, dict[str, dict[str, float]]], roles: dict[str,
     pairs = [(s, val(s, "full", "ape_m"), val(s, "baseline", "ape_m")) for s in unseen]
     known = [(s, f, b) for s, f, b in pairs if np.isfinite(f) and np.isfinite(b)]
     text = "full has lower APE than baseline on every unseen sequence"
-    if not unseen or len(known) < len(pairs) or not known:
-        missing = [s for s, f, b in pairs if not (np.isfinite(f) and np.isfinite(b))]
+    missing = [s for s, f, b in pairs if not (np.isfinite(f) and np.isfinite(b))]
+    fails = [f"{s}: full {f:.3f} m vs baseline {b:.3f} m" for s, f, b in known if not f < b]
+    if fails:  # one failing sequence settles it, whatever else is missing
+        detail = "; ".join(fails) + (f" (APE missing on {missing})" if missing else "")
+        claims.append(Claim(text, "does not hold", detail))
+    elif not unseen or missing:
         claims.append(Claim(text, "cannot be checked",
                             "no unseen sequence" if not unseen else f"APE missing on {missing}"))
     else:
-        fails = [f"{s}: full {f:.3f} m vs baseline {b:.3f} m" for s, f, b in known if not f < b]
-        ok = [f"{s}: {f:.3f} m < {b:.3f} m" for s, f, b in known if f < b]
-        claims.append(Claim(text, "holds" if not fails else "does not hold",
-                            "; ".join(fails) if fails else "; ".join(ok)))
+        claims.append(Claim(text, "holds", "; ".join(f"{s}: {f:.3f} m < {b:.3f} m" for s, f, b in known)))
     # 2. mean RPE over unseen: gmm < plain
     text = "gmm has lower RPE than plain on average over unseen sequences"
     g = [val(s, "gmm", "rpe_m") for s in unseen]

@@ -319,7 +319,7 @@ def labels_section(sequences: list[SequenceInputs]) -> str:
     tbl = table(["sequence", "role", "labels", "ICP share", "ICP label error [m]", "PGO label error [m]",
                  "rotation error [deg]", "note"], rows, table_id="labels-table")
     fig = (svg.bar_chart(names, [("ICP", np.array(shares_icp)), ("PGO", np.array(shares_pgo))],
-                         "Pseudo-label source (higher symmetric overlap wins)", "share of edges", "label-shares")
+                         "Pseudo-label source (ICP where its overlap leads PGO's by pgo.selection_z standard errors, else PGO)", "share of edges", "label-shares")
            if names else missing("The label-source figure", "no pseudo-labels were loaded"))
     return tbl + fig + ('<p class="note">Label error: chosen relative pose of each edge against the ground '
                         "truth's relative pose (translation norm; mean rotation angle).</p>")
