@@ -31,8 +31,8 @@ from kiss_imu.io.artifacts import read_frame_checked, write_json, write_text
 from kiss_imu.model.network import save_model
 from kiss_imu.train import refresh as label_refresh
 from kiss_imu.train.dataset import (GT_COLUMNS, IMU_COLUMNS, LABEL_COLUMNS, NODE_COLUMNS, SequenceSamples,
-                                    build_interval_set, chain_segments, ground_truth_states,
-                                    pseudo_label_states, split_indices)
+                                    build_interval_set, ground_truth_states, pseudo_label_states,
+                                    split_segments)
 from kiss_imu.train.loop import fit
 
 log = logging.getLogger("kiss_imu.stage.train")
@@ -74,15 +74,13 @@ def sequence_states(params, seq: str, variant: str):
 
 
 def sequence_samples(seq, states, imu, weight_fn, p):
-    """Train and validation samples of one sequence (chronological split) and their counts."""
-    segs = chain_segments(states, p.segment_intervals)
-    usable = np.flatnonzero(segs.usable)
-    tr, va = split_indices(len(usable), p.val_fraction, p.data_ratio)
-    w = weight_fn(segs.t_i_ns, segs.t_j_ns)
+    """Train and validation samples of one sequence (split by edge, then segments) and their counts."""
+    fit, tr, val, va = split_segments(states, p.segment_intervals, p.val_fraction, p.data_ratio)
     t_ns, m = imu
-    parts = [SequenceSamples(seq, t_ns, m, segs.take(idx), w[idx]) for idx in (usable[tr], usable[va])]
-    counts = {"samples": len(segs), "usable": len(usable), "train": len(tr), "val": len(va),
-              "dropped": dict(segs.dropped)}
+    parts = [SequenceSamples(seq, t_ns, m, segs.take(idx), weight_fn(segs.t_i_ns, segs.t_j_ns)[idx])
+             for segs, idx in ((fit, tr), (val, va))]
+    counts = {"samples": len(fit) + len(val), "usable": int(fit.usable.sum() + val.usable.sum()),
+              "train": len(tr), "val": len(va), "dropped": dict(states.dropped)}
     return parts[0], parts[1], counts
 
 

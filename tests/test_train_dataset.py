@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -9,8 +11,8 @@ import torch
 
 from kiss_imu.errors import InputError
 from kiss_imu.lie import matrix_to_quat
-from kiss_imu.train.dataset import (build_interval_set, chain_segments, ground_truth_states,
-                                    pseudo_label_states, split_indices)
+from kiss_imu.train.dataset import (EdgeStates, build_interval_set, chain_segments, ground_truth_states,
+                                    pseudo_label_states, split_indices, split_segments)
 from test_train_sim import position, rotation, simulate, velocity
 
 
@@ -194,3 +196,33 @@ def test_intervals_outside_the_imu_or_over_a_gap_are_dropped_and_counted():
     assert len(ds) == len(st) - 1 - over_gap
     kept_overlap = np.minimum(ds.t_end_ns.numpy(), gap_hi) - np.maximum(ds.t_start_ns.numpy(), gap_lo)
     assert (kept_overlap <= 0).all()
+
+
+def _chain(n, unusable=()):
+    t = np.arange(n + 1, dtype=np.int64) * 100_000_000
+    eye, z = np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3))
+    ok = np.ones(n, bool)
+    ok[list(unusable)] = False
+    return EdgeStates(t[:-1], t[1:], eye, z, z, eye, z, z, ok, Counter())
+
+
+@pytest.mark.parametrize("length", [1, 3, 5])
+def test_split_by_edge_then_segments_shares_no_edge_between_train_and_validation(length):
+    edges = _chain(50, unusable=[7])
+    fit, tr, val, va = split_segments(edges, length, 0.2, 1.0)
+    spans = lambda segs, idx: [(a, b) for a, b in zip(segs.t_i_ns[idx], segs.t_j_ns[idx])]  # noqa: E731
+    last_train_end = max(b for _, b in spans(fit, tr))
+    first_val_start = min(a for a, _ in spans(val, va))
+    assert last_train_end <= first_val_start  # no shared edge, so no shared label
+    # validation is the tail 20 % of the 49 usable edges: 10 edges, length - 1 fewer segments
+    assert first_val_start == edges.t_i_ns[40] and len(va) == 10 - length + 1
+    assert all(b - a == length * 100_000_000 for a, b in spans(fit, tr) + spans(val, va))
+    # sliding segments made first and split afterwards would cross the boundary
+    old = chain_segments(edges, length)
+    ok = np.flatnonzero(old.usable)
+    old_tr, old_va = split_indices(len(ok), 0.2, 1.0)
+    crosses = old.t_j_ns[ok[old_tr]].max() > old.t_i_ns[ok[old_va]].min()
+    assert crosses == (length > 1)
+    if length == 1:  # the same samples as before for single intervals
+        np.testing.assert_array_equal(fit.t_i_ns[tr], old.t_i_ns[ok[old_tr]])
+        np.testing.assert_array_equal(val.t_i_ns[va], old.t_i_ns[ok[old_va]])

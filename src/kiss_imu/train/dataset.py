@@ -221,6 +221,26 @@ def split_indices(n: int, val_fraction: float, data_ratio: float) -> tuple[np.nd
     return np.arange(n_train), np.arange(n_fit, n)
 
 
+def split_segments(edges: EdgeStates, length: int, val_fraction: float, data_ratio: float):
+    """Chronological split by edge, then segments inside each part: no training segment shares an
+    edge (or its label) with a validation one, whatever `length` is.
+
+    The tail `val_fraction` of the usable edges is held out; segments of `length` edges are built on
+    either side of that boundary separately, and the first `data_ratio` share of the usable
+    training segments is kept. Returns (train segments, train indices, validation segments,
+    validation indices), indices into each part's segments. With length 1 this is split_indices
+    over the usable edges.
+    """
+    usable = np.flatnonzero(edges.usable)
+    _, va = split_indices(len(usable), val_fraction, 1.0)
+    boundary = int(usable[va[0]]) if len(va) else len(edges)
+    fit = chain_segments(edges.take(np.arange(boundary)), length)
+    val = chain_segments(edges.take(np.arange(boundary, len(edges))), length)
+    fit_ok = np.flatnonzero(fit.usable)
+    n_train = int(np.ceil(len(fit_ok) * data_ratio - 1e-9))
+    return fit, fit_ok[:n_train], val, np.flatnonzero(val.usable)
+
+
 @dataclass
 class SequenceSamples:
     """One sequence's IMU stream and its samples (edges or segments) to train on."""
