@@ -10,9 +10,9 @@ densities are the larger of the model's and these in-motion ones (`pgo.imu_noise
 Measured per axis as the residual of a local quadratic (Savitzky-Golay) fit over one LiDAR
 interval: what remains is the content a 0.1 s interval cannot resolve, whatever its cause.
 Treated as white noise, sigma = rms(residual) * sqrt(dt) (a sample of white noise of density
-sigma has variance sigma^2 / dt). For white noise alone the quadratic fit leaves slightly
-less than the full variance (by (n - 3) / n for an n-sample window): at rest this reads at or
-just below the datasheet value, so the model's densities stay in force there. Samples whose
+sigma has variance sigma^2 / dt). For white noise alone the fit leaves (1 - c0) of the variance,
+c0 the fit's centre weight (0.79 at 11 samples): at rest this reads just below the datasheet
+value, so the model's densities stay in force there. Samples whose
 window spans a gap in the stream are left out. No ground truth, no constant fitted to data.
 """
 
