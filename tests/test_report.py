@@ -251,22 +251,53 @@ def test_lidar_only_drawn_tested_and_outage_labelled(synthetic):
     for s in SEQS:
         assert {(s, "lidar_only", "baseline"), (s, "lidar_only", "full")} <= pairs
     t = next(r for r in report.ttest_rows if r["sequence"] == "seq_b" and (r["a"], r["b"]) == ("lidar_only", "full"))
-    assert t["mean_diff_m"] > 0 and t["p_value"] < 1e-10  # LiDAR alone drifts 4x more than full
+    assert t["mean_diff_m"] > 0  # LiDAR alone drifts 4x more than full
+    # A drift is one slow realisation: too few independent blocks on one sequence to test it.
+    assert t["blocks"] * t["block_poses"] <= t["n"] and np.isnan(t["p_value"]) == (t["blocks"] < 3)
     assert "lidar_only has no LiDAR in the span and no IMU: its 20 withheld edges are bridged" in report.html
 
 
-def test_paired_ttest_matches_textbook_formula(synthetic):
-    _, sequences, _ = synthetic
-    s = sequences[1]
-    errs = per_pose_ape(s.gt, s.trajectories, 0.01)
-    t = paired_ttest(errs, "baseline", "full")
-    d = errs["baseline"].errors - errs["full"].errors
-    tstat = d.mean() / (d.std(ddof=1) / np.sqrt(len(d)))
-    p = 2 * stats.t.sf(abs(tstat), len(d) - 1)
-    assert t.n == len(d) == 200
+def _pose_errors(e):
+    from kiss_imu.eval.metrics import PoseErrors
+    return PoseErrors(np.arange(len(e), dtype=np.int64) * 100_000_000, np.asarray(e, float), len(e), len(e))
+
+
+def test_paired_ttest_on_block_means_matches_textbook_formula():
+    rng = np.random.default_rng(5)
+    n = 600
+    common = rng.normal(0, 0.1, n).cumsum()  # both variants share a drifting error
+    a = common + rng.normal(0.02, 0.05, n)  # a is 2 cm worse, with white noise
+    b = common + rng.normal(0.0, 0.05, n)
+    t = paired_ttest({"a": _pose_errors(a), "b": _pose_errors(b)}, "a", "b")
+    d = a - b
+    x = d - d.mean()  # autocorrelation by its definition, O(n^2): an independent implementation
+    acf = np.array([(x[: n - k] * x[k:]).sum() for k in range(n)])
+    L = int(np.flatnonzero(acf <= 0)[0])
+    k = n // L
+    m = d[: k * L].reshape(k, L).mean(1)
+    tstat = m.mean() / (m.std(ddof=1) / np.sqrt(k))
+    assert (t.block, t.blocks, t.n) == (L, k, n) and L < 5  # white differences: short correlation
     assert t.mean_diff == pytest.approx(d.mean(), rel=1e-12)
-    assert t.p_value == pytest.approx(p, rel=1e-6, abs=1e-300)
-    assert t.p_value < 1e-10  # baseline drifts 5x more than full
+    assert t.p_value == pytest.approx(2 * stats.t.sf(abs(tstat), k - 1), rel=1e-9)
+    assert t.p_value < 1e-6
+
+
+def test_paired_ttest_keeps_its_level_on_autocorrelated_differences():
+    """Zero-mean AR(1) differences (phi 0.95, as APE along a trajectory): a per-pose ttest_rel
+    rejects most of the time at 5 %; the block test about as often as it should."""
+    rng = np.random.default_rng(6)
+    n, trials, rej_block, rej_pose = 1500, 300, 0, 0
+    for _ in range(trials):
+        e = np.zeros(n)
+        w = rng.normal(0, 0.01, n)
+        for i in range(1, n):
+            e[i] = 0.95 * e[i - 1] + w[i]
+        base = rng.normal(1.0, 0.1, n)
+        t = paired_ttest({"a": _pose_errors(base + e), "b": _pose_errors(base)}, "a", "b")
+        rej_block += bool(t.p_value < 0.05)
+        rej_pose += bool(stats.ttest_rel(base + e, base).pvalue < 0.05)
+    assert rej_pose / trials > 0.5
+    assert rej_block / trials < 0.12
 
 
 def test_label_errors_recover_the_known_offset(synthetic):

@@ -1,4 +1,4 @@
-"""Numbers the report derives: per-pose APE, paired t-tests, the paper's claims.
+"""Numbers the report derives: per-pose APE, paired t-tests on block means, the paper's claims.
 
 Pseudo-label errors come from kiss_imu.labels.label_errors (one implementation)."""
 
@@ -34,25 +34,50 @@ def per_pose_ape(gt: Trajectory, trajectories: dict[str, Trajectory], max_diff_s
 class PairedTest:
     a: str
     b: str
-    n: int
+    n: int  # poses both variants have
     mean_diff: float  # mean(err_a - err_b)
-    p_value: float
+    p_value: float  # t-test on block means; NaN with fewer than MIN_BLOCKS blocks
+    block: int = 1  # poses per block: the difference's correlation length
+    blocks: int = 0
+
+
+MIN_BLOCKS = 3
+
+
+def correlation_length(d: np.ndarray) -> int:
+    """Lags until the sample autocorrelation of d first drops to zero or below (at least 1):
+    APE differences along a trajectory drift, so neighbouring poses are far from independent."""
+    x = np.asarray(d, np.float64) - np.mean(d)
+    n = len(x)
+    if n < 2 or not np.any(x):
+        return 1
+    f = np.fft.rfft(x, 2 * n)
+    acf = np.fft.irfft(f * np.conj(f))[:n]
+    below = np.flatnonzero(acf <= 0)
+    return int(below[0]) if len(below) else n
 
 
 def paired_ttest(errors: dict[str, PoseErrors], a: str, b: str) -> PairedTest | None:
-    """scipy.stats.ttest_rel on the APE of poses both variants have (paired by time)."""
+    """Paired test of the APE of poses both variants have (paired by time) that respects their
+    autocorrelation: the differences are averaged over consecutive blocks of one correlation
+    length, and the block means, about independent, get a one-sample t-test (scipy). A per-pose
+    ttest_rel treated thousands of correlated poses as independent (p ~ 1e-160)."""
     if a not in errors or b not in errors:
         return None
     ea, eb = errors[a], errors[b]
     common, ia, ib = np.intersect1d(ea.t_ns, eb.t_ns, return_indices=True)
     if len(common) < 3:
         return PairedTest(a, b, len(common), float("nan"), float("nan"))
-    xa, xb = ea.errors[ia], eb.errors[ib]
-    d = xa - xb
+    d = ea.errors[ia] - eb.errors[ib]
     if np.allclose(d, 0.0, atol=1e-15):
-        return PairedTest(a, b, len(common), 0.0, 1.0)
-    res = stats.ttest_rel(xa, xb)
-    return PairedTest(a, b, len(common), float(d.mean()), float(res.pvalue))
+        return PairedTest(a, b, len(common), 0.0, 1.0, 1, len(common))
+    L = correlation_length(d)
+    k = len(d) // L
+    if k < MIN_BLOCKS:
+        return PairedTest(a, b, len(common), float(d.mean()), float("nan"), L, k)
+    means = d[: k * L].reshape(k, L).mean(axis=1)
+    res = stats.ttest_1samp(means, 0.0)
+    return PairedTest(a, b, len(common), float(d.mean()), float(res.pvalue), L, k)
 
 
 @dataclass(frozen=True)

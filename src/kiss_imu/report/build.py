@@ -17,7 +17,7 @@ import pandas as pd
 from kiss_imu.config.evaluate import ReportParams
 from kiss_imu.eval.metrics import aligned_positions
 from kiss_imu.report import svg
-from kiss_imu.report.analysis import (PAPER_NAMES, REFERENCE, check_claims, metric, paired_ttest,
+from kiss_imu.report.analysis import (MIN_BLOCKS, PAPER_NAMES, REFERENCE, check_claims, metric, paired_ttest,
                                       per_pose_ape)
 from kiss_imu.report.html import Raw, missing, page, section, table
 from kiss_imu.report.inputs import (ACCEL_BIAS_COLUMNS, GYRO_BIAS_COLUMNS, LOAD_ERRORS, DatasetInputs, RunInputs,
@@ -185,11 +185,16 @@ def sequence_section(s: SequenceInputs, variants: list[str], params: ReportParam
             if t is None:
                 continue
             sig = "yes" if np.isfinite(t.p_value) and t.p_value < params.significance else "no"
-            rows.append([f"{a} vs {b}", t.n, t.mean_diff, t.p_value, sig])
-            ttest_rows.append({"sequence": s.key, "role": s.role, "a": a, "b": b, "n": t.n,
-                               "mean_diff_m": t.mean_diff, "p_value": t.p_value})
-        tt = table(["pair", "poses", "mean(APE a - APE b) [m]", "p (paired t-test)", f"p < {params.significance}"],
-                   rows) if rows else '<p class="note">no variant pair of ttest_pairs is present</p>'
+            rows.append([f"{a} vs {b}", t.n, f"{t.blocks} x {t.block}", t.mean_diff, t.p_value, sig])
+            ttest_rows.append({"sequence": s.key, "role": s.role, "a": a, "b": b, "n": t.n, "blocks": t.blocks,
+                               "block_poses": t.block, "mean_diff_m": t.mean_diff, "p_value": t.p_value})
+        tt = table(["pair", "poses", "blocks x poses", "mean(APE a - APE b) [m]", "p (t-test on block means)",
+                    f"p < {params.significance}"], rows) if rows else \
+            '<p class="note">no variant pair of ttest_pairs is present</p>'
+        if rows:
+            tt += ('<p class="note">Blocks are one correlation length of the APE difference (its autocorrelation'
+                   f's first zero); p is empty with fewer than {MIN_BLOCKS} blocks: the difference drifts too slowly '
+                   'for this sequence alone to test it.</p>')
         return fig + tt
     figs.append(_guard(f"APE box plot of {s.key}", box))
     parts.append('<div class="figures">' + "".join(figs) + "</div>")
