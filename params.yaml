@@ -281,7 +281,7 @@ gmm:
   k_max: 10
   fixed_k: null
   min_component_share: 0.01
-  min_component_windows: null
+  min_component_windows: 10
   covariance_type: full
   reg_covar: 1.0e-06
   n_init: 3

@@ -132,21 +132,3 @@ def test_conf_default_matches_the_model_defaults_and_bad_params_name_the_key():
         validate_params({**base, "gmm": {"features": ["gyro_speed"]}})
     with pytest.raises(ParamsError, match=r"gmm\.beta = 1\.5"):
         validate_params({**base, "gmm": {"beta": 1.5}})
-
-
-def test_default_window_guard_is_the_components_parameter_count():
-    from kiss_imu.motion.gmm import component_parameters
-    assert component_parameters(5, "full") == 20 and component_parameters(5, "diag") == 10
-    assert component_parameters(3, "full") == 9
-    rng = np.random.default_rng(13)
-    names = [f"f{i}" for i in range(5)]
-    centres = np.array([[0.0] * 5, [8.0, 0, 0, 0, 0], [0, 0, 9.0, 0, 0]])
-    x = np.concatenate([c + rng.normal(size=(n, 5)) for c, n in zip(centres, (400, 400, 15))])
-    z = fit_scaler(x, names).transform(x)
-    ten = fit_gmm(z, range(1, 4), np.random.default_rng(0), n_init=1, min_component_windows=10)
-    auto = fit_gmm(z, range(1, 4), np.random.default_rng(0), n_init=1, min_component_windows=None)
-    assert ten.k == 3  # a 15-window class passes a floor of 10 ...
-    rows = {r["k"]: r for r in auto.bic}
-    assert 10 < rows[3]["min_component_windows"] < 20 and not rows[3]["eligible"]
-    assert auto.k == 2  # ... not the 20 parameters a 5-D full-covariance Gaussian has
-    assert GmmParams().min_component_windows is None

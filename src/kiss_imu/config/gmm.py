@@ -23,10 +23,8 @@ class GmmParams(Section):
     fixed_k: int | None = Field(None, ge=1, le=50, description="use this K and skip BIC selection")
     min_component_share: float = Field(0.01, ge=0.0, lt=0.5,
                                        description="BIC skips K whose smallest component holds a smaller share")
-    min_component_windows: int | None = Field(None, ge=0, le=100000,
-                                              description="BIC skips K whose smallest component holds fewer windows; "
-                                              "null: the parameters of one component (mean and covariance: 20 "
-                                              "for 5 features, full covariance)")
+    min_component_windows: int = Field(10, ge=0, le=100000,
+                                       description="BIC skips K whose smallest component holds fewer windows")
     covariance_type: Literal["full", "diag"] = Field("full", description="GMM covariance form")
     reg_covar: float = Field(1e-6, gt=0.0, lt=1.0, description="added to covariance diagonals (standardised units)")
     n_init: int = Field(3, ge=1, le=50, description="EM restarts per K (best likelihood kept)")

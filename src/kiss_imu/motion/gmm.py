@@ -140,25 +140,15 @@ class GmmFit:
     k: int
 
 
-def component_parameters(dim: int, covariance_type: str) -> int:
-    """Free parameters of one Gaussian component: its mean and its covariance."""
-    if covariance_type == "full":
-        return dim + dim * (dim + 1) // 2
-    if covariance_type == "diag":
-        return 2 * dim
-    raise ValueError(f"covariance_type {covariance_type!r}; expected 'full' or 'diag'")
-
-
 def fit_gmm(z: np.ndarray, k_values: Sequence[int], rng: np.random.Generator, *,
             covariance_type: str = "full", reg_covar: float = 1e-6, n_init: int = 3,
             max_iter: int = 200, tol: float = 1e-4, min_component_share: float = 0.0,
-            min_component_windows: float | None = 0.0) -> GmmFit:
+            min_component_windows: float = 0.0) -> GmmFit:
     """Fit one sklearn GaussianMixture per K; keep the lowest BIC (ties -> smaller K).
 
-    A K whose smallest component holds fewer than `min_component_windows` windows (None: the
-    component's parameter count, `component_parameters`) or less than `min_component_share` of
-    them (soft counts) is not eligible when several K are tried: a Gaussian fitted to fewer
-    windows than it has parameters is near-singular (its
+    A K whose smallest component holds fewer than `min_component_windows` windows or less
+    than `min_component_share` of them (soft counts) is not eligible when several K are
+    tried: a Gaussian fitted to fewer windows than it has parameters is near-singular (its
     likelihood, hence BIC, is spuriously high), such a component is a handful of outlier
     windows rather than a motion class, and inverse-frequency weights would let it
     dominate both the loss and the mean-1 normalisation. K = k_min is always eligible as
@@ -171,8 +161,6 @@ def fit_gmm(z: np.ndarray, k_values: Sequence[int], rng: np.random.Generator, *,
     from sklearn.mixture import GaussianMixture
 
     z = np.asarray(z, dtype=np.float64)
-    if min_component_windows is None:
-        min_component_windows = component_parameters(z.shape[1], covariance_type)
     k_values = sorted(set(int(k) for k in k_values))
     too_big = [k for k in k_values if k > len(z)]
     if too_big:
