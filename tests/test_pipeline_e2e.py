@@ -67,7 +67,7 @@ def test_second_repro_is_noop_and_seed_edit_is_local(project):
 def test_kiss_imu_repro_plans_the_whole_graph_and_finds_nothing_stale(project):
     # After dvc repro, the parallel runner must agree: every stage planned, none run, lock untouched.
     lock = (project / "dvc.lock").read_bytes()
-    out = _run([str(BIN / "kiss-imu"), "repro", "--jobs", "2"], project)
+    out = run([str(BIN / "kiss-imu"), "repro", "--jobs", "2"], project)
     n = len(yaml.safe_load(lock)["stages"])
     assert f"repro: {n} stages in" in out and f"{n} unchanged" in out, out[-2000:]
     assert " start " not in out
