@@ -253,6 +253,7 @@ pgo:
   icp_fallback_sigma_rot: 0.002
   icp_fallback_sigma_trans: 0.02
   variance_estimation: 3
+  icp_errors: scan
   imu_noise: recording
   repreintegrate_gyro: 0.001
   repreintegrate_acc: 0.01

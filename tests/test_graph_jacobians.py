@@ -19,12 +19,14 @@ def _states(rng, n):
 
 
 def _numeric(f, X, node, D=15):
-    """d f(X retracted at `node`) / d tangent, by central differences: (d, D)."""
+    """d f(X retracted at `node`) / d tangent, by central differences: (d, D); D = 21 includes the
+    scan-error columns 15:21."""
     cols = []
+    scan = slice(15, 21) if D == 21 else None
     for k in range(D):
         dx = np.zeros((len(X), D))
         dx[node, k] = EPS
-        rp, rm = f(_retract(X, dx)), f(_retract(X, -dx))
+        rp, rm = f(_retract(X, dx, scan)), f(_retract(X, -dx, scan))
         cols.append((rp - rm) / (2 * EPS))
     return np.stack(cols, -1)
 
@@ -73,6 +75,32 @@ def test_pose_prior_and_bias_factor_jacobians_match_finite_differences():
     f = lambda Y: residuals.bias_walk(Y.bias[i], Y.bias[j], False)[0][0]  # noqa: E731
     np.testing.assert_allclose(Ji[0], _numeric(f, X, 0), atol=1e-8)
     np.testing.assert_allclose(Jj[0], _numeric(f, X, 1), atol=1e-8)
+
+
+def test_scan_aware_icp_factor_jacobians_match_finite_differences():
+    """r + n_j - Ad(Z^-1) n_i: pose columns as the plain factor's, scan columns I and -Ad(Z^-1);
+    at n = 0 it is the plain residual, and it vanishes where the scans' errors explain the edge."""
+    rng = np.random.default_rng(11)
+    X = _states(rng, 2)
+    X.n[:] = rng.normal(size=(2, 6)) * 0.3
+    Z = lie.se3_exp(rng.normal(size=(1, 6)))
+    i, j = np.array([0]), np.array([1])
+    r, Ji, Jj = residuals.pose_between_scan(X.R[i], X.p[i], X.R[j], X.p[j], X.n[i], X.n[j], Z, True, 21)
+    f = lambda Y: residuals.pose_between_scan(Y.R[i], Y.p[i], Y.R[j], Y.p[j], Y.n[i], Y.n[j], Z, False)[0][0]  # noqa: E731
+    np.testing.assert_allclose(Ji[0], _numeric(f, X, 0, 21), atol=2e-6)
+    np.testing.assert_allclose(Jj[0], _numeric(f, X, 1, 21), atol=2e-6)
+    assert np.abs(Ji[0, :, 15:]).max() > 0.1 and np.abs(Ji[0, :, 6:15]).max() == 0
+    plain = residuals.pose_between(X.R[i], X.p[i], X.R[j], X.p[j], Z, False)[0]
+    zero = residuals.pose_between_scan(X.R[i], X.p[i], X.R[j], X.p[j], 0 * X.n[i], 0 * X.n[j], Z, False)[0]
+    np.testing.assert_allclose(zero, plain, atol=1e-15)
+    # the scans registered at P = T Exp(n) give Z = P_i^-1 P_j: to first order no residual is left
+    n = rng.normal(size=(2, 6)) * 1e-4
+    T = X.poses()
+    P = T @ lie.se3_exp(n)
+    Zs = np.linalg.inv(P[:1]) @ P[1:]
+    r0 = residuals.pose_between(X.R[i], X.p[i], X.R[j], X.p[j], Zs, False)[0]
+    rs = residuals.pose_between_scan(X.R[i], X.p[i], X.R[j], X.p[j], n[:1], n[1:], Zs, False)[0]
+    assert np.abs(r0).max() > 1e-5 and np.abs(rs).max() < 1e-3 * np.abs(r0).max()
 
 
 def _anisotropic(rng, n, d, scales):
@@ -144,6 +172,6 @@ def test_converged_is_false_when_lm_gives_up(monkeypatch):
     from kiss_imu.graph import lm
 
     retract = lm._retract
-    monkeypatch.setattr(lm, "_retract", lambda X, dx: retract(X, dx * np.nan))
+    monkeypatch.setattr(lm, "_retract", lambda X, dx, *a: retract(X, dx * np.nan, *a))
     res = solve_chain(t, init, pose, imu, prior, bias_factors=bias, gravity=G, max_iterations=50)
     assert res.iterations == 1 and res.cost == res.cost_initial and not res.converged

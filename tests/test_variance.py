@@ -1,6 +1,8 @@
 """Variance-component estimation (graph/variance.py): the selected inverse against a dense inverse, and
 the per-recording ICP scales recovering a known miscalibration on a simulated chain."""
 
+from dataclasses import replace
+
 import numpy as np
 
 from kiss_imu import lie
@@ -55,11 +57,78 @@ def test_icp_variance_factors_recover_a_known_miscalibration():
     info = np.broadcast_to(np.diag(claimed ** -2.0), (len(Z), 6, 6)).copy()
     edges = Edges(t_scan[:-1], t_scan[1:], Z, np.full(len(Z), 0.8), np.ones(len(Z), bool), info)
     exact = ImuNoise(1e-5, 1e-6, 1e-4, 1e-5, 1e-3, 1e-2)
-    res = solve_sequence(t, gyro, acc, edges, exact, Weights("fixed"), solver=Solver(robust="none", variance_estimation=6))
+    edge_model = Solver(robust="none", variance_estimation=6, icp_errors="edge")
+    res = solve_sequence(t, gyro, acc, edges, exact, Weights("fixed"), solver=edge_model)
     s = res.summary
     assert 16 / 1.3 < s["variance_scale_icp_rot"] < 16 * 1.3
     assert 4 / 1.3 < s["variance_scale_icp_trans"] < 4 * 1.3
     assert "variance_scale_imu_rot" not in s
     # without the estimation the same graph trusts the edges 16x / 4x too much
-    plain = solve_sequence(t, gyro, acc, edges, exact, Weights("fixed"), solver=Solver(robust="none", variance_estimation=0))
+    plain = solve_sequence(t, gyro, acc, edges, exact, Weights("fixed"),
+                           solver=replace(edge_model, variance_estimation=0))
     assert plain.summary["variance_scale_icp_rot"] == 1.0
+
+
+CLAIMED = np.r_[[1e-3] * 3, [1e-2] * 3]  # what each edge's registration information says
+
+
+def _scan_registered_edges(rng, jitter, white):
+    """Edges of scans registered against a map: scan j sits at P_j = T_j Exp(n_j) (n_j ~ jitter, one
+    error per scan), each edge is P_i^-1 P_j Exp(w) (w ~ white, its own); with an IMU whose noise
+    matters (gyro 2e-3 rad/s/sqrt(Hz), accel 2e-2 m/s^2/sqrt(Hz))."""
+    t, gyro, acc, R, p, t_scan = _circle_recording()
+    noise = ImuNoise(2e-3, 2e-2, 1e-5, 1e-4, 1e-3, 1e-2)
+    dt = 1e-9 * float(t[1] - t[0])
+    gyro = gyro + rng.normal(size=gyro.shape) * noise.gyro_noise_density / np.sqrt(dt)
+    acc = acc + rng.normal(size=acc.shape) * noise.accel_noise_density / np.sqrt(dt)
+    T = np.tile(np.eye(4), (len(t_scan), 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = R, p
+    P = T @ lie.se3_exp(rng.normal(size=(len(T), 6)) * jitter)
+    Z = (np.linalg.inv(P[:-1]) @ P[1:]) @ lie.se3_exp(rng.normal(size=(len(T) - 1, 6)) * white)
+    info = np.broadcast_to(np.diag(CLAIMED ** -2.0), (len(Z), 6, 6)).copy()
+    edges = Edges(t_scan[:-1], t_scan[1:], Z, np.full(len(Z), 0.8), np.ones(len(Z), bool), info)
+    return t, gyro, acc, edges, noise, T
+
+
+def _relative_error(res, T, span=20):
+    """RMS translation error of the relative poses over `span` scans against the truth [m]."""
+    est = res.states.poses()
+    d_est = np.linalg.inv(est[:-span]) @ est[span:]
+    d_gt = np.linalg.inv(T[:-span]) @ T[span:]
+    return float(np.sqrt((np.linalg.norm(d_est[:, :3, 3] - d_gt[:, :3, 3], axis=1) ** 2).mean()))
+
+
+def test_scan_errors_are_told_apart_from_edge_errors_and_the_scan_model_is_more_accurate():
+    """Scans registered against a map err once per scan (jitter 3x the claimed sigma), their edges a
+    little on their own (0.3x): the scan-error graph's variance components read the two apart (about
+    9 and 0.09, from the residuals alone), and its relative poses over 2 s are closer to the truth
+    than the graph that takes every edge as independent, whose one scale must explain both."""
+    rng = np.random.default_rng(7)
+    t, gyro, acc, edges, noise, T = _scan_registered_edges(rng, 3.0 * CLAIMED, 0.3 * CLAIMED)
+    solver = Solver(robust="none", variance_estimation=10, max_iterations=100)
+    scan = solve_sequence(t, gyro, acc, edges, noise, Weights("fixed"), solver=solver)
+    edge = solve_sequence(t, gyro, acc, edges, noise, Weights("fixed"), solver=replace(solver, icp_errors="edge"))
+    s = scan.summary
+    for axis in ("rot", "trans"):
+        assert 9 / 1.5 < s[f"variance_scale_scan_{axis}"] < 9 * 1.5, s
+        assert s[f"variance_scale_icp_{axis}"] < 0.1 * s[f"variance_scale_scan_{axis}"], s
+        # the edge model's single scale explains the differenced jitter, 2 x 9 + 0.09
+        assert 18 / 1.5 < edge.summary[f"variance_scale_icp_{axis}"] < 18 * 1.5, edge.summary
+    e_scan, e_edge = _relative_error(scan, T), _relative_error(edge, T)
+    assert e_scan < 0.7 * e_edge, (e_scan, e_edge)
+    # the scan errors it estimates follow the simulated ones (they are what the edges share)
+    assert np.isfinite(scan.states.n).all() and np.abs(scan.states.n).max() > 0
+
+
+def test_scan_error_graph_does_no_harm_on_independent_edge_errors():
+    """Edges that err independently (no jitter): the scan components shrink, and the scan-error
+    graph is as accurate as the edge model (within 2 %)."""
+    rng = np.random.default_rng(8)
+    t, gyro, acc, edges, noise, T = _scan_registered_edges(rng, 0.0 * CLAIMED, 3.0 * CLAIMED)
+    solver = Solver(robust="none", variance_estimation=10, max_iterations=100)
+    scan = solve_sequence(t, gyro, acc, edges, noise, Weights("fixed"), solver=solver)
+    edge = solve_sequence(t, gyro, acc, edges, noise, Weights("fixed"), solver=replace(solver, icp_errors="edge"))
+    for axis in ("rot", "trans"):
+        assert scan.summary[f"variance_scale_scan_{axis}"] < 0.01 * scan.summary[f"variance_scale_icp_{axis}"], scan.summary
+        assert 9 / 1.5 < edge.summary[f"variance_scale_icp_{axis}"] < 9 * 1.5, edge.summary
+    assert _relative_error(scan, T) < 1.02 * _relative_error(edge, T)

@@ -25,6 +25,10 @@ class PgoParams(Section):
     variance_estimation: int = Field(3, ge=0, le=20, description="rounds of variance-component estimation: per "
                                      "recording, rescale the ICP rotation and translation information so that "
                                      "their residuals match their redundancy (0 = use the models as they are)")
+    icp_errors: Literal["scan", "edge"] = Field(
+        "scan", description="error model of the ICP edges: 'scan' = each scan's registration error is a state (a "
+        "scan-error factor per node) that the two edges meeting there share with opposite signs, plus each edge's "
+        "own; 'edge' = independent per edge (docs/math.md, 'Scan errors')")
     imu_noise: Literal["recording", "model"] = Field(
         "recording", description="IMU white-noise densities of fixed-weight graphs: 'recording' = the larger of the "
         "dataset's model and what the recording's IMU measures in motion above one LiDAR interval's band "

@@ -1,10 +1,12 @@
 """Node states and factor containers of the pose graph, with input validation.
 
-A node holds R, p, v and the IMU biases b_g, b_a. Node tangent (internal, per node):
-[d_phi (3), d_p (3), d_v (3), d_bg (3), d_ba (3)] with the retraction R <- R Exp(d_phi),
-p <- p + R d_p, v <- v + d_v, b <- b + d_b (Forster et al.'s choice; the optimum does not
-depend on it). A graph with no bias factor (no IMU factor with bias Jacobians, no bias
-prior or random walk) keeps the first 9 only: the block size is the graph's, not a constant.
+A node holds R, p, v, the IMU biases b_g, b_a and, in a graph with scan-error factors, the
+registration error n = [rot, trans] of its scan. Node tangent (internal, per node):
+[d_phi (3), d_p (3), d_v (3), d_bg (3), d_ba (3), d_n (6)] with the retraction R <- R Exp(d_phi),
+p <- p + R d_p, v <- v + d_v, b <- b + d_b, n <- n + d_n (Forster et al.'s choice; the optimum
+does not depend on it). A graph keeps only the columns it has factors for: 9 without bias
+factors (no IMU factor with bias Jacobians, no bias prior or random walk), 15 with them, 21 with
+scan errors too: the block size is the graph's, not a constant.
 """
 
 from __future__ import annotations
@@ -15,11 +17,12 @@ import numpy as np
 
 from kiss_imu.errors import InputError
 
-__all__ = ["States", "PoseFactors", "ImuFactors", "BiasFactors", "Prior", "check_information", "check_finite",
-           "NAV_DIM", "BIAS_DIM"]
+__all__ = ["States", "PoseFactors", "ImuFactors", "BiasFactors", "ScanFactors", "Prior", "check_information",
+           "check_finite", "NAV_DIM", "BIAS_DIM", "SCAN_DIM"]
 
 NAV_DIM = 9   # [phi, p, v]
 BIAS_DIM = 6  # [b_g, b_a]
+SCAN_DIM = 6  # [rot, trans] registration error of the node's scan
 
 
 @dataclass
@@ -29,11 +32,13 @@ class States:
     v: np.ndarray  # (N,3) world velocity
     bg: np.ndarray | None = None  # (N,3) gyro bias [rad/s]; zeros if not given
     ba: np.ndarray | None = None  # (N,3) accelerometer bias [m/s^2]
+    n: np.ndarray | None = None  # (N,6) registration error of the node's scan [rot, trans] (scan-error graphs)
 
     def __post_init__(self):
-        n = len(self)
-        self.bg = np.zeros((n, 3)) if self.bg is None else np.asarray(self.bg, np.float64)
-        self.ba = np.zeros((n, 3)) if self.ba is None else np.asarray(self.ba, np.float64)
+        k = len(self)
+        self.bg = np.zeros((k, 3)) if self.bg is None else np.asarray(self.bg, np.float64)
+        self.ba = np.zeros((k, 3)) if self.ba is None else np.asarray(self.ba, np.float64)
+        self.n = np.zeros((k, SCAN_DIM)) if self.n is None else np.asarray(self.n, np.float64)
 
     def __len__(self) -> int:
         return int(self.R.shape[0])
@@ -44,11 +49,11 @@ class States:
         return np.concatenate([self.bg, self.ba], axis=1)
 
     def copy(self) -> "States":
-        return States(self.R.copy(), self.p.copy(), self.v.copy(), self.bg.copy(), self.ba.copy())
+        return States(self.R.copy(), self.p.copy(), self.v.copy(), self.bg.copy(), self.ba.copy(), self.n.copy())
 
     def select(self, idx) -> "States":
         return States(self.R[idx].copy(), self.p[idx].copy(), self.v[idx].copy(), self.bg[idx].copy(),
-                      self.ba[idx].copy())
+                      self.ba[idx].copy(), self.n[idx].copy())
 
     def poses(self) -> np.ndarray:
         """(N,4,4) homogeneous poses."""
@@ -118,6 +123,21 @@ class BiasFactors:
 
     def __len__(self) -> int:
         return int(np.asarray(self.i).shape[0])
+
+
+@dataclass
+class ScanFactors:
+    """Registration error of a node's scan, zero-mean: residual n (6) [rot, trans], info (E,6,6).
+
+    With these, every ICP factor of the graph reads its edge's error as n_j - Ad(Z^-1) n_i plus its
+    own: a scan registered against a local map errs once, and both edges it ends and starts carry
+    that error with opposite signs (docs/math.md, 'Scan errors')."""
+
+    node: np.ndarray
+    info: np.ndarray
+
+    def __len__(self) -> int:
+        return int(np.asarray(self.node).shape[0])
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """Levenberg-Marquardt on the manifold for the LiDAR-inertial pose graph (paper eq. 6).
 
 Cost = 1/2 sum_f rho(|r_f|^2_Omega_f) over ICP between-pose factors, IMU factors, bias
-random-walk factors and a prior; rho is a robust kernel on the ICP factors (Huber, Cauchy;
+random-walk factors, scan-error factors and a prior; rho is a robust kernel on the ICP factors (Huber, Cauchy;
 iteratively reweighted least squares; "none" for least squares) and the identity on the
 others. Each iteration linearises every factor, builds the block-tridiagonal normal
 equations (linear.py) and retracts the step (R Exp(d_phi), p + R d_p, v + d_v, b + d_b).
@@ -20,8 +20,8 @@ import numpy as np
 from kiss_imu import lie
 from kiss_imu.errors import InputError
 from kiss_imu.graph import residuals
-from kiss_imu.graph.factors import (BIAS_DIM, NAV_DIM, BiasFactors, ImuFactors, PoseFactors, Prior, States,
-                                    check_finite, check_information)
+from kiss_imu.graph.factors import (BIAS_DIM, NAV_DIM, SCAN_DIM, BiasFactors, ImuFactors, PoseFactors, Prior,
+                                    ScanFactors, States, check_finite, check_information)
 from kiss_imu.graph.linear import NormalEquations, SingularSystem
 from kiss_imu.graph.variance import group_statistics
 
@@ -59,11 +59,14 @@ def _rho(s, kernel, k):
 
 
 class _Problem:
-    """One graph: its factors, the block size D of its nodes (9, or 15 with bias states) and the
-    robust kernel (on ICP factors only: they are the ones with outliers; the IMU's are not)."""
+    """One graph: its factors, the block size D of its nodes (9, 15 with bias states, + 6 with scan
+    errors) and the robust kernel (on ICP factors only: they are the ones with outliers; the IMU's
+    are not)."""
 
-    def __init__(self, n, pose, imu_f, prior, gravity, kernel, kscale, bias=None, repre=None, imu_index=None):
+    def __init__(self, n, pose, imu_f, prior, gravity, kernel, kscale, bias=None, repre=None, imu_index=None,
+                 scan=None):
         self.n, self.pose, self.prior, self.bias = n, pose, prior, bias
+        self.scan = scan if scan is not None and len(scan) else None
         # A private copy: re-preintegration replaces deltas in place.
         self.imu = None if imu_f is None or not len(imu_f) else ImuFactors(**{k: (None if v is None else np.array(v))
                                                                                for k, v in imu_f.__dict__.items()})
@@ -75,10 +78,13 @@ class _Problem:
         self.repreintegrated = 0
         has_bias = (self.imu is not None and self.imu.bias_aware) or (bias is not None and len(bias)) \
             or (prior is not None and prior.bias_info is not None)
-        self.D = NAV_DIM + BIAS_DIM if has_bias else NAV_DIM
+        base = NAV_DIM + BIAS_DIM if has_bias else NAV_DIM
+        self.scan_cols = slice(base, base + SCAN_DIM) if self.scan is not None else None
+        self.D = base + (SCAN_DIM if self.scan is not None else 0)
         self.L_pose = check_information(pose.info, 6, "ICP factors") if pose is not None and len(pose) else None
         self.L_imu = check_information(self.imu.info, 9, "IMU factors") if self.imu is not None else None
         self.L_bias = check_information(bias.info, 6, "bias random-walk factors") if bias is not None and len(bias) else None
+        self.L_scan = check_information(self.scan.info, 6, "scan-error factors") if self.scan is not None else None
         self.L_prior = check_information(prior.info, 9, "prior") if prior is not None else None
         self.L_bprior = check_information(prior.bias_info, 6, "bias prior") \
             if prior is not None and prior.bias_info is not None else None
@@ -98,10 +104,18 @@ class _Problem:
             out.append((name, i, j, np.einsum("eab,eb->ea", Lt, r), Lt @ Ji if jac else None,
                         Lt @ Jj if jac and Jj is not None else None, ci, cj))
 
-        if self.L_pose is not None:
+        if self.L_pose is not None and self.scan_cols is not None:
+            f, full = self.pose, slice(0, D)
+            add("icp", self.L_pose, f.i, f.j,
+                *residuals.pose_between_scan(X.R[f.i], X.p[f.i], X.R[f.j], X.p[f.j], X.n[f.i], X.n[f.j], f.T, jac, D,
+                                             self.scan_cols), full, full)
+        elif self.L_pose is not None:
             f = self.pose
             add("icp", self.L_pose, f.i, f.j,
                 *residuals.pose_between(X.R[f.i], X.p[f.i], X.R[f.j], X.p[f.j], f.T, jac, 6), pose6, pose6)
+        if self.L_scan is not None:
+            f = self.scan
+            add("scan", self.L_scan, f.node, None, *residuals.scan_error(X.n[f.node], jac), None, self.scan_cols, None)
         if self.L_imu is not None:
             f = self.imu
             r, Ji, Jj = residuals.imu(X.R[f.i], X.p[f.i], X.v[f.i], X.R[f.j], X.p[f.j], X.v[f.j], f.dR, f.dv, f.dp,
@@ -189,12 +203,13 @@ class Repreintegration:
     acc_tol: float = 1e-2
 
 
-def _retract(X: States, dx: np.ndarray) -> States:
+def _retract(X: States, dx: np.ndarray, scan_cols: slice | None = None) -> States:
     R = X.R @ lie.so3_exp(dx[:, 0:3])
     p = X.p + np.einsum("nij,nj->ni", X.R, dx[:, 3:6])
-    if dx.shape[1] > NAV_DIM:
-        return States(R, p, X.v + dx[:, 6:9], X.bg + dx[:, 9:12], X.ba + dx[:, 12:15])
-    return States(R, p, X.v + dx[:, 6:9], X.bg.copy(), X.ba.copy())
+    n = X.n + dx[:, scan_cols] if scan_cols is not None else X.n.copy()
+    if (scan_cols is None and dx.shape[1] > NAV_DIM) or (scan_cols is not None and scan_cols.start > NAV_DIM):
+        return States(R, p, X.v + dx[:, 6:9], X.bg + dx[:, 9:12], X.ba + dx[:, 12:15], n)
+    return States(R, p, X.v + dx[:, 6:9], X.bg.copy(), X.ba.copy(), n)
 
 
 def _lm(problem: _Problem, X: States, max_iterations: int, rel_tol: float, lam0: float):
@@ -221,7 +236,7 @@ def _lm(problem: _Problem, X: States, max_iterations: int, rel_tol: float, lam0:
                 # shrank the step (lam > 1: less than half a Gauss-Newton step), which means giving up.
                 at_optimum = lam <= 1.0
                 break
-            Xn = _retract(X, dx)
+            Xn = _retract(X, dx, problem.scan_cols)
             terms_n, cn = problem.linearise(Xn)
             if np.isfinite(cn) and cn <= cost:
                 improved = True
@@ -250,10 +265,11 @@ def _lm(problem: _Problem, X: States, max_iterations: int, rel_tol: float, lam0:
 
 
 def graph_cost(states, pose_factors=None, imu_factors=None, prior=None,
-               robust="none", robust_scale=1.0, gravity=(0.0, 0.0, -9.81), bias_factors=None) -> tuple[float, dict]:
+               robust="none", robust_scale=1.0, gravity=(0.0, 0.0, -9.81), bias_factors=None,
+               scan_factors=None) -> tuple[float, dict]:
     """The cost of given states under the factors (same definition the solver minimises)."""
     return _Problem(len(states), pose_factors, imu_factors, prior, gravity, robust, robust_scale,
-                    bias_factors).cost(states)
+                    bias_factors, scan=scan_factors).cost(states)
 
 
 def _validate(t_ns, init, pose, imu_f, prior):
@@ -290,6 +306,7 @@ def _validate(t_ns, init, pose, imu_f, prior):
 def solve_chain(t_ns, init: States, pose_factors: PoseFactors | None = None,
                 imu_factors: ImuFactors | None = None, prior: Prior | None = None, *,
                 bias_factors: BiasFactors | None = None, repreintegration: Repreintegration | None = None,
+                scan_factors: ScanFactors | None = None,
                 robust: str = "none", robust_scale: float = 1.0, gravity=(0.0, 0.0, -9.81),
                 max_iterations: int = 20, rel_tol: float = 1e-10, lambda_initial: float = 1e-5,
                 window: int | None = None, window_prior_info: np.ndarray | None = None,
@@ -298,6 +315,8 @@ def solve_chain(t_ns, init: States, pose_factors: PoseFactors | None = None,
 
     variance: also the variance-component statistics {group: (chi2, redundancy)} at the solution;
     a dict {factor name: [(group, residual rows)]} splits factor types into groups.
+    scan_factors: the nodes' scan registration errors become states, and every ICP factor reads
+    its edge's error as theirs plus its own (residuals.pose_between_scan).
     window: None solves the whole graph at once; an int N_node >= 2 solves consecutive
     windows of N_node nodes sharing their boundary node, each anchored by a prior at the
     previous window's estimate (information ``window_prior_info``: 9x9 on the navigation
@@ -310,7 +329,7 @@ def solve_chain(t_ns, init: States, pose_factors: PoseFactors | None = None,
     n = len(init)
     if window is None or window >= n:
         prob = _Problem(n, pose_factors, imu_factors, prior, gravity, robust, robust_scale, bias_factors,
-                        repreintegration)
+                        repreintegration, scan=scan_factors)
         X, c0, c, it, conv = _lm(prob, init.copy(), max_iterations, rel_tol, lambda_initial)
         return SolveResult(X, c0, c, it, conv, 1, prob.cost(X)[1], prob.repreintegrated,
                            prob.variance_statistics(X, variance if isinstance(variance, dict) else None)
@@ -324,7 +343,7 @@ def solve_chain(t_ns, init: States, pose_factors: PoseFactors | None = None,
     starts = list(range(0, n - 1, window - 1))
     c0_total = c_total = 0.0
     it_total, conv_all, repre = 0, True, 0
-    factors = (pose_factors, imu_factors, bias_factors)
+    factors = (pose_factors, imu_factors, bias_factors, scan_factors)
     used = [np.zeros(len(f), bool) if f is not None else None for f in factors]
     costs_total: dict = {}
     var_total: dict = {}
@@ -337,16 +356,16 @@ def solve_chain(t_ns, init: States, pose_factors: PoseFactors | None = None,
             if f is None or not len(f):
                 subs.append(None)
                 continue
-            i, j = np.asarray(f.i), np.asarray(f.j)
-            keep = (np.minimum(i, j) >= s) & (np.maximum(i, j) < e)
+            i, j = (np.asarray(f.node),) * 2 if isinstance(f, ScanFactors) else (np.asarray(f.i), np.asarray(f.j))
+            keep = (np.minimum(i, j) >= s) & (np.maximum(i, j) < e)  # a boundary node's scan error: in both windows
             u |= keep
             subs.append(_subset(f, keep, s))
             if f is imu_factors:
                 imu_index = np.flatnonzero(keep)
         prob = _Problem(e - s, subs[0], subs[1], sub_prior, gravity, robust, robust_scale, subs[2],
-                        repreintegration, imu_index)
+                        repreintegration, imu_index, subs[3])
         Xw, c0, c, it, conv = _lm(prob, X.select(slice(s, e)), max_iterations, rel_tol, lambda_initial)
-        X.R[s:e], X.p[s:e], X.v[s:e], X.bg[s:e], X.ba[s:e] = Xw.R, Xw.p, Xw.v, Xw.bg, Xw.ba
+        X.R[s:e], X.p[s:e], X.v[s:e], X.bg[s:e], X.ba[s:e], X.n[s:e] = Xw.R, Xw.p, Xw.v, Xw.bg, Xw.ba, Xw.n
         c0_total, c_total, it_total, conv_all = c0_total + c0, c_total + c, it_total + it, conv_all and conv
         repre += prob.repreintegrated
         for k, v in prob.cost(Xw)[1].items():
@@ -366,6 +385,8 @@ def _subset(f, keep, offset):
         return PoseFactors(f.i[keep] - offset, f.j[keep] - offset, f.T[keep], f.info[keep])
     if isinstance(f, BiasFactors):
         return BiasFactors(f.i[keep] - offset, f.j[keep] - offset, f.info[keep])
+    if isinstance(f, ScanFactors):
+        return ScanFactors(f.node[keep] - offset, f.info[keep])
     sel = lambda x: None if x is None else x[keep]
     return ImuFactors(f.i[keep] - offset, f.j[keep] - offset, f.dR[keep], f.dv[keep], f.dp[keep],
                       f.dt[keep], f.info[keep], sel(f.J_bias), sel(f.b_lin))

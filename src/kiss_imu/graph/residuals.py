@@ -6,6 +6,10 @@ tangent [d_phi, d_p, d_v, d_bg, d_ba] (see factors.py) cut to the graph's block 
 
 - Pose (ICP) between:  r = Log_SE3(Z^-1 T_i^-1 T_j)          [rot, trans]
     J_j = Jr^-1(r),  J_i = -Jr^-1(r) Ad(T_j^-1 T_i)  (pose columns; velocity columns zero)
+  with scan errors n (graphs with scan-error factors): r + n_j - Ad(Z^-1) n_i, the first-order
+  form of Log(Exp(n_j) Z^-1 Exp(-n_i) T_i^-1 T_j) (Z = P_i^-1 P_j, P = T Exp(n) the registered
+  scan poses); its n columns are I and -Ad(Z^-1).
+- Scan error: n.
 - IMU (eq. 6), [rot, vel, pos]:
     r_R = Log(dR^T R_i^T R_j)
     r_v = R_i^T (v_j - v_i - g dt) - dv
@@ -23,7 +27,8 @@ import numpy as np
 
 from kiss_imu import lie
 
-__all__ = ["pose_between", "imu", "prior", "bias_walk", "bias_prior", "corrected_deltas"]
+__all__ = ["pose_between", "pose_between_scan", "imu", "prior", "bias_walk", "bias_prior", "scan_error",
+           "corrected_deltas"]
 
 
 def _T(R, p):
@@ -49,6 +54,26 @@ def pose_between(Ri, pi, Rj, pj, Z, jacobians=True, D=9):
     Ji, Jj = np.zeros((n, 6, D)), np.zeros((n, 6, D))
     Ji[:, :, :6], Jj[:, :, :6] = Ji6, Jinv
     return r, Ji, Jj
+
+
+def pose_between_scan(Ri, pi, Rj, pj, ni, nj, Z, jacobians=True, D=21, scan=slice(15, 21)):
+    """The ICP residual with the scans' registration errors n_i, n_j (E,6): Jacobians over all D
+    tangent columns, pose columns 0:6, scan columns `scan`."""
+    r6, Ji6, Jj6 = pose_between(Ri, pi, Rj, pj, Z, jacobians, 6)
+    AdZinv = lie.se3_adjoint(_inv(Z))
+    r = r6 + nj - np.einsum("eab,eb->ea", AdZinv, ni)
+    if not jacobians:
+        return r, None, None
+    n = r.shape[0]
+    Ji, Jj = np.zeros((n, 6, D)), np.zeros((n, 6, D))
+    Ji[:, :, :6], Jj[:, :, :6] = Ji6, Jj6
+    Ji[:, :, scan], Jj[:, :, scan] = -AdZinv, np.eye(6)
+    return r, Ji, Jj
+
+
+def scan_error(n, jacobians=True):
+    """Residual n (E,6) of a scan-error factor; Jacobian over the scan columns only."""
+    return n, (np.broadcast_to(np.eye(6), (n.shape[0], 6, 6)).copy() if jacobians else None)
 
 
 def corrected_deltas(dR, dv, dp, J_bias, d_b):

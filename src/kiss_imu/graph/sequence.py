@@ -33,9 +33,10 @@ import pandas as pd
 
 from kiss_imu import lie
 from kiss_imu.errors import InputError
-from kiss_imu.graph.factors import BiasFactors, ImuFactors, PoseFactors, Prior, States
+from kiss_imu.graph.factors import BiasFactors, ImuFactors, PoseFactors, Prior, ScanFactors, States
 from kiss_imu.graph.init import initial_states, static_edges
 from kiss_imu.graph.lm import Repreintegration, solve_chain
+from kiss_imu.graph.scan_errors import scan_error_information, scan_error_rms, split_edge_variance
 from kiss_imu.imu import covered_span, in_motion_densities, preintegrate_stream
 from kiss_imu.information import ImuNoise, Repairs, adaptive_icp_information, icp_information, imu_information
 from kiss_imu.information.table import has_information, information_from_table
@@ -159,6 +160,7 @@ class Solver:
     static_speed: float = 0.05
     static_rate: float = 0.02
     imu_noise: str = "recording"
+    icp_errors: str = "scan"
 
     @classmethod
     def from_params(cls, p) -> "Solver":
@@ -312,6 +314,11 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
     usable = edges.in_graph & ~withheld & has_info
     ui = np.flatnonzero(usable)
     pose_f = PoseFactors(ui, ui + 1, edges.T[ui], icp_info[ui])
+    scan_f, scan_info = None, None
+    if solver.icp_errors == "scan":
+        scan_info = scan_error_information(icp_info, has_info, solver.icp_fallback_sigma_rot,
+                                           solver.icp_fallback_sigma_trans)
+        scan_f = ScanFactors(np.arange(n_edges + 1), scan_info)
     imu_f = ImuFactors.from_preintegrated(every, every + 1, pre, imu_info)
     bias_f = BiasFactors(every, every + 1, noise.bias_walk_information(pre.dt_total))
     T_static = float(pre.dt_total[:n_still].sum())
@@ -326,31 +333,54 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
     repre = Repreintegration(lambda k, b: integrate(k, b, False), solver.repreintegrate_gyro, solver.repreintegrate_acc)
     kw = dict(robust=solver.robust, robust_scale=solver.robust_scale, gravity=g, max_iterations=solver.max_iterations,
               rel_tol=solver.rel_tol, window=solver.window or None, bias_factors=bias_f, repreintegration=repre,
-              window_prior_info=np.eye(15) * solver.window_prior)
+              window_prior_info=np.eye(15) * solver.window_prior, scan_factors=scan_f)
     # Variance components per recording, for the ICP factors: their registration information is a
     # white-noise model of errors that are mostly systematic, so its scale is what is unknown;
     # rotation and translation err by different factors. The IMU keeps its unit's model: its
     # velocity/position residuals have no redundancy (the free velocities absorb them) and its
     # rotation group absorbs ICP's correlated rotation errors (docs/math.md, measured).
-    groups = {"icp": [("icp_rot", slice(0, 3)), ("icp_trans", slice(3, 6))]}
+    groups = {"icp": [("icp_rot", slice(0, 3)), ("icp_trans", slice(3, 6))],
+              "scan": [("scan_rot", slice(0, 3)), ("scan_trans", slice(3, 6))]}
+    iterations, rounds = 0, []
+
+    def solve(scales, start, with_scan):
+        nonlocal iterations
+        pf = replace(pose_f, info=_block_scaled(icp_info[ui], [scales["icp_rot"]] * 3 + [scales["icp_trans"]] * 3))
+        sf = None if not with_scan else replace(scan_f, info=_block_scaled(
+            scan_info, [scales["scan_rot"]] * 3 + [scales["scan_trans"]] * 3))
+        r = solve_chain(t_nodes, start, pf if len(pf) else None, imu_f, prior,
+                        variance=groups if solver.variance_estimation > 0 else False, **{**kw, "scan_factors": sf})
+        iterations += r.iterations
+        return r
+
+    def estimate(res, scales, with_scan):
+        for _ in range(solver.variance_estimation):
+            factors = {}
+            for name in scales:
+                chi2, red = res.variance.get(name, (0.0, 0.0))
+                if red > 1.0:  # a group with (almost) no redundancy cannot be estimated
+                    factors[name] = float(np.clip(chi2 / red, 1e-3, 1e3))
+            rounds.append(factors)
+            if all(abs(np.log(f)) < 0.05 for f in factors.values()):
+                break  # within 5 %: the information is consistent with the residuals
+            for name, f in factors.items():
+                scales[name] *= f
+            res = solve(scales, res.states, with_scan)
+        return res, scales
+
+    # First every edge on its own (each edge's scale explains all its error), then, with scan
+    # errors, that scale split between the scans and the edges by how the residuals of
+    # consecutive edges correlate (graph/scan_errors.py), and the estimation goes on from there:
+    # started from equal shares it crawls towards a component near zero.
     scales = {"icp_rot": 1.0, "icp_trans": 1.0}
-    res = solve_chain(t_nodes, init, pose_f if len(pose_f) else None, imu_f, prior,
-                      variance=groups if solver.variance_estimation > 0 else False, **kw)
-    iterations, rounds = res.iterations, []
-    for _ in range(solver.variance_estimation):
-        factors = {}
-        for name in scales:
-            chi2, red = res.variance.get(name, (0.0, 0.0))
-            if red > 1.0:  # a group with (almost) no redundancy cannot be estimated
-                factors[name] = float(np.clip(chi2 / red, 1e-3, 1e3))
-        rounds.append(factors)
-        if all(abs(np.log(f)) < 0.05 for f in factors.values()):
-            break  # within 5 %: the information is consistent with the residuals
-        for name, f in factors.items():
-            scales[name] *= f
-        pose_f = replace(pose_f, info=_block_scaled(icp_info[ui], [scales["icp_rot"]] * 3 + [scales["icp_trans"]] * 3))
-        res = solve_chain(t_nodes, res.states, pose_f if len(pose_f) else None, imu_f, prior, variance=groups, **kw)
-        iterations += res.iterations
+    res, scales = estimate(solve(scales, init, False), scales, False)
+    split = None
+    if scan_f is not None:
+        split = split_edge_variance(pose_f, res.states, _block_scaled(icp_info[ui], [scales["icp_rot"]] * 3
+                                                                       + [scales["icp_trans"]] * 3))
+        scales = {**{f"icp_{a}": scales[f"icp_{a}"] * split[a][1] for a in ("rot", "trans")},
+                  **{f"scan_{a}": scales[f"icp_{a}"] * split[a][0] for a in ("rot", "trans")}}
+        res, scales = estimate(solve(scales, res.states, True), scales, True)
     X = res.states
     log.info("%s: ICP %s, IMU %s: %d nodes, %d ICP factors (%d withheld, %d without information), "
              "ICP variance factors rot %.3g trans %.3g, cost %.4g in %d iterations (%s), %d IMU factors integrated "
@@ -363,6 +393,9 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
                "icp_degenerate_used": int((usable & ~edges.ok).sum()), "imu_factors": int(n_edges), "edges_trimmed": int(sum(trimmed)), "static_start_s": T_static,
                **{f"variance_scale_{g}": v for g, v in scales.items()},
                "variance_rounds": rounds,
+               **({} if split is None else {"scan_split": {a: {"lag1": v[2], "scan": v[0], "edge": v[1]}
+                                                           for a, v in split.items()},
+                                            "scan_error_rms": scan_error_rms(X.n)}),
                "imu_noise": {"source": "model" if measured is None else "max(model, in motion)",
                              "gyro_noise_density": graph_noise.gyro_noise_density,
                              "accel_noise_density": graph_noise.accel_noise_density,

@@ -1,0 +1,73 @@
+"""Scan errors: the part of an ICP edge's error that belongs to a scan, not to the edge.
+
+KISS-ICP registers each scan against a local map. A scan registered a little off (its gait, its
+deskewing, the map's coverage of it) errs once, at P_j = T_j Exp(n_j), and both edges it takes
+part in carry that error with opposite signs: Z_ij = P_i^-1 P_j. Chained, these errors cancel
+(the odometry drifts only by what each edge adds on its own), while a graph that takes each edge
+as independent believes the chain drifts by all of it and lets the IMU carry the long spans
+(docs/math.md, 'Scan errors'). With scan errors as states each node has a zero-mean factor on
+its n_j, and each ICP factor reads its error as n_j - Ad(Z^-1) n_i plus its own (graph/residuals.py).
+
+How the variance splits between scans and edges is a property of the recording: consecutive
+residuals of independent edges do not correlate, those of a scan error correlate at -1/2 (the
+error enters one edge with + and the next with -). For an edge variance s = 2 s_n + s_w the
+lag-one correlation is rho = -s_n / s, so s_n = -rho s and s_w = (1 + 2 rho) s (a correlation
+within two standard errors of zero, or positive, leaves the scans a negligible share); the pose
+graph's variance-component estimation then refines both from there.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kiss_imu.graph import residuals
+
+__all__ = ["scan_error_information", "split_edge_variance", "scan_error_rms", "MIN_SHARE"]
+
+# The smallest share of the edge variance a component keeps: it must stay positive definite, and
+# a share this small makes it irrelevant to the solution.
+MIN_SHARE = 1e-3
+
+
+def scan_error_information(icp_info: np.ndarray, has_info: np.ndarray, fallback_sigma_rot: float,
+                           fallback_sigma_trans: float) -> np.ndarray:
+    """(E+1,6,6) starting information of each node's scan error: the registration information of
+    the edge that registered that scan (edge j-1 for node j; edge 0 for the first node), the
+    fallback sigmas where that edge has none. Its scale is found per recording (module docstring)."""
+    fallback = np.diag(np.repeat([fallback_sigma_rot ** -2, fallback_sigma_trans ** -2], 3))
+    info = np.where(np.asarray(has_info, bool)[:, None, None], np.nan_to_num(icp_info), fallback[None])
+    return np.concatenate([info[:1], info], axis=0)
+
+
+def _whitened(r: np.ndarray, info: np.ndarray, rows: slice) -> np.ndarray:
+    L = np.linalg.cholesky(info[:, rows, rows])
+    return np.einsum("eba,eb->ea", L, r[:, rows])  # L^T r: unit covariance under the information
+
+
+def split_edge_variance(pose_factors, states, info: np.ndarray) -> dict[str, tuple[float, float, float]]:
+    """{'rot' | 'trans': (scan share, edge share, lag-one correlation)} of the edge variance, from the
+    residuals of the independent-edge graph's solution `states` under `info` (its scaled
+    information), over pairs of consecutive edges that both carry an ICP factor."""
+    f = pose_factors
+    r, _, _ = residuals.pose_between(states.R[f.i], states.p[f.i], states.R[f.j], states.p[f.j], f.T, False)
+    pairs = np.flatnonzero(np.diff(np.asarray(f.i)) == 1)
+    out = {}
+    for name, rows in (("rot", slice(0, 3)), ("trans", slice(3, 6))):
+        if pairs.size < 10:  # too few to tell: the edges keep it all
+            out[name] = (MIN_SHARE, 1.0, float("nan"))
+            continue
+        w = _whitened(r, info, rows)
+        a, b = w[pairs], w[pairs + 1]
+        rho = float((a * b).sum() / (0.5 * ((a * a).sum() + (b * b).sum())))
+        # A correlation within two standard errors (1 / sqrt(samples)) of zero is no evidence of
+        # scan errors: sampling noise alone would give the scans a share and cost accuracy.
+        evident = -rho > 2.0 / np.sqrt(a.size)
+        share = float(np.clip(-rho, MIN_SHARE, 0.5 - MIN_SHARE / 2)) if evident else MIN_SHARE
+        out[name] = (share, max(1.0 - 2.0 * share, MIN_SHARE), rho)
+    return out
+
+
+def scan_error_rms(n: np.ndarray) -> dict[str, float]:
+    """RMS of the estimated scan errors: rotation [rad] and translation [m] norms."""
+    n = np.asarray(n, np.float64)
+    return {"rot": float(np.sqrt((n[:, :3] ** 2).sum(1).mean())), "trans": float(np.sqrt((n[:, 3:] ** 2).sum(1).mean()))}
