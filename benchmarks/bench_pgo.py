@@ -90,8 +90,9 @@ def _prior_cov():
     return np.diag([1e-8] * 3 + [1e-8] * 3 + [1e-8] * 3)
 
 
-def run_ours(n: int, tol: float):
+def run_ours(n: int, tol: float, scan: bool = False):
     from kiss_imu.graph import BiasFactors, ImuFactors, PoseFactors, Prior, solve_chain
+    from kiss_imu.graph.factors import ScanFactors
 
     truth, pims, pre, Z, icp_cov, init = make_problem(n)
     info = np.empty((n - 1, 9, 9))
@@ -110,12 +111,18 @@ def run_ours(n: int, tol: float):
     prior = Prior(truth.R[0], truth.p[0], truth.v[0], np.linalg.inv(_prior_cov()), 0, np.zeros(6),
                   np.diag(BIAS_PRIOR ** -2.0))
     walk = BiasFactors(i, j, np.broadcast_to(np.diag(WALK ** -2.0), (n - 1, 6, 6)))
+    # scan errors (pgo.icp_errors: scan): 21 columns per node; their information 100x the edges'
+    scans = ScanFactors(np.arange(n), np.broadcast_to(np.linalg.inv(icp_cov[0]) * 100, (n, 6, 6))) if scan else None
     t1 = time.perf_counter()
     res = solve_chain(np.arange(n, dtype=np.int64) * int(STEPS * H * 1e9), init, pose, imu, prior,
-                      bias_factors=walk, gravity=(0, 0, -9.81), max_iterations=50, rel_tol=tol)
+                      bias_factors=walk, gravity=(0, 0, -9.81), max_iterations=50, rel_tol=tol, scan_factors=scans)
     t2 = time.perf_counter()
     return dict(build_s=t1 - t0, solve_s=t2 - t1, iterations=res.iterations, cost=res.cost,
                 peak_mb=_peak_mb() - rss0, p=_rel_t(res.states.R, res.states.p))
+
+
+def run_ours_scan(n: int, tol: float):
+    return run_ours(n, tol, scan=True)
 
 
 def _rel_t(R, p):
@@ -215,7 +222,7 @@ def main():
     thr = preintegration_throughput()
     for n in args.sizes:
         row = {"nodes": n}
-        for name in ("ours", "gtsam"):
+        for name in ("ours", "ours_scan", "gtsam"):
             if name == "gtsam" and n > args.gtsam_max:
                 row[name] = dict(build_s=np.nan, solve_s=np.nan, iterations=0, cost=np.nan, peak_mb=np.nan, p=None,
                                  skipped=True)
@@ -229,7 +236,8 @@ def main():
         ok = row["ours"]["p"] is not None and row["gtsam"]["p"] is not None
         row["agree_m"] = float(np.abs(row["ours"]["p"] - row["gtsam"]["p"]).max()) if ok else float("nan")
         results.append(row)
-        print(f"n={n}: ours {row['ours']['solve_s']:.2f} s, gtsam {row['gtsam']['solve_s']:.2f} s", flush=True)
+        print(f"n={n}: ours {row['ours']['solve_s']:.2f} s, with scan errors {row['ours_scan']['solve_s']:.2f} s, "
+              f"gtsam {row['gtsam']['solve_s']:.2f} s", flush=True)
         write_report(results, thr, tol)  # after every size: a long 100k gtsam run leaves the rest on disk
 
 
@@ -243,24 +251,28 @@ def write_report(results, thr, tol):
              f"tolerance {tol:g} for both, the pipeline's pgo.rel_tol; cap 50 iterations). The gap column compares per-edge relative translations (a long "
              "chain's far end drifts along a nearly flat valley, where second-order differences "
              "between gtsam's IMU error and eq. 6 move the argmin). Times exclude problem "
-             "generation; gtsam's 'build' is constructing its factor graph from Python.", "",
+             "generation; gtsam's 'build' is constructing its factor graph from Python. 'scan' columns: ours "
+             "with scan errors as states (21 per node, pgo.icp_errors: scan), same factors plus a scan-error factor "
+             "per node.", "",
              "| nodes | ours solve s | ours iters | ours ms/iter | ours peak MB | gtsam build s | gtsam LM s | "
-             "gtsam iters | gtsam ms/iter | gtsam peak MB | LM time ratio gtsam/ours | max per-edge rel. translation gap m |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "gtsam iters | gtsam ms/iter | gtsam peak MB | LM time ratio gtsam/ours | max per-edge rel. translation gap m | "
+             "scan solve s | scan iters | scan ms/iter | scan peak MB |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     csv = ["nodes,ours_build_s,ours_solve_s,ours_iterations,ours_peak_mb,gtsam_build_s,gtsam_lm_s,"
-           "gtsam_iterations,gtsam_peak_mb,ratio_lm,max_position_gap_m"]
+           "gtsam_iterations,gtsam_peak_mb,ratio_lm,max_position_gap_m,scan_solve_s,scan_iterations,scan_peak_mb"]
     for r in results:
-        o, g = r["ours"], r["gtsam"]
+        o, g, sc = r["ours"], r["gtsam"], r["ours_scan"]
         ratio = g["solve_s"] / o["solve_s"]
         lines.append(f"| {r['nodes']} | {o['solve_s']:.3f} | {o['iterations']} | "
                      f"{1e3 * o['solve_s'] / max(o['iterations'], 1):.1f} | {o['peak_mb']:.0f} | "
                      f"{g['build_s']:.2f} | {g['solve_s']:.3f} | {g['iterations']} | "
                      f"{1e3 * g['solve_s'] / max(g['iterations'], 1):.1f} | {g['peak_mb']:.0f} | "
-                     f"{ratio:.2f} | {r['agree_m']:.1e} |")
+                     f"{ratio:.2f} | {r['agree_m']:.1e} | {sc['solve_s']:.3f} | {sc['iterations']} | "
+                     f"{1e3 * sc['solve_s'] / max(sc['iterations'], 1):.1f} | {sc['peak_mb']:.0f} |")
         csv.append(f"{r['nodes']},{o['build_s']:.4f},{o['solve_s']:.4f},{o['iterations']},{o['peak_mb']:.1f},"
                    f"{g['build_s']:.4f},{g['solve_s']:.4f},{g['iterations']},{g['peak_mb']:.1f},{ratio:.3f},"
-                   f"{r['agree_m']:.3e}")
-    crashed = [str(r["nodes"]) for r in results for k in ("ours", "gtsam") if r[k].get("crashed")]
+                   f"{r['agree_m']:.3e},{sc['solve_s']:.4f},{sc['iterations']},{sc['peak_mb']:.1f}")
+    crashed = [str(r["nodes"]) for r in results for k in ("ours", "ours_scan", "gtsam") if r[k].get("crashed")]
     if crashed:
         lines += ["", f"nan = the solver's process died (segfault) at n = {', '.join(crashed)}."]
     skipped = [str(r["nodes"]) for r in results if r["gtsam"].get("skipped")]

@@ -111,6 +111,9 @@ def test_pgo_params_are_range_checked(key, value, match):
     with pytest.raises(ValidationError, match=match):
         PgoParams(**{key: value})
     assert PgoParams().window == 0  # the documented default solves the whole sequence
+    with pytest.raises(ValidationError, match="window = 50 with icp_errors = 'scan'"):
+        PgoParams(window=50)
+    assert PgoParams(window=50, icp_errors="edge").window == 50
 
 
 @pytest.mark.parametrize("key", ["wheeled_train", "quadruped_train"])

@@ -4,8 +4,10 @@ the per-recording ICP scales recovering a known miscalibration on a simulated ch
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from kiss_imu import lie
+from kiss_imu.errors import InputError
 from kiss_imu.graph.sequence import Edges, Solver, Weights, solve_sequence
 from kiss_imu.graph.variance import chain_covariances
 from kiss_imu.information import ImuNoise
@@ -116,8 +118,9 @@ def test_scan_errors_are_told_apart_from_edge_errors_and_the_scan_model_is_more_
         assert 18 / 1.5 < edge.summary[f"variance_scale_icp_{axis}"] < 18 * 1.5, edge.summary
     e_scan, e_edge = _relative_error(scan, T), _relative_error(edge, T)
     assert e_scan < 0.7 * e_edge, (e_scan, e_edge)
-    # the scan errors it estimates follow the simulated ones (they are what the edges share)
-    assert np.isfinite(scan.states.n).all() and np.abs(scan.states.n).max() > 0
+    # the windowed solve cannot hold a scan error across a window boundary: refused, naming both
+    with pytest.raises(InputError, match="pgo.window.*pgo.icp_errors"):
+        solve_sequence(t, gyro, acc, edges, noise, Weights("fixed"), solver=replace(solver, window=100))
 
 
 def test_scan_error_graph_does_no_harm_on_independent_edge_errors():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from kiss_imu.config.base import Section
 
@@ -70,3 +70,10 @@ class PgoParams(Section):
         if v == 1:
             raise ValueError("window = 1: expected 0 (whole sequence) or >= 2 nodes")
         return v
+
+    @model_validator(mode="after")
+    def _window_without_scan_errors(self) -> "PgoParams":
+        if self.window and self.icp_errors == "scan":
+            raise ValueError(f"window = {self.window} with icp_errors = 'scan': windowed solves do not support scan "
+                             "errors; expected window: 0 or icp_errors: edge")
+        return self

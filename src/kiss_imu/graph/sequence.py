@@ -251,6 +251,11 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
     (a learned correction leaves a smaller residual bias); init: warm start (nodes of the
     trimmed edges), else the ICP chain with gravity-aligned attitude.
     """
+    if solver.icp_errors == "scan" and solver.window:
+        # Measured on a simulated chain: windows lose the scan errors' coupling across boundaries
+        # (5x the independent model's windowed error), so the combination is refused.
+        raise InputError(f"pgo.window = {solver.window} with pgo.icp_errors = 'scan': windowed solves do not "
+                         "support scan errors; set pgo.window: 0 (the default) or pgo.icp_errors: edge")
     t_imu = np.asarray(t_imu_ns, np.int64)
     withheld = np.zeros(len(edges), bool) if withheld is None else np.asarray(withheld, bool)
     icp_mode, imu_mode = weights.icp or weights.mode, weights.imu or weights.mode
