@@ -7,6 +7,7 @@ defaults:
   - overlap: default
   - refine: default
   - pgo: default
+  - labels: default
   - gmm: default
   - train: default
   - evaluate: default

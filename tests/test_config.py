@@ -63,3 +63,14 @@ def test_lidar_only_is_a_variant_first_by_default_and_in_ttest_pairs():
     d["variants"] = ["lidar_only", "full"]
     assert validate_params(d).variants == ["lidar_only", "full"]
     assert ReportParams(ttest_pairs=[("lidar_only", "gmm")]).ttest_pairs == [("lidar_only", "gmm")]
+
+
+def test_labels_source_defaults_to_select_and_rejects_unknown_sources():
+    assert validate_params(_minimal()).labels.source == "select"
+    for ok in ("pgo", "icp"):
+        assert validate_params(dict(_minimal(), labels={"source": ok})).labels.source == ok
+    with pytest.raises(ParamsError) as err:
+        validate_params(dict(_minimal(), labels={"source": "truth"}))
+    msg = str(err.value)
+    assert "labels.source = 'truth'" in msg
+    assert all(f"'{s}'" in msg for s in ("select", "pgo", "icp")), msg

@@ -18,6 +18,7 @@ from kiss_imu.config.dataset import DatasetParams
 from kiss_imu.config.evaluate import EvaluateParams, ReportParams
 from kiss_imu.config.gmm import GmmParams
 from kiss_imu.config.icp import IcpParams, OverlapParams, RefineParams
+from kiss_imu.config.labels import LabelsParams
 from kiss_imu.config.pgo import PgoParams
 from kiss_imu.config.scaling import ScalingParams
 from kiss_imu.config.sequence import SequenceParams
@@ -40,6 +41,7 @@ class Params(Section):
     overlap: OverlapParams = Field(default_factory=OverlapParams)
     refine: RefineParams = Field(default_factory=RefineParams)
     pgo: PgoParams = Field(default_factory=PgoParams)
+    labels: LabelsParams = Field(default_factory=LabelsParams)
     gmm: GmmParams = Field(default_factory=GmmParams)
     train: TrainParams = Field(default_factory=TrainParams)
     evaluate: EvaluateParams = Field(default_factory=EvaluateParams)
