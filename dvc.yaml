@@ -104,6 +104,7 @@ stages:
       params:
         - overlap
         - pgo
+        - labels
       outs:
         - data/labels/${item.dataset}/${item.role}/${key}.parquet
 
@@ -156,6 +157,7 @@ stages:
       - train
       - pgo  # the label refresh's graph
       - overlap
+      - labels  # the label refresh's source
       - datasets.${item.dataset}
     outs:
       - models/${item.dataset}/${item.variant}/model.pt

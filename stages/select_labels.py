@@ -1,4 +1,5 @@
-"""Stage select@<seq>: per edge, ICP or PGO relative pose by symmetric overlap -> pseudo-labels.
+"""Stage select@<seq>: per edge, ICP or PGO relative pose -> pseudo-labels: by symmetric overlap
+(labels.source: select) or one source on every edge (pgo, icp).
 
 Reads no ground truth. A side summary goes under reports/select/ (untracked).
 """
@@ -26,7 +27,8 @@ def main(params: Params, argv: list[str]) -> None:
     labels, summary = select_sequence(
         reader, edges, nodes, read_extrinsic(extract_dir), ov.voxel_size, ov.distance, ov.max_range,
         params.pgo.deskew_overlap, params.pgo.selection_z,
-        progress=lambda it, **kw: tqdm(it, mininterval=2.0, **{**kw, "desc": f"select {key}"}))
+        progress=lambda it, **kw: tqdm(it, mininterval=2.0, **{**kw, "desc": f"select {key}"}),
+        source=params.labels.source)
     write_table(labels, layout.labels_path(params, key))
     write_json({"sequence": key, **summary}, layout.REPORTS / "select" / f"{key}.json")
 

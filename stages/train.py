@@ -132,7 +132,7 @@ def make_refresher(params, imus, weight_fns):
     settings = label_refresh.RefreshSettings(overlap_distance=params.overlap.distance, w_icp=g.w_icp,
                                              solver=Solver.from_params(g), selection_z=g.selection_z,
                                              bias_prior_scale=g.learned_bias_prior_scale,
-                                             label_anchor=p.label_anchor)
+                                             label_anchor=p.label_anchor, label_source=params.labels.source)
     inputs = {seq: refresh_inputs(params, seq, imus[seq]) for seq in imus}
 
     def refresh(net, epoch):

@@ -202,3 +202,67 @@ def test_resolution_scores_the_truth_beside_both_candidates(scene):
     assert s["mean_err_t_label_z2"] == pytest.approx(float(err["err_t_label"].mean()), abs=1e-12)
     assert s["picks_closer_z0"] >= 0.8 and s["mean_err_t_label_z0"] < min(s["mean_err_t_icp"], s["mean_err_t_pgo"])
     assert s["icp_closer"] == pytest.approx(float(np.mean(err["err_t_icp"] < err["err_t_pgo"])))
+
+
+def _pose(df, prefix=""):
+    """4x4 poses from x..qw columns, with scipy (independent of kiss_imu.lie)."""
+    from scipy.spatial.transform import Rotation
+
+    T = np.tile(np.eye(4), (len(df), 1, 1))
+    T[:, :3, :3] = Rotation.from_quat(df[[f"{prefix}{c}" for c in ("qx", "qy", "qz", "qw")]].to_numpy()).as_matrix()
+    T[:, :3, 3] = df[[f"{prefix}{c}" for c in "xyz"]].to_numpy()
+    return T
+
+
+def test_each_label_source_takes_the_pose_it_names(scene):
+    reader, edges, nodes, _ = scene
+    runs = {src: select_sequence(reader, edges, nodes, T_IMU_LIDAR, 0.05, 0.1, 50.0, True, source=src)[0]
+            for src in ("select", "pgo", "icp")}
+    default, _ = select_sequence(reader, edges, nodes, T_IMU_LIDAR, 0.05, 0.1, 50.0, True)
+    pd.testing.assert_frame_equal(runs["select"], default)  # select is today's behaviour
+    for src, lab in runs.items():  # the scoring path does not depend on the source
+        pd.testing.assert_frame_equal(lab[["s_icp", "s_pgo", "s_margin"]], default[["s_icp", "s_pgo", "s_margin"]])
+    # pgo: each label is the relative pose of the PGO nodes at the edge's ends
+    Tn = _pose(nodes)
+    k = np.searchsorted(nodes["t_ns"].to_numpy(), edges["t_i_ns"].to_numpy())
+    T_pgo = np.linalg.inv(Tn[k]) @ Tn[k + 1]
+    assert (runs["pgo"]["source"] == "pgo").all() and runs["pgo"]["valid"].all()
+    np.testing.assert_allclose(_pose(runs["pgo"]), T_pgo, atol=1e-9)
+    # icp: each label is the ICP edge as the artifact stores it
+    assert (runs["icp"]["source"] == "icp").all() and runs["icp"]["valid"].all()
+    np.testing.assert_allclose(_pose(runs["icp"]), _pose(edges), atol=1e-12)
+    # select: ICP where its score leads by the margin, else PGO (ICP's errors are on DEGENERATE)
+    d = default
+    want = np.where(d["s_icp"] >= d["s_pgo"] + d["s_margin"], "icp", "pgo")
+    np.testing.assert_array_equal(d["source"].to_numpy(), want)
+    assert "icp" in set(want) and "pgo" in set(want)
+    chosen = np.where((want == "pgo")[:, None, None], T_pgo, _pose(edges))
+    np.testing.assert_allclose(_pose(d), chosen, atol=1e-9)
+
+
+def test_a_single_source_flags_the_edges_it_lacks_as_invalid():
+    """ICP failed on edge 1, PGO has no pose on edge 2: select falls back, pgo / icp do not."""
+    from kiss_imu.labels import label_table
+
+    n = 5
+    t = (np.arange(n) * 1e8).astype(np.int64)
+    Tw = T_wi(t * 1e-9)
+    T_true = np.linalg.inv(Tw[:-1]) @ Tw[1:]
+    T_icp, T_pgo = T_true.copy(), T_true @ lie.se3_exp(np.array([0, 0, 0, 0.01, 0, 0]))
+    icp_ok, pgo_ok = np.array([True, False, True, True]), np.array([True, True, False, True])
+    T_icp[1], T_pgo[2] = np.nan, np.nan
+    s_icp, s_pgo = np.array([0.9, np.nan, 0.9, 0.5]), np.array([0.8, 0.9, np.nan, 0.9])
+    edges = pd.DataFrame({"edge": np.arange(n - 1), "t_i_ns": t[:-1], "t_j_ns": t[1:]})
+    anchors = States(Tw[:-1, :3, :3], Tw[:-1, :3, 3], np.zeros((n - 1, 3)))
+    out = {m: label_table(edges, T_icp, icp_ok, T_pgo, pgo_ok, s_icp, s_pgo, 0.0, anchors, mode=m)
+           for m in ("select", "pgo", "icp")}
+    assert list(out["select"]["source"]) == ["icp", "pgo", "icp", "pgo"]
+    assert out["select"]["valid"].all()
+    assert list(out["pgo"]["source"]) == ["pgo"] * 4 and list(out["pgo"]["valid"]) == [True, True, False, True]
+    assert list(out["icp"]["source"]) == ["icp"] * 4 and list(out["icp"]["valid"]) == [True, False, True, True]
+    for m, T in (("pgo", T_pgo), ("icp", T_icp)):
+        ok = out[m]["valid"].to_numpy()
+        np.testing.assert_allclose(_pose(out[m][ok]), T[ok], atol=1e-12)
+        assert out[m].loc[~ok, ["px", "x"]].isna().all().all()  # no state on an invalid label
+    with pytest.raises(InputError, match="labels.source"):
+        label_table(edges, T_icp, icp_ok, T_pgo, pgo_ok, s_icp, s_pgo, 0.0, anchors, mode="truth")

@@ -1,8 +1,8 @@
 """Pseudo-label selection (ICP vs PGO by symmetric overlap) and supervisory states."""
 
 from kiss_imu.labels.metrics import edge_flags, interpolate_poses, label_errors, summarize_label_errors
-from kiss_imu.labels.selection import (LABEL_COLUMNS, choose, label_table, pgo_relative_poses, score_margin,
-                                       score_edge, supervisory_states)
+from kiss_imu.labels.selection import (LABEL_COLUMNS, choose, choose_source, label_table, pgo_relative_poses,
+                                       score_edge, score_margin, supervisory_states)
 
-__all__ = ["LABEL_COLUMNS", "choose", "label_table", "pgo_relative_poses", "score_edge", "score_margin",
-           "supervisory_states", "edge_flags", "interpolate_poses", "label_errors", "summarize_label_errors"]
+__all__ = ["LABEL_COLUMNS", "choose", "choose_source", "label_table", "pgo_relative_poses", "score_edge",
+           "score_margin", "supervisory_states", "edge_flags", "interpolate_poses", "label_errors", "summarize_label_errors"]

@@ -28,7 +28,7 @@ from kiss_imu.graph.factors import States
 
 log = logging.getLogger(__name__)
 
-__all__ = ["choose", "score_margin", "supervisory_states", "score_edge", "LABEL_COLUMNS"]
+__all__ = ["choose", "choose_source", "score_margin", "supervisory_states", "score_edge", "LABEL_COLUMNS"]
 
 LABEL_COLUMNS = ["edge", "t_i_ns", "t_j_ns", "s_icp", "s_pgo", "s_margin", "source",
                  "x", "y", "z", "qx", "qy", "qz", "qw",
@@ -56,6 +56,18 @@ def choose(s_icp: np.ndarray, s_pgo: np.ndarray, icp_ok: np.ndarray, pgo_ok: np.
     pgo_usable = pgo_ok & np.isfinite(s_pgo)
     icp_wins = np.where(icp_usable & pgo_usable, np.nan_to_num(s_icp) >= np.nan_to_num(s_pgo) + margin, ~pgo_usable)
     return np.where(icp_wins, "icp", "pgo")
+
+
+def choose_source(mode: str, s_icp: np.ndarray, s_pgo: np.ndarray, icp_ok: np.ndarray, pgo_ok: np.ndarray,
+                  margin: np.ndarray | float = 0.0) -> np.ndarray:
+    """Source per edge under ``labels.source``: 'select' is ``choose`` (the overlap rule); 'pgo' and
+    'icp' take that candidate on every edge, so an edge where it is missing or failed becomes an
+    invalid label instead of falling back to the other one."""
+    if mode == "select":
+        return choose(s_icp, s_pgo, icp_ok, pgo_ok, margin)
+    if mode in ("pgo", "icp"):
+        return np.full(len(np.asarray(s_icp)), mode)
+    raise InputError(f"labels.source = {mode!r}: expected one of ['select', 'pgo', 'icp']")
 
 
 def supervisory_states(t_i_ns, t_j_ns, T_rel: np.ndarray, valid: np.ndarray, anchors: States):
@@ -111,10 +123,10 @@ def score_edge(scan_i, scan_j, T_imu_ij: np.ndarray, T_imu_lidar: np.ndarray, vo
 
 def label_table(edges: pd.DataFrame, T_icp: np.ndarray, icp_ok: np.ndarray, T_pgo: np.ndarray,
                 pgo_ok: np.ndarray, s_icp: np.ndarray, s_pgo: np.ndarray, margin: np.ndarray,
-                anchors: States) -> pd.DataFrame:
+                anchors: States, mode: str = "select") -> pd.DataFrame:
     """The labels artifact (docs/architecture.md), plus both candidates' poses (icp_*, pgo_*)
-    so that label errors can be computed from the artifact alone."""
-    source = choose(s_icp, s_pgo, icp_ok, pgo_ok, margin)
+    so that label errors can be computed from the artifact alone. ``mode``: labels.source."""
+    source = choose_source(mode, s_icp, s_pgo, icp_ok, pgo_ok, margin)
     T = np.where((source == "pgo")[:, None, None], T_pgo, T_icp)
     valid = np.where(source == "pgo", pgo_ok, icp_ok) & np.isfinite(T).all(axis=(1, 2))
     ti, tj = edges["t_i_ns"].to_numpy(np.int64), edges["t_j_ns"].to_numpy(np.int64)

@@ -50,9 +50,10 @@ class TimedScans:
 
 def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lidar: np.ndarray,
                     voxel_size: float, distance: float, max_range: float, deskew: bool, z: float = 2.0,
-                    progress: callable = lambda it, **kw: it) -> tuple[pd.DataFrame, dict]:
+                    progress: callable = lambda it, **kw: it, source: str = "select") -> tuple[pd.DataFrame, dict]:
     """reader: ``ScanReader``-like (``index`` with t_start_ns/t_end_ns, ``scan(i)`` -> (xyz, dt_s));
-    z: standard errors ICP's score must lead by (``selection.score_margin``)."""
+    z: standard errors ICP's score must lead by (``selection.score_margin``); source: labels.source
+    (both candidates are scored whatever it is, so the artifact's s_* columns mean the same)."""
     ti, tj = edges["t_i_ns"].to_numpy(np.int64), edges["t_j_ns"].to_numpy(np.int64)
     si, sj = edge_scans(reader, ti, tj)
     icp_ok = edges["ok"].to_numpy(bool)
@@ -71,8 +72,8 @@ def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lida
         if pgo_ok[e]:
             s_pgo[e], n_pgo[e] = score_edge(a, b, T_pgo[e], T_imu_lidar, voxel_size, distance, max_range, deskew)
     margin = score_margin(s_icp, n_icp, s_pgo, n_pgo, z)
-    labels = label_table(edges, T_icp, icp_ok, T_pgo, pgo_ok, s_icp, s_pgo, margin, anchors)
-    summary = {"edges": int(len(labels)), "valid": int(labels["valid"].sum()),
+    labels = label_table(edges, T_icp, icp_ok, T_pgo, pgo_ok, s_icp, s_pgo, margin, anchors, mode=source)
+    summary = {"source": source, "edges": int(len(labels)), "valid": int(labels["valid"].sum()),
                "pgo_selected": int((labels["source"] == "pgo").sum()),
                "icp_failed": int((~icp_ok).sum()), "pgo_missing": int((~pgo_ok).sum()),
                "mean_s_icp": float(np.nanmean(s_icp)) if np.isfinite(s_icp).any() else None,

@@ -12,7 +12,7 @@ clouds with their KD-trees (`kiss_imu.lidar.prepare`). A refresh then
    the residual bias with the tighter prior of learned variants, warm-started at the previous
    PGO solution;
 3. scores each PGO relative pose with the symmetric overlap (eq. 7) and keeps, per edge,
-   the source by the select stage's rule and builds the label table with its own function
+   the source by the select stage's rule (or the one source `labels.source` names) and builds the label table with its own function
    (`kiss_imu.labels.label_table`: `choose` with the `selection_z` margin, then the chained
    supervisory states, restarting at the PGO state after an invalid edge), and turns it into
    training states with `pseudo_label_states`, exactly as for the select stage's labels.
@@ -66,6 +66,7 @@ class RefreshSettings:
     selection_z: float = 2.0  # as pgo.selection_z
     bias_prior_scale: float = 0.5  # as pgo.learned_bias_prior_scale
     label_anchor: str = "chain"  # as train.label_anchor: how training states are formed
+    label_source: str = "select"  # as labels.source: the refresh labels edges as the select stage does
 
 
 @dataclass
@@ -100,7 +101,7 @@ def refresh_sequence(net: ImuNet, inp: RefreshInputs, s: RefreshSettings) -> Ref
     X = res.states
     edges = pd.DataFrame({"edge": idx.astype(np.int32), "t_i_ns": t[:-1], "t_j_ns": t[1:]})
     labels = label_table(edges, np.asarray(inp.icp_T), icp_ok, rel_pgo, pgo_ok, np.asarray(inp.s_icp, np.float64),
-                         s_pgo, margin, X.select(slice(0, n_edges)))
+                         s_pgo, margin, X.select(slice(0, n_edges)), mode=s.label_source)
     sources = labels["source"].to_numpy(str)
     use_pgo = sources == "pgo"
     states = pseudo_label_states(labels, nodes_frame(t, X), where=inp.name, anchor=s.label_anchor)
