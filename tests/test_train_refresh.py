@@ -47,7 +47,8 @@ def _rel(R, p):
 SOLVER = Solver(icp_fallback_sigma_rot=1.0, icp_fallback_sigma_trans=1.0, variance_estimation=0)
 
 
-def test_refresh_switches_corrupted_icp_edges_to_pgo_and_counts_switches():
+def _case():
+    """A simulated sequence, exact-IMU network, ICP corrupted on `bad`; labels in use: ICP but edge 33."""
     rng = np.random.default_rng(0)
     seq, _ = simulate(duration_s=5.0)
     st = seq.states
@@ -75,6 +76,11 @@ def test_refresh_switches_corrupted_icp_edges_to_pgo_and_counts_switches():
     with torch.no_grad():  # an exact IMU: the network must not change it
         for q in (net.sigma_head.weight, net.sigma_head.bias, net.sigma_skip.weight):
             q.zero_()
+    return net, inp, st, R, p, icp_T, s_icp, bad, old
+
+
+def test_refresh_switches_corrupted_icp_edges_to_pgo_and_counts_switches():
+    net, inp, st, R, p, icp_T, s_icp, bad, old = _case()
     # z = 0: the paper's plain comparison. ICP is exact off the corrupted edges: PGO takes
     # those, and elsewhere a few near-ties only (PGO, nearly exact too, scoring higher by < 0.01).
     res = refresh_sequence(net, inp, RefreshSettings(overlap_distance=0.3, selection_z=0.0, solver=SOLVER))
@@ -97,6 +103,25 @@ def test_refresh_switches_corrupted_icp_edges_to_pgo_and_counts_switches():
     np.testing.assert_allclose(res.states.p_i[1:], res.states.p_j[:-1])
     np.testing.assert_allclose(res.states.v_j[3], (res.states.p_j[3] - res.states.p_i[3])
                                / ((res.states.t_j_ns[3] - res.states.t_i_ns[3]) * 1e-9), atol=1e-9)
+
+
+def test_refresh_obeys_labels_source():
+    """pgo: every label the refreshed graph's relative pose; icp: every label the ICP edge (the
+    corrupted ones too), chained from node 0 (label_anchor chain)."""
+    net, inp, st, R, p, icp_T, s_icp, bad, old = _case()
+    for src in ("pgo", "icp"):
+        res = refresh_sequence(net, inp, RefreshSettings(overlap_distance=0.3, solver=SOLVER, label_source=src))
+        assert (res.sources == src).all()
+        assert res.switched == int((old != src).sum())
+        X = res.pgo
+        if src == "pgo":
+            T = _rel(X.R, X.p)
+        else:
+            T = icp_T
+        want = _chain_positions(X.R[0], X.p[0], T)
+        np.testing.assert_allclose(res.states.p_j, want, atol=1e-9)
+    # the ICP chain carries the corruptions: 0.35 m off after edge 5 already
+    assert np.linalg.norm(res.states.p_j[bad[0]] - st.p_j[bad[0]]) > 0.3
 
 
 def _chain_positions(R0, p0, T):
