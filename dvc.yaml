@@ -210,10 +210,13 @@ stages:
       - variants
       - sequences
       - datasets
+      - labels  # named in the pseudo-label section
     outs:
       - reports/index.html:
           cache: false
       - reports/metrics.csv:
+          cache: false
+      - reports/label_errors.csv:
           cache: false
       - reports/ttests.csv:
           cache: false

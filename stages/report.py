@@ -3,7 +3,8 @@
 Reads what exists and says in the page what does not, so it can run while other stages
 are unfinished. CSVs: metrics.csv (sequence, role, variant, metric, value; the pgo stage's
 end-of-sequence IMU bias estimates as variant `pgo`), ttests.csv
-(paired t-tests on per-pose APE). Beside them, not DVC outputs because they change between
+(paired t-tests on per-pose APE), label_errors.csv (per training sequence: ICP, PGO and label
+per-edge error against ground truth, PGO share). Beside them, not DVC outputs because they change between
 identical runs: run.html (git commit, package versions, stage timings) and timings.csv (from
 reports/timings/*.json).
 """
@@ -18,6 +19,7 @@ from kiss_imu.io.artifacts import write_text
 from kiss_imu.report.build import build_report
 from kiss_imu.report.csvs import METRICS_COLUMNS, TIMING_COLUMNS, TTEST_COLUMNS, csv_text
 from kiss_imu.report.inputs import load_dataset, load_run, load_sequence
+from kiss_imu.report.labels import LABEL_ERROR_COLUMNS
 
 PACKAGES = ["kiss-imu", "numpy", "scipy", "pandas", "pyarrow", "torch", "scikit-learn", "kiss-icp", "small-gicp",
             "open3d", "rosbags", "evo", "dvc", "hydra-core", "pydantic"]
@@ -38,10 +40,11 @@ def main(params, argv):
                 for name, d in params.datasets.items()]
     run = load_run(layout.ROOT, layout.ROOT / "params.yaml", layout.REPORTS / "timings", PACKAGES)
     report = build_report(sequences, datasets, run, params.variants, report_params,
-                          params.evaluate.max_time_diff_s)
+                          params.evaluate.max_time_diff_s, params.labels.source)
     write_text(report.html, layout.REPORTS / "index.html")
     write_text(csv_text(report.metrics_rows, METRICS_COLUMNS), layout.REPORTS / "metrics.csv")
     write_text(csv_text(report.ttest_rows, TTEST_COLUMNS), layout.REPORTS / "ttests.csv")
+    write_text(csv_text(report.label_rows, LABEL_ERROR_COLUMNS), layout.REPORTS / "label_errors.csv")
     # Side files, not DVC outputs: they change between identical runs (docs/report.md).
     write_text(report.run_html, layout.REPORTS / "run.html")
     write_text(csv_text(report.timing_rows, TIMING_COLUMNS), layout.REPORTS / "timings.csv")

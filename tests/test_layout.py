@@ -38,7 +38,7 @@ def _expected(params, name: str, key: str) -> set[str]:
         return {rel(layout.eval_dir(params, key))}
     if name == "report":
         # run.html and timings.csv are side files: they change between identical runs
-        return {rel(layout.REPORTS / n) for n in ("index.html", "metrics.csv", "ttests.csv")}
+        return {rel(layout.REPORTS / n) for n in ("index.html", "metrics.csv", "ttests.csv", "label_errors.csv")}
     raise AssertionError(f"stage {name} unknown to this test")
 
 

@@ -526,3 +526,62 @@ def test_full_vs_baseline_claim_fails_on_one_sequence_even_when_another_lacks_ap
     table["b"]["full"]["ape_m"] = 0.2
     c = check_claims(table, roles)[0]
     assert c.status == "holds" and c.detail.startswith("a: 0.300 m < 0.400 m")
+
+
+def _label_case(rng, n, role):
+    """Labels on a straight line at 1 m/s (identity attitude), each candidate off by a random
+    translation and rotation; returns the SequenceInputs and the offsets (m, rotation vectors)."""
+    from kiss_imu.report.inputs import SequenceInputs
+
+    t = np.arange(0, (n + 2) * 100_000_000 + 1, 10_000_000, dtype=np.int64)
+    gt = Trajectory(t, np.stack([t * 1e-9, np.zeros(len(t)), np.zeros(len(t))], axis=1),
+                    np.tile([0.0, 0.0, 0.0, 1.0], (len(t), 1)), "gt")
+    ti = np.arange(n, dtype=np.int64) * 100_000_000
+    src = rng.choice(["icp", "pgo"], n)
+    lab = {"edge": np.arange(n), "t_i_ns": ti, "t_j_ns": ti + 100_000_000, "source": src,
+           "valid": np.arange(n) != 3}  # edge 3 invalid: left out of every statistic
+    off = {k: (rng.normal(0, 0.02, (n, 3)), rng.normal(0, 0.01, (n, 3))) for k in ("icp", "pgo")}
+    chosen = (np.where(src[:, None] == "pgo", off["pgo"][0], off["icp"][0]),
+              np.where(src[:, None] == "pgo", off["pgo"][1], off["icp"][1]))
+    for prefix, (dp, rv) in (("icp_", off["icp"]), ("pgo_", off["pgo"]), ("", chosen)):
+        q = Rotation.from_rotvec(rv).as_quat()
+        for k, c in enumerate("xyz"):
+            lab[prefix + c] = (0.1 if c == "x" else 0.0) + dp[:, k]
+        for k, c in enumerate(("qx", "qy", "qz", "qw")):
+            lab[prefix + c] = q[:, k]
+    s = SequenceInputs(key=f"s_{role}", dataset="d", role=role, gt=gt, labels=pd.DataFrame(lab))
+    return s, {**off, "label": chosen}, lab
+
+
+def test_label_error_table_matches_a_direct_computation():
+    from kiss_imu.report.labels import LABEL_ERROR_COLUMNS, label_error_rows, label_error_table
+
+    rng = np.random.default_rng(11)
+    train, off, lab = _label_case(rng, 40, "train")
+    test, *_ = _label_case(rng, 10, "test")
+    rows = label_error_rows([train, test], "select")
+    assert [r["sequence"] for r in rows] == ["s_train"]  # training sequences only
+    r = rows[0]
+    keep = lab["valid"]
+    assert r["edges"] == keep.sum() and r["labels_source"] == "select"
+    assert r["pgo_share"] == pytest.approx(np.mean(lab["source"][keep] == "pgo"))
+    for name, (dp, rv) in off.items():
+        et, er = np.linalg.norm(dp[keep], axis=1), np.linalg.norm(rv[keep], axis=1)
+        for stat, fn in (("median", np.median), ("mean", np.mean)):
+            assert r[f"err_t_{name}_{stat}_m"] == pytest.approx(fn(et), abs=1e-9), (name, stat)
+            assert r[f"err_r_{name}_{stat}_rad"] == pytest.approx(fn(er), abs=1e-9), (name, stat)
+    assert set(LABEL_ERROR_COLUMNS) == set(r)
+    html = label_error_table(rows, "select")
+    cells = re.findall(r"<td[^>]*>([^<]*)</td>", html)
+    assert cells[0] == "s_train" and int(cells[1]) == keep.sum()
+    # column order: translation [cm] median icp/pgo/label, mean icp/pgo/label, then rotation [deg]
+    want = [fn(np.linalg.norm(off[n][k][keep], axis=1)) * scale
+            for k, scale in ((0, 100.0), (1, np.degrees(1.0))) for fn in (np.median, np.mean) for n in off]
+    np.testing.assert_allclose([float(c) for c in cells[3:]], want, rtol=1e-3)
+
+
+def test_report_writes_the_label_error_rows(synthetic):
+    _, sequences, report = synthetic
+    trained = [s.key for s in sequences if s.role == "train" and s.labels is not None]
+    assert [r["sequence"] for r in report.label_rows] == trained and trained
+    assert 'id="label-errors"' in report.html

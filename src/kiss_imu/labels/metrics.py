@@ -11,7 +11,10 @@ from kiss_imu.errors import InputError
 from kiss_imu.graph.sequence import edges_to_poses
 from kiss_imu.io.groundtruth import interpolate_poses
 
-__all__ = ["interpolate_poses", "label_errors", "summarize_label_errors", "edge_flags"]
+__all__ = ["interpolate_poses", "label_errors", "label_error_stats", "summarize_label_errors", "edge_flags",
+           "ERROR_SOURCES"]
+
+ERROR_SOURCES = ("icp", "pgo", "label")  # the two candidates and the label each edge took
 
 
 def label_errors(labels_df: pd.DataFrame, gt: pd.DataFrame) -> pd.DataFrame:
@@ -50,6 +53,22 @@ def summarize_label_errors(errors: pd.DataFrame, degenerate: np.ndarray | None =
         deg = np.asarray(degenerate, bool)
         out["degenerate"] = block(errors[deg])
         out["nondegenerate"] = block(errors[~deg])
+    return out
+
+
+def label_error_stats(errors: pd.DataFrame) -> dict:
+    """Per source (icp, pgo, label): median and mean over the finite per-edge errors of
+    ``label_errors``, translation in m (``err_t_<source>_median_m``...) and rotation in rad
+    (``err_r_<source>_mean_rad``...), NaN where a source is absent; ``pgo_share`` of the labels; ``edges``."""
+    out = {"edges": int(len(errors)),
+           "pgo_share": float((errors["source"].astype(str) == "pgo").mean()) if len(errors) else float("nan")}
+    for kind, unit in (("t", "m"), ("r", "rad")):
+        for name in ERROR_SOURCES:
+            col = f"err_{kind}_{name}"
+            e = errors[col].to_numpy(np.float64) if col in errors else np.empty(0)
+            e = e[np.isfinite(e)]
+            for stat, fn in (("median", np.median), ("mean", np.mean)):
+                out[f"{col}_{stat}_{unit}"] = float(fn(e)) if len(e) else float("nan")
     return out
 
 

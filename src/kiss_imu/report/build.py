@@ -12,7 +12,6 @@ from dataclasses import dataclass, field
 from html import escape
 
 import numpy as np
-import pandas as pd
 
 from kiss_imu.config.evaluate import ReportParams
 from kiss_imu.eval.metrics import aligned_positions
@@ -22,6 +21,8 @@ from kiss_imu.report.analysis import (MIN_BLOCKS, PAPER_NAMES, REFERENCE, check_
 from kiss_imu.report.html import Raw, missing, page, section, table
 from kiss_imu.report.inputs import (ACCEL_BIAS_COLUMNS, GYRO_BIAS_COLUMNS, LOAD_ERRORS, DatasetInputs, RunInputs,
                                     SequenceInputs)
+from kiss_imu.report.labels import (edge_error_rows, label_error_rows, label_error_table, labels_section,  # noqa: F401
+                                    sequence_label_errors)
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +44,7 @@ class Report:
     ttest_rows: list[dict] = field(default_factory=list)
     timing_rows: list[dict] = field(default_factory=list)
     run_html: str = ""  # provenance page (reports/run.html): commit, packages, stage timings
+    label_rows: list[dict] = field(default_factory=list)  # reports/label_errors.csv
 
 
 def _guard(what: str, fn: Callable[[], str]) -> str:
@@ -294,42 +296,6 @@ def dataset_section(d: DatasetInputs, sequences: list[SequenceInputs], variants:
     return "\n".join(parts)
 
 
-def labels_section(sequences: list[SequenceInputs]) -> str:
-    rows, shares_icp, shares_pgo, names = [], [], [], []
-    for s in sequences:
-        if s.labels is None:
-            rows.append([s.key, _role_mark(s), "n/a", "n/a", "n/a", "n/a", "n/a",
-                         s.problems.get("labels", "not loaded")])
-            continue
-        lab = s.labels
-        n = len(lab)
-        icp = float((lab["source"] == "icp").mean()) if n else float("nan")
-        err_icp = err_pgo = rot = float("nan")
-        note = ""
-        if s.gt is not None:
-            try:
-                e = sequence_label_errors(s)
-                src = e["source"].astype(str)
-                err_icp = float(e.loc[src == "icp", "err_t_label"].mean())
-                err_pgo = float(e.loc[src == "pgo", "err_t_label"].mean())
-                rot = float(np.degrees(e["err_r_label"].mean()))
-            except LOAD_ERRORS as exc:
-                note = f"label error: {exc}"
-        else:
-            note = "no ground truth: label error unknown"
-        rows.append([s.key, _role_mark(s), n, icp, err_icp, err_pgo, rot, note])
-        names.append(s.key)
-        shares_icp.append(icp)
-        shares_pgo.append(1 - icp)
-    tbl = table(["sequence", "role", "labels", "ICP share", "ICP label error [m]", "PGO label error [m]",
-                 "rotation error [deg]", "note"], rows, table_id="labels-table")
-    fig = (svg.bar_chart(names, [("ICP", np.array(shares_icp)), ("PGO", np.array(shares_pgo))],
-                         "Pseudo-label source (ICP where its overlap leads PGO's by pgo.selection_z standard errors, else PGO)", "share of edges", "label-shares")
-           if names else missing("The label-source figure", "no pseudo-labels were loaded"))
-    return tbl + fig + ('<p class="note">Label error: chosen relative pose of each edge against the ground '
-                        "truth's relative pose (translation norm; mean rotation angle).</p>")
-
-
 @dataclass
 class BiasCheck:
     """A sequence's pgo bias estimate at its last node, against the simulator's truth where there is one.
@@ -505,49 +471,16 @@ def long_rows(sequences: list[SequenceInputs]) -> list[dict]:
     return rows
 
 
-EDGE_SOURCES = {"icp": "icp_edges", "pgo": "pgo_edges", "label": "pseudo_labels"}
-
-
-def sequence_label_errors(s: SequenceInputs) -> pd.DataFrame:
-    """kiss_imu.labels.label_errors on the sequence's valid labels inside the ground truth's span."""
-    from kiss_imu.labels import label_errors
-
-    lab = s.labels[s.labels["valid"].astype(bool)]
-    lab = lab[(lab["t_i_ns"] >= s.gt.t_ns[0]) & (lab["t_j_ns"] <= s.gt.t_ns[-1])]
-    gt = pd.DataFrame({"t_ns": s.gt.t_ns, **{c: s.gt.xyz[:, i] for i, c in enumerate("xyz")},
-                       **{c: s.gt.quat[:, i] for i, c in enumerate(("qx", "qy", "qz", "qw"))}})
-    return label_errors(lab, gt)
-
-
-def edge_error_rows(s: SequenceInputs) -> list[dict]:
-    """Per-edge error of the ICP, PGO and selected relative poses against ground truth
-    (median and 95th percentile), and the share of labels taken from PGO."""
-    if s.labels is None or s.gt is None or s.labels.empty:
-        return []
-    err = sequence_label_errors(s)
-    if err.empty:
-        return []
-    rows = []
-    for name, variant in EDGE_SOURCES.items():
-        for kind, unit in (("t", "m"), ("r", "rad")):
-            if f"err_{kind}_{name}" not in err:
-                continue
-            e = err[f"err_{kind}_{name}"].to_numpy(np.float64)
-            e = e[np.isfinite(e)]
-            if len(e) == 0:
-                continue
-            what = "trans" if kind == "t" else "rot"
-            for stat, val in (("median", np.median(e)), ("p95", np.percentile(e, 95))):
-                rows.append({"sequence": s.key, "role": s.role, "variant": variant,
-                             "metric": f"edge_{what}_{stat}_{unit}", "value": float(val)})
-    rows.append({"sequence": s.key, "role": s.role, "variant": "pseudo_labels", "metric": "pgo_share",
-                 "value": float((err["source"].astype(str) == "pgo").mean())})
-    return rows
-
-
 def build_report(sequences: list[SequenceInputs], datasets: list[DatasetInputs], run: RunInputs,
-                 variants: list[str], params: ReportParams, max_diff_s: float = 0.01) -> Report:
+                 variants: list[str], params: ReportParams, max_diff_s: float = 0.01,
+                 labels_source: str = "") -> Report:
     variants = reference_first(variants)
+    label_rows: list[dict] = []  # filled under the section's guard: a failure empties the CSV too
+
+    def labels_part() -> str:
+        label_rows.extend(label_error_rows(sequences, labels_source))
+        return label_error_table(label_rows, labels_source) + labels_section(sequences, labels_source)
+
     ttest_rows: list[dict] = []
     body = []
     problems = {f"{s.key}: {k}": v for s in sequences for k, v in s.problems.items()}
@@ -565,12 +498,11 @@ def build_report(sequences: list[SequenceInputs], datasets: list[DatasetInputs],
     body.append(section("Motion analysis and training",
                         "\n".join(_guard(f"dataset {d.name}", lambda d=d: dataset_section(d, sequences, variants))
                                   for d in datasets) or missing("Dataset figures", "no datasets"), "datasets"))
-    body.append(section("Pseudo-labels", _guard("The pseudo-label section", lambda: labels_section(sequences)),
-                        "labels"))
+    body.append(section("Pseudo-labels", _guard("The pseudo-label section", labels_part), "labels"))
     body.append(section("IMU bias estimates (pgo stage)",
                         _guard("The IMU bias section", lambda: bias_section(sequences, params)), "biases"))
     body.append(section("Run metadata", metadata_section(run), "metadata"))
     if problems:
         body.append(section("Missing inputs", table(["piece", "why"], sorted(problems.items())), "missing"))
     return Report(page(params.title, "\n".join(body)), long_rows(sequences), ttest_rows, list(run.timings),
-                  provenance_page(params.title, run))
+                  provenance_page(params.title, run), label_rows)
