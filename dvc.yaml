@@ -189,6 +189,7 @@ stages:
         - pgo
         - variants
         - trained_variants
+        - train.device  # where the networks run
       outs:
         - data/eval/${item.dataset}/${item.role}/${key}
 

@@ -29,6 +29,7 @@ from kiss_imu.eval.metrics import Trajectory, ape_errors, interval_errors
 from kiss_imu.eval.outages import in_spans, spans_ns, withheld_edges
 from kiss_imu.io.artifacts import atomic_dir, read_frame_checked, write_json
 from kiss_imu.io.tum import read_tum, write_tum
+from kiss_imu.model.device import pick_device
 from kiss_imu.model.network import infer_stream, load_model
 
 log = logging.getLogger("kiss_imu.stage.evaluate")
@@ -56,12 +57,13 @@ def weights_for(mode: str, params) -> Weights:
                    imu_information=e.imu_information, min_variance=e.min_variance)
 
 
-def corrected_imu(dataset: str, network: str | None, imu: np.ndarray, cache: dict):
-    """(gyro, acc, eta or None) with the variant's network applied (eq. 2); cached per network."""
+def corrected_imu(dataset: str, network: str | None, imu: np.ndarray, cache: dict, device: str = "cpu"):
+    """(gyro, acc, eta or None) with the variant's network applied (eq. 2) on ``device`` (train.device);
+    cached per network."""
     if network is None:
         return imu[:, :3], imu[:, 3:], None
     if network not in cache:
-        net, _ = load_model(layout.model_dir(dataset, network) / "model.pt")
+        net, _ = load_model(layout.model_dir(dataset, network) / "model.pt", device=pick_device(device))
         sigma, eta = infer_stream(net, imu)
         m = imu + sigma
         cache[network] = (m[:, :3], m[:, 3:], eta)
@@ -193,7 +195,7 @@ def main(params, argv):
                                                "reason": f"network {network!r} is not in trained_variants"}
                 log.warning("%s: %s skipped (network %s not trained)", seq, variant, network)
                 continue
-            gyro, acc, eta = corrected_imu(info.dataset, network, imu, cache)
+            gyro, acc, eta = corrected_imu(info.dataset, network, imu, cache, params.train.device)
             w = weights_for(mode, params)
             entry = {"status": "ok", "network": network or "none", "weights": mode}
             runs = [("", None)] + ([("outage", withheld)] if len(spans) else [])

@@ -31,6 +31,7 @@ from kiss_imu import imu as imu_math
 from kiss_imu.config.train import TrainParams
 from kiss_imu.errors import InputError
 from kiss_imu.io.artifacts import atomic_path
+from kiss_imu.model.device import pick_device  # noqa: F401  (re-exported: the trainer's device)
 from kiss_imu.model.network import ImuNet, build_network
 from kiss_imu.train.dataset import IntervalSet
 from kiss_imu.train.losses import COMPONENTS, interval_losses, state_residuals
@@ -40,14 +41,6 @@ log = logging.getLogger(__name__)
 CHECKPOINT_FORMAT = "kiss_imu.train.checkpoint/1"
 # How many non-finite samples are listed per report (all are counted).
 _MAX_LISTED = 5
-
-
-def pick_device(setting: str) -> torch.device:
-    if setting == "cuda" and not torch.cuda.is_available():
-        raise InputError("train.device = 'cuda' but no CUDA device is available; use 'auto' or 'cpu'")
-    if setting == "cpu" or (setting == "auto" and not torch.cuda.is_available()):
-        return torch.device("cpu")
-    return torch.device("cuda")
 
 
 def forward_batch(net: ImuNet, data: IntervalSet, gravity: float, epsilon: float, device: torch.device
