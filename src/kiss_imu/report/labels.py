@@ -14,7 +14,8 @@ from kiss_imu.report.inputs import LOAD_ERRORS, SequenceInputs
 EDGE_SOURCES = {"icp": "icp_edges", "pgo": "pgo_edges", "label": "pseudo_labels"}
 # reports/label_errors.csv: one row per training sequence (m, rad).
 LABEL_ERROR_COLUMNS = ("sequence", "dataset", "role", "labels_source", "edges", "pgo_share") + tuple(
-    f"err_{k}_{n}_{stat}_{u}" for k, u in (("t", "m"), ("r", "rad")) for n in ERROR_SOURCES for stat in ("median", "mean"))
+    f"err_{k}_{n}_{stat}_{u}" for k, u in (("t", "m"), ("r", "rad")) for n in ERROR_SOURCES
+    for stat in ("median", "mean"))
 SOURCE_NAMES = {"icp": "ICP", "pgo": "PGO", "label": "label"}
 
 

@@ -31,7 +31,7 @@ from kiss_imu import imu as imu_math
 from kiss_imu.config.train import TrainParams
 from kiss_imu.errors import InputError
 from kiss_imu.io.artifacts import atomic_path
-from kiss_imu.model.device import pick_device  # noqa: F401  (re-exported: the trainer's device)
+from kiss_imu.model.device import pick_device
 from kiss_imu.model.network import ImuNet, build_network
 from kiss_imu.train.dataset import IntervalSet
 from kiss_imu.train.losses import COMPONENTS, interval_losses, state_residuals

@@ -12,9 +12,10 @@ clouds with their KD-trees (`kiss_imu.lidar.prepare`). A refresh then
    the residual bias with the tighter prior of learned variants, warm-started at the previous
    PGO solution;
 3. scores each PGO relative pose with the symmetric overlap (eq. 7) and keeps, per edge,
-   the source by the select stage's rule (or the one source `labels.source` names) and builds the label table with its own function
-   (`kiss_imu.labels.label_table`: `choose` with the `selection_z` margin, then the chained
-   supervisory states, restarting at the PGO state after an invalid edge), and turns it into
+   the source by the select stage's rule (or the one source `labels.source` names) and builds
+   the label table with its own function (`kiss_imu.labels.label_table`: `choose` with the
+   `selection_z` margin, then the chained supervisory states, restarting at the PGO state after
+   an invalid edge), and turns it into
    training states with `pseudo_label_states`, exactly as for the select stage's labels.
 The share of edges whose source changed is reported (curves.csv: label_switch_share).
 """
