@@ -32,12 +32,16 @@ def sequence_label_errors(s: SequenceInputs) -> pd.DataFrame:
 
 def label_error_rows(sequences: list[SequenceInputs], labels_source: str = "") -> list[dict]:
     """Per training sequence with labels and ground truth: label_error_stats over its valid labels.
-    Test sequences are left out: no model trains on their labels."""
+    Test sequences are left out: no model trains on their labels. A sequence whose errors cannot be
+    computed is left out too (labels_section's table says why)."""
     rows = []
     for s in sequences:
         if s.role != "train" or s.labels is None or s.gt is None or s.labels.empty:
             continue
-        err = sequence_label_errors(s)
+        try:
+            err = sequence_label_errors(s)
+        except LOAD_ERRORS:
+            continue
         if err.empty:
             continue
         rows.append({"sequence": s.key, "dataset": s.dataset, "role": s.role, "labels_source": labels_source,
