@@ -104,6 +104,7 @@ stages:
       params:
         - overlap
         - pgo
+        - labels
       outs:
         - data/labels/${item.dataset}/${item.role}/${key}.parquet
 
@@ -156,6 +157,7 @@ stages:
       - train
       - pgo  # the label refresh's graph
       - overlap
+      - labels  # the label refresh's source
       - datasets.${item.dataset}
     outs:
       - models/${item.dataset}/${item.variant}/model.pt
@@ -187,6 +189,7 @@ stages:
         - pgo
         - variants
         - trained_variants
+        - train.device  # where the networks run
       outs:
         - data/eval/${item.dataset}/${item.role}/${key}
 
@@ -208,10 +211,13 @@ stages:
       - variants
       - sequences
       - datasets
+      - labels  # named in the pseudo-label section
     outs:
       - reports/index.html:
           cache: false
       - reports/metrics.csv:
+          cache: false
+      - reports/label_errors.csv:
           cache: false
       - reports/ttests.csv:
           cache: false
