@@ -334,6 +334,9 @@ evaluate:
   imu_information: block
   min_variance: 1.0e-12
   outages: {}
+  auto_outages:
+    spans: 2
+    duration_s: 5.0
 report:
   title: KISS-IMU evaluation report
   max_plot_points: 1500

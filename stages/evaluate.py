@@ -6,8 +6,9 @@ variant's network (none for baseline), solve the sequence's bias-aware graph
 (kiss_imu.graph.sequence.solve_sequence) with fixed (baseline, plain, gmm) or adaptive eq. 11
 weights (adaptive, full, supervised), write <variant>.tum; where ground truth exists,
 measure APE (first pose aligned), APE after SE3 alignment with evo as cross-check, RPE
-(0.2 s protocol) and IMU-only drift. With evaluate.outages set for the sequence, the PGO
-is solved again with the ICP edges in those spans withheld (outage/<variant>.tum).
+(0.2 s protocol) and IMU-only drift. With outage spans for the sequence (evaluate.outages, or
+evaluate.auto_outages' rule on a test sequence not listed there), the PGO is solved again with
+the ICP edges in those spans withheld (outage/<variant>.tum).
 
 Writes layout.eval_dir(params, seq)/: <variant>.tum, outage/<variant>.tum, gt.tum, metrics.json.
 """
@@ -26,7 +27,7 @@ from kiss_imu.eval.evo_check import evo_ape
 from kiss_imu.eval.fusion import Edges, Solver, Weights, fuse
 from kiss_imu.eval.lidar_only import lidar_only, start_attitude
 from kiss_imu.eval.metrics import Trajectory, ape_errors, interval_errors
-from kiss_imu.eval.outages import in_spans, spans_ns, withheld_edges
+from kiss_imu.eval.outages import AUTO_RULE, in_outage_ape, plan_outages, spans_ns, withheld_edges
 from kiss_imu.io.artifacts import atomic_dir, read_frame_checked, write_json
 from kiss_imu.io.tum import read_tum, write_tum
 from kiss_imu.model.network import infer_stream, load_model
@@ -152,11 +153,21 @@ def lidar_only_entry(out, t_imu, imu, edges: Edges, withheld, spans, gt, params)
             if gt is not None:
                 est = Trajectory(*read_tum(path), name=str(path))
                 errs = ape_errors(gt, est, "origin", e.max_time_diff_s)
-                inside = in_spans(errs.t_ns, spans)
-                o["metrics"] = {"ape_m": errs.mean, "ape_in_outage_m": float(errs.errors[inside].mean())
-                                if inside.any() else float("nan")}
+                o["metrics"] = {"ape_m": errs.mean, "ape_in_outage_m": in_outage_ape(errs, spans)}
             entry["outage"] = o
     return entry
+
+
+def outage_plan(params, seq: str, t_imu: np.ndarray, edges: Edges) -> tuple[list[tuple[float, float]], str]:
+    """The sequence's outage spans and where they come from (kiss_imu.eval.outages.plan_outages),
+    over the time both the IMU and the ICP edges cover."""
+    t0 = int(t_imu[0])
+    lo, hi = max(t0, int(edges.t_i_ns.min())), min(int(t_imu[-1]), int(edges.t_j_ns.max()))
+    spans, source = plan_outages(params.evaluate, seq, params.sequences[seq].role, t0, lo, hi,
+                                 params.pgo.init_duration)
+    if source == "auto":
+        log.info("%s: outages by rule at %s", seq, ", ".join(f"{a:.3f}+{d:g} s" for a, d in spans))
+    return spans, source
 
 
 def main(params, argv):
@@ -172,14 +183,19 @@ def main(params, argv):
                                   f"pgo.init_duration = {params.pgo.init_duration} s (the gravity window needs ICP)")
     info = params.sequences[seq]
     t_imu, imu, edges, gt = sequence_inputs(params, seq)
-    spans = spans_ns([(s.start_s, s.duration_s) for s in e.outages.get(seq, [])], int(t_imu[0]))
+    spans_s, source = outage_plan(params, seq, t_imu, edges)
+    spans = spans_ns(spans_s, int(t_imu[0]))
     withheld = withheld_edges(edges.t_i_ns, edges.t_j_ns, spans)
     solver = solver_for(params)
     noise = _stage.imu_noise(params, seq)
     cache: dict = {}
     imu_cache: dict = {}
     result = {"sequence": seq, "dataset": info.dataset, "role": info.role, "ground_truth": gt is not None,
-              "outage_spans_s": [[s.start_s, s.duration_s] for s in e.outages.get(seq, [])], "variants": {}}
+              "outage_spans_s": [list(x) for x in spans_s], "outage_spans_ns": spans.tolist(),
+              "outage_source": source, "variants": {}}
+    if source == "auto":
+        result["outage_rule"] = {**e.auto_outages.model_dump(), "init_duration_s": params.pgo.init_duration,
+                                 "placement": AUTO_RULE}
     with atomic_dir(layout.eval_dir(params, seq)) as out:
         if gt is not None:
             write_tum(out / "gt.tum", gt.t_ns, gt.xyz, gt.quat)
@@ -220,10 +236,7 @@ def main(params, argv):
                     if gt is not None:
                         est = Trajectory(*read_tum(path), name=str(path))
                         errs = ape_errors(gt, est, "origin", e.max_time_diff_s)
-                        inside = in_spans(errs.t_ns, spans)
-                        o["metrics"] = {"ape_m": errs.mean,
-                                        "ape_in_outage_m": float(errs.errors[inside].mean()) if inside.any()
-                                        else float("nan")}
+                        o["metrics"] = {"ape_m": errs.mean, "ape_in_outage_m": in_outage_ape(errs, spans)}
                     entry["outage"] = o
             result["variants"][variant] = entry
         write_json(_json_safe(result), out / "metrics.json")

@@ -16,6 +16,13 @@ class OutageSpan(Section):
     duration_s: float = Field(gt=0, le=3600, description="length of the outage in seconds")
 
 
+class AutoOutages(Section):
+    """Outages placed by rule on every `test` sequence without explicit spans (kiss_imu.eval.outages.auto_spans)."""
+
+    spans: int = Field(2, ge=0, le=20, description="spans per unseen sequence; 0 turns the rule off")
+    duration_s: float = Field(5.0, gt=0, le=3600, description="length of each span in seconds")
+
+
 class EvaluateParams(Section):
     rpe_interval_s: float = Field(0.2, gt=0, le=10,
                                   description="RPE interval: each starts from ground-truth pose and velocity (paper: 0.2 s)")
@@ -37,7 +44,10 @@ class EvaluateParams(Section):
     min_variance: float = Field(1e-12, gt=0, le=1e-2,
                                 description="eigenvalue floor of propagated covariances before inversion (counted repair)")
     outages: dict[str, list[OutageSpan]] = Field(
-        default_factory=dict, description="sequence key -> LiDAR outage spans for the outage scenario")
+        default_factory=dict, description="sequence key -> LiDAR outage spans for the outage scenario; "
+                                          "overrides auto_outages for that sequence ([] for none)")
+    auto_outages: AutoOutages = Field(default_factory=AutoOutages,
+                                      description="outages placed by rule on test sequences not in outages")
 
     @field_validator("drift_horizons_s")
     @classmethod

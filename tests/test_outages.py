@@ -1,0 +1,93 @@
+"""LiDAR outage spans: the placement rule of evaluate.auto_outages, explicit spans overriding it,
+the too-short error, and the in-outage APE against a direct numpy computation."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from kiss_imu.config.evaluate import EvaluateParams
+from kiss_imu.errors import ParamsError
+from kiss_imu.eval.metrics import Trajectory, ape_errors
+from kiss_imu.eval.outages import auto_spans, in_outage_ape, plan_outages, spans_ns
+
+S = 1_000_000_000
+T0 = 7 * S
+
+
+def test_auto_spans_centred_in_equal_slots_after_the_gravity_window():
+    # window [0.5 + 1.0, 40.5] s after t0: 39 s, two slots of 19.5 s, 5 s spans centred in each
+    spans = auto_spans("seq", T0, T0 + S // 2, T0 + 40 * S + S // 2, 1.0, 2, 5.0)
+    assert spans == [(8.75, 5.0), (28.25, 5.0)]
+    assert auto_spans("seq", T0, T0, T0 + 10 * S, 1.0, 0, 5.0) == []
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_auto_spans_inside_non_overlapping_deterministic(seed):
+    rng = np.random.default_rng(seed)
+    lo = T0 + int(rng.integers(0, 2 * S))
+    init = float(rng.uniform(0.0, 3.0))
+    n = int(rng.integers(1, 6))
+    d = float(rng.uniform(0.1, 8.0))
+    hi = lo + round((init + n * d) * S) + int(rng.integers(1, 30 * S))
+    spans = auto_spans("seq", T0, lo, hi, init, n, d)
+    assert spans == auto_spans("seq", T0, lo, hi, init, n, d)
+    assert len(spans) == n
+    ns = spans_ns(spans, T0)
+    assert ns[0, 0] >= lo + round(init * S) and ns[-1, 1] <= hi
+    assert (ns[1:, 0] > ns[:-1, 1]).all()  # a gap between consecutive spans
+    assert np.all(ns[:, 1] - ns[:, 0] == round(d * S))
+
+
+def test_too_short_sequence_names_itself_its_duration_and_the_need():
+    with pytest.raises(ParamsError) as exc:
+        auto_spans("wheeled_open", T0, T0, T0 + 10 * S, 1.0, 2, 5.0)
+    msg = str(exc.value)
+    assert msg.startswith("evaluate.auto_outages: sequence wheeled_open has 10.000 s of IMU and ICP edges, "
+                          "9.000 s after pgo.init_duration = 1 s; 2 spans of 5 s need more than 10 s there.")
+    assert "evaluate.outages.wheeled_open" in msg
+    # exactly n * d after the window start still fails: the spans would touch
+    with pytest.raises(ParamsError):
+        auto_spans("s", T0, T0, T0 + 11 * S, 1.0, 2, 5.0)
+
+
+def test_plan_explicit_spans_override_the_rule_and_only_test_sequences_get_it():
+    e = EvaluateParams(outages={"a": [{"start_s": 3.0, "duration_s": 1.5}], "b": []})
+    args = (T0, T0, T0 + 40 * S, 1.0)
+    assert plan_outages(e, "a", "test", *args) == ([(3.0, 1.5)], "explicit")
+    assert plan_outages(e, "b", "test", *args) == ([], "explicit")
+    assert plan_outages(e, "a", "train", *args) == ([(3.0, 1.5)], "explicit")
+    assert plan_outages(e, "c", "train", *args) == ([], "none")
+    spans, source = plan_outages(e, "c", "test", *args)
+    assert source == "auto" and spans == auto_spans("c", *args, 2, 5.0)
+    off = EvaluateParams(auto_outages={"spans": 0})
+    assert plan_outages(off, "c", "test", *args) == ([], "none")
+    # the too-short sequence only fails where the rule applies
+    short = (T0, T0, T0 + 8 * S, 1.0)
+    assert plan_outages(e, "b", "test", *short) == ([], "explicit")
+    with pytest.raises(ParamsError, match="sequence c has 8.000 s"):
+        plan_outages(e, "c", "test", *short)
+
+
+def test_in_outage_ape_is_the_mean_error_inside_the_spans_after_first_pose_alignment():
+    n = 300
+    t = T0 + np.arange(n, dtype=np.int64) * (S // 10)
+    s = np.arange(n) / 10.0
+    yaw = 0.1 * s
+    gt = Trajectory(t, np.c_[5 * np.sin(yaw), 5 * (1 - np.cos(yaw)), 0.1 * s],
+                    Rotation.from_euler("z", yaw[:, None]).as_quat(), "gt")
+    # estimate in another frame (rotated, shifted) with a growing error
+    Rw = Rotation.from_euler("xyz", [0.1, -0.2, 0.7])
+    p_est = Rw.apply(gt.xyz + 0.01 * s[:, None] ** 1.5 * np.array([1.0, -0.3, 0.2])) + np.array([3.0, -1.0, 2.0])
+    q_est = (Rw * Rotation.from_quat(gt.quat)).as_quat()
+    est = Trajectory(t, p_est, q_est, "est")
+    spans = spans_ns([(5.0, 4.0), (20.0, 3.05)], int(t[0]))
+    # direct: map the estimate's first pose onto the ground truth's, errors at the times inside [start, end)
+    R = Rotation.from_quat(gt.quat[0]).as_matrix() @ Rotation.from_quat(q_est[0]).as_matrix().T
+    err = np.linalg.norm(p_est @ R.T + (gt.xyz[0] - R @ p_est[0]) - gt.xyz, axis=1)
+    rel = t - t[0]
+    inside = ((rel >= 5 * S) & (rel < 9 * S)) | ((rel >= 20 * S) & (rel < 23.05 * S))
+    assert inside.sum() == 40 + 31
+    got = in_outage_ape(ape_errors(gt, est, "origin", 0.01), spans)
+    assert got == pytest.approx(err[inside].mean(), rel=1e-9)
+    assert got != pytest.approx(err.mean(), rel=1e-3)  # not the whole-sequence APE
+    assert np.isnan(in_outage_ape(ape_errors(gt, est), spans_ns([(100.0, 1.0)], int(t[0]))))
