@@ -24,6 +24,9 @@ VARIANTS = ["lidar_only", "baseline", "plain", "gmm", "adaptive", "full", "super
 DRIFT = {"lidar_only": 0.04, "baseline": 0.05, "plain": 0.03, "gmm": 0.025, "adaptive": 0.02, "full": 0.01,
          "supervised": 0.005}
 SEQS = {"seq_a": "train", "seq_b": "test"}
+# In-outage APE of each variant on seq_b, ranked unlike the APE: baseline 1st, lidar_only 2nd, plain 3rd.
+IN_OUTAGE = {v: round(1.0 - 10 * d, 6) for v, d in DRIFT.items()}
+OUTAGE_SPANS_S = [[5.0, 2.0], [12.0, 3.0]]
 
 
 def _gt(n=2000, rate=100.0, phase=0.0):
@@ -60,13 +63,18 @@ def write_synthetic(root, with_outage=True):
                 entry["null_reasons"] = {"rpe_m": "not applicable: lidar_only uses no IMU"}
             if with_outage and role == "test":
                 write_tum(ev / "outage" / f"{v}.tum", gt.t_ns[idx], xyz * 1.01, gt.quat[idx])
-                entry["outage"] = {"metrics": {"ape_m": m["ape_m"] * 2, "ape_in_outage_m": m["ape_m"] * 3},
+                entry["outage"] = {"metrics": {"ape_m": m["ape_m"] * 2, "ape_in_outage_m": IN_OUTAGE[v]},
                                    "icp_edges_withheld": 20}
                 if v == "lidar_only":
                     entry["outage"]["bridge"] = {"method": "constant_velocity", "edges_bridged": 20}
             metrics["variants"][v] = entry
         if with_outage and role == "test":
-            metrics["outage_spans_s"] = [[5.0, 2.0]]
+            # as evaluate writes them: seconds after the first IMU sample (here the ground truth's first)
+            metrics["outage_spans_s"] = OUTAGE_SPANS_S
+            metrics["outage_spans_ns"] = [[int(gt.t_ns[0]) + round(a * 1e9), int(gt.t_ns[0]) + round((a + d) * 1e9)]
+                                          for a, d in OUTAGE_SPANS_S]
+            metrics["outage_source"] = "auto"
+            metrics["outage_rule"] = {"spans": 2, "duration_s": 5.0, "init_duration_s": 1.0, "placement": "slots"}
         write_json(metrics, ev / "metrics.json")
         # pseudo-labels: GT relative poses, the pgo ones off by 0.1 m along x
         i, j = idx[:-1], idx[1:]
@@ -526,3 +534,51 @@ def test_full_vs_baseline_claim_fails_on_one_sequence_even_when_another_lacks_ap
     table["b"]["full"]["ape_m"] = 0.2
     c = check_claims(table, roles)[0]
     assert c.status == "holds" and c.detail.startswith("a: 0.300 m < 0.400 m")
+
+
+def test_table_i_has_the_in_outage_ape_where_a_sequence_has_outage_spans(synthetic):
+    _, sequences, report = synthetic
+    cells = _table_cells(report.html)
+    # seq_a (no spans): RPE, APE at columns 2, 3; seq_b: RPE, APE, APE in outage at 4, 5, 6
+    assert all(len(r) == 7 for r in cells)
+    assert report.html.count("<th>APE in outage [m]</th>") == 1
+    assert '<th colspan="2" class="seq" data-sequence="seq_a">' in report.html
+    assert '<th colspan="3" class="seq" data-sequence="seq_b">' in report.html
+    values = {VARIANTS[r]: float(cells[r][6][1]) for r in range(len(VARIANTS))}
+    assert values == pytest.approx(IN_OUTAGE, abs=5e-4)
+    classes = {VARIANTS[r]: cells[r][6][0] for r in range(len(VARIANTS))}
+    assert (classes["baseline"], classes["lidar_only"], classes["plain"]) == ("rank1", "rank2", "rank3")
+    assert "APE in outage: the LiDAR outage run" in report.html
+
+
+def test_table_i_without_outages_has_no_outage_column(tmp_path):
+    seqs = write_synthetic(tmp_path, with_outage=False)
+    sequences, datasets, run = load_all(tmp_path, seqs)
+    html = build_report(sequences, datasets, run, VARIANTS, ReportParams()).html
+    assert "APE in outage" not in html and 'data-mark="outage-span"' not in html
+    assert all(len(r) == 6 for r in _table_cells(html))
+
+
+def _figure(html, fig_id):
+    return re.search(rf'<svg class="figure" data-figure="{fig_id}".*?</svg>', html, re.S).group(0)
+
+
+def test_trajectory_figures_shade_the_outage_spans(synthetic):
+    _, sequences, report = synthetic
+    s = next(x for x in sequences if x.key == "seq_b")
+    t0 = int(s.gt.t_ns[0])
+    for fig_id in ("trajectory-seq_b", "outage-seq_b"):
+        fig = _figure(report.html, fig_id)
+        bands = re.findall(r'<polyline [^>]*data-mark="outage-span"[^>]*points="([^"]*)"', fig)
+        assert len(bands) == len(OUTAGE_SPANS_S), fig_id
+        # each band runs along the ground-truth samples inside its span (fewer than max_plot_points)
+        for (a, d), pts in zip(OUTAGE_SPANS_S, bands):
+            rel = (s.gt.t_ns - t0) * 1e-9
+            assert len(pts.split()) == int(((rel >= a - 1e-9) & (rel < a + d - 1e-9)).sum())
+        assert fig.count(">LiDAR outage (2 spans)</text>") == 1  # one legend entry for both
+        assert fig.index('data-mark="outage-span"') < fig.index('stroke="#000000"')  # under the lines
+    assert 'data-mark="outage-span"' not in _figure(report.html, "trajectory-seq_a")
+    # where the spans come from is said
+    assert ('<p class="note outage-source" data-sequence="seq_b">Spans placed by rule (evaluate.auto_outages: '
+            "2 spans of 5.0 s") in report.html
+    assert "ICP edges withheld during 5.000-7.000 s, 12.000-15.000 s" in report.html

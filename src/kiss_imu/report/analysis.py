@@ -26,6 +26,15 @@ def metric(seq_metrics: dict | None, variant: str, name: str) -> float:
         return float("nan")
 
 
+def outage_metric(seq_metrics: dict | None, variant: str, name: str) -> float:
+    """A metric of the variant's outage run (metrics.json `outage.metrics`), NaN where absent."""
+    try:
+        v = seq_metrics["variants"][variant]["outage"]["metrics"][name]
+        return float(v) if v is not None else float("nan")
+    except (KeyError, TypeError, ValueError):
+        return float("nan")
+
+
 def per_pose_ape(gt: Trajectory, trajectories: dict[str, Trajectory], max_diff_s: float) -> dict[str, PoseErrors]:
     return {v: ape_errors(gt, t, "origin", max_diff_s) for v, t in trajectories.items()}
 

@@ -17,8 +17,8 @@ import pandas as pd
 from kiss_imu.config.evaluate import ReportParams
 from kiss_imu.eval.metrics import aligned_positions
 from kiss_imu.report import svg
-from kiss_imu.report.analysis import (MIN_BLOCKS, PAPER_NAMES, REFERENCE, check_claims, metric, paired_ttest,
-                                      per_pose_ape)
+from kiss_imu.report.analysis import (MIN_BLOCKS, PAPER_NAMES, REFERENCE, check_claims, metric, outage_metric,
+                                      paired_ttest, per_pose_ape)
 from kiss_imu.report.html import Raw, missing, page, section, table
 from kiss_imu.report.inputs import (ACCEL_BIAS_COLUMNS, GYRO_BIAS_COLUMNS, LOAD_ERRORS, DatasetInputs, RunInputs,
                                     SequenceInputs)
@@ -28,7 +28,10 @@ log = logging.getLogger(__name__)
 VARIANT_COLORS = {REFERENCE: "#d62728", "baseline": "#7f7f7f", "plain": "#ff7f0e", "gmm": "#1f77b4",
                   "adaptive": "#9467bd", "full": "#2ca02c", "supervised": "#8c564b"}
 GT_COLOR = "#000000"
+OUTAGE_COLOR = "#f2b705"  # the band under the trajectory stretches inside the outage spans
 TABLE_METRICS = (("rpe_m", "RPE [m]"), ("ape_m", "APE [m]"))
+# Table I's third column on sequences with outage spans: the outage run's APE over the poses in the spans.
+OUTAGE_COLUMN = ("ape_in_outage_m", "APE in outage [m]")
 AXIS_COLORS = ("#d62728", "#2ca02c", "#1f77b4")  # x, y, z
 # The project's claim: the pgo stage's end-of-sequence gyro bias error is under this share of the true turn-on bias.
 GYRO_BIAS_CLAIM = 0.20
@@ -76,17 +79,31 @@ def reference_first(variants: list[str]) -> list[str]:
     return [v for v in variants if v == REFERENCE] + [v for v in variants if v != REFERENCE]
 
 
+def _spans(s: SequenceInputs) -> list:
+    return (s.metrics or {}).get("outage_spans_s") or []
+
+
+def _table_columns(s: SequenceInputs) -> list[tuple[str, Callable[[str], float]]]:
+    """(header, variant -> value) of one sequence's Table I columns."""
+    cols = [(label, lambda v, m=m: metric(s.metrics, v, m)) for m, label in TABLE_METRICS]
+    if _spans(s):
+        cols.append((OUTAGE_COLUMN[1], lambda v: outage_metric(s.metrics, v, OUTAGE_COLUMN[0])))
+    return cols
+
+
 def metrics_table(sequences: list[SequenceInputs], variants: list[str]) -> str:
-    """Paper Table I's shape: variants as rows, sequences (RPE, APE) as columns, best per column ranked."""
+    """Paper Table I's shape: variants as rows, sequences (RPE, APE, and the in-outage APE where the
+    sequence has outage spans) as columns, best per column ranked."""
     variants = reference_first(variants)
+    columns = [_table_columns(s) for s in sequences]
     top = ['<tr><th class="name" rowspan="2">variant</th><th class="name" rowspan="2">paper</th>']
-    for s in sequences:
+    for s, cols in zip(sequences, columns):
         label = f"{s.key}" + (f" ({s.paper_name})" if s.paper_name else "")
-        top.append(f'<th colspan="2" class="seq" data-sequence="{escape(s.key)}">{escape(label)}<br>'
+        top.append(f'<th colspan="{len(cols)}" class="seq" data-sequence="{escape(s.key)}">{escape(label)}<br>'
                    f'<span class="role">{_role_mark(s)}</span></th>')
     top.append("</tr>")
-    header = [m[1] for s in sequences for m in TABLE_METRICS]
-    values = [[metric(s.metrics, v, m) for s in sequences for m, _ in TABLE_METRICS] for v in variants]
+    header = [label for cols in columns for label, _ in cols]
+    values = [[get(v) for cols in columns for _, get in cols] for v in variants]
     cols = list(zip(*values)) if values else []
     col_ranks = [_ranks(list(c)) for c in cols]
     classes = [["", ""] + [col_ranks[c][r] for c in range(len(cols))] for r in range(len(variants))]
@@ -101,6 +118,9 @@ def metrics_table(sequences: list[SequenceInputs], variants: list[str]) -> str:
             "RPE: mean endpoint error of 0.2 s IMU-only intervals started from ground truth (paper protocol); "
             "APE: mean position error after aligning the first pose. Variants sharing a network share RPE "
             "(gmm/full, plain/adaptive), as in the paper."
+            + (" APE in outage: the LiDAR outage run's APE (same first-pose alignment, whole trajectory) over "
+               "the poses inside the outage spans only: the error the outage leaves in the full trajectory "
+               "(spans: the LiDAR outage section)." if any(_spans(s) for s in sequences) else "")
             + (f" {REFERENCE}: the ICP edges chained from the first node, no IMU (but for the start attitude, "
                "which APE does not see); it has no RPE (n/a), since RPE dead-reckons the IMU."
                if REFERENCE in variants else "") + "</p>")
@@ -151,13 +171,31 @@ def claims_section(sequences: list[SequenceInputs], variants: list[str]) -> str:
     return f'<ul id="claims">{"".join(items)}</ul><p class="note">{escape(note)}</p>{ref}'
 
 
+def outage_bands(s: SequenceInputs, t_ns: np.ndarray, xyz: np.ndarray) -> list[svg.Series]:
+    """One wide translucent band per outage span (metrics.json `outage_spans_ns`) along the
+    positions xyz at times t_ns that fall inside it; one legend entry for all."""
+    spans = (s.metrics or {}).get("outage_spans_ns") or []
+    label = f"LiDAR outage ({len(spans)} span{'s' if len(spans) != 1 else ''})"
+    bands: list[svg.Series] = []
+    for a, b in spans:
+        inside = (t_ns >= a) & (t_ns < b)
+        if inside.any():
+            bands.append(svg.Series(label, xyz[inside, 0], xyz[inside, 1], OUTAGE_COLOR, band=True,
+                                    legend=not bands, mark="outage-span"))
+    return bands
+
+
 def _trajectory_figure(s: SequenceInputs, params: ReportParams, max_diff_s: float, outage: bool = False) -> str:
     trajs = s.outage_trajectories if outage else s.trajectories
     if not trajs:
         raise KeyError(f"no trajectories in the evaluation output of {s.key}")
     # With ground truth, estimates are shown as APE sees them (first pose aligned); without,
-    # in the PGO's own world frame.
-    series = [svg.Series("ground truth", s.gt.xyz[:, 0], s.gt.xyz[:, 1], GT_COLOR)] if s.gt is not None else []
+    # in the PGO's own world frame. The outage spans are marked along the ground truth (else
+    # along the first estimate), under the lines.
+    ref = s.gt if s.gt is not None else next(iter(trajs.values()))
+    series = outage_bands(s, ref.t_ns, ref.xyz)
+    if s.gt is not None:
+        series.append(svg.Series("ground truth", s.gt.xyz[:, 0], s.gt.xyz[:, 1], GT_COLOR))
     for v, t in trajs.items():
         xyz = aligned_positions(s.gt, t, "origin", max_diff_s) if s.gt is not None else t.xyz
         series.append(svg.Series(v, xyz[:, 0], xyz[:, 1], _color(v), dashed=(v == "baseline")))
@@ -205,7 +243,7 @@ def outage_section(sequences: list[SequenceInputs], variants: list[str], params:
                    max_diff_s: float) -> str:
     out = []
     for s in sequences:
-        spans = (s.metrics or {}).get("outage_spans_s") or []
+        spans = _spans(s)
         if not spans:
             continue
         rows = []
@@ -214,8 +252,9 @@ def outage_section(sequences: list[SequenceInputs], variants: list[str], params:
             om = o.get("metrics", {})
             rows.append([v, metric(s.metrics, v, "ape_m"), float(om.get("ape_m", np.nan)),
                          float(om.get("ape_in_outage_m", np.nan)), o.get("icp_edges_withheld", "n/a")])
-        span_txt = ", ".join(f"{a:g}-{a + d:g} s" for a, d in spans)
+        span_txt = ", ".join(f"{a:.3f}-{a + d:.3f} s" for a, d in spans)
         out.append(f"<h3>{escape(s.key)}: ICP edges withheld during {escape(span_txt)}</h3>")
+        out.append(f'<p class="note outage-source" data-sequence="{escape(s.key)}">{escape(_span_source(s.metrics))}</p>')
         out.append(table(["variant", "APE nominal [m]", "APE with outage [m]", "mean error inside outage [m]",
                           "ICP edges withheld"], rows))
         bridge = ((((s.metrics or {}).get("variants", {}).get(REFERENCE, {}) or {}).get("outage") or {})
@@ -227,9 +266,22 @@ def outage_section(sequences: list[SequenceInputs], variants: list[str], params:
         out.append(_guard(f"outage trajectories of {s.key}",
                           lambda s=s: _trajectory_figure(s, params, max_diff_s, outage=True)))
     if not out:
-        return missing("The outage scenario", "no sequence has outage spans (evaluate.outages is empty) "
-                       "or no evaluation has run yet")
-    return "\n".join(out)
+        return missing("The outage scenario", "no sequence has outage spans (none in evaluate.outages, and "
+                       "evaluate.auto_outages places none: no test sequence, or spans: 0) or no evaluation has run yet")
+    return "\n".join(out) + ('<p class="note">Seconds after the sequence\'s first IMU sample. Shaded in the '
+                            "trajectory figures. Mean error inside outage: Table I's APE in outage.</p>")
+
+
+def _span_source(m: dict) -> str:
+    """Where a sequence's outage spans come from, as metrics.json records it."""
+    src, rule = m.get("outage_source"), m.get("outage_rule") or {}
+    if src == "auto":
+        return (f"Spans placed by rule (evaluate.auto_outages: {rule.get('spans')} spans of "
+                f"{rule.get('duration_s')} s on every test sequence without explicit spans): "
+                f"{rule.get('placement', '')}; pgo.init_duration = {rule.get('init_duration_s')} s.")
+    if src == "explicit":
+        return "Spans given explicitly in evaluate.outages."
+    return "Spans of unknown origin (metrics.json from an older evaluate: no outage_source)."
 
 
 def dataset_section(d: DatasetInputs, sequences: list[SequenceInputs], variants: list[str]) -> str:

@@ -17,6 +17,7 @@ import numpy as np
 PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 WIDTH, HEIGHT = 640, 400
 MARGIN = dict(left=70, right=160, top=36, bottom=50)
+BAND_WIDTH, BAND_OPACITY = 9, 0.35  # Series.band: stroke width in pixels and opacity
 
 
 @dataclass(frozen=True)
@@ -26,6 +27,9 @@ class Series:
     y: np.ndarray
     color: str | None = None
     dashed: bool = False
+    band: bool = False  # drawn wide and translucent under the lines (a highlighted stretch, e.g. an outage span)
+    legend: bool = True  # False: shares the legend entry of an earlier series of the same label
+    mark: str = ""  # data-mark attribute of its polylines, so a reader (or test) can find them
 
 
 def _f(v: float) -> str:
@@ -128,6 +132,9 @@ class _Axes:
             if kind == "line":
                 dash = ' stroke-dasharray="5,3"' if dashed else ""
                 self.parts.append(f'<line x1="{x}" y1="{y}" x2="{x + 22}" y2="{y}" stroke="{color}" stroke-width="2.5"{dash}/>')
+            elif kind == "band":
+                self.parts.append(f'<rect x="{x}" y="{y - 5}" width="22" height="10" fill="{color}" '
+                                  f'fill-opacity="{BAND_OPACITY}"/>')
             else:
                 self.parts.append(f'<rect x="{x}" y="{y - 6}" width="22" height="12" fill="{color}"/>')
             self.parts.append(f'<text x="{x + 28}" y="{y + 4}" font-size="11">{escape(label)}</text>')
@@ -185,16 +192,21 @@ def line_chart(series: Sequence[Series], title: str, xlabel: str, ylabel: str, f
         px, py = ax.px(x), ax.py(y) if len(y) else np.zeros(0)
         ok = np.isfinite(px) & np.isfinite(py)
         dash = ' stroke-dasharray="5,3"' if s.dashed else ""
+        stroke = (f'stroke-width="{BAND_WIDTH}" stroke-opacity="{BAND_OPACITY}" stroke-linecap="round"' if s.band
+                  else 'stroke-width="1.6"') + (f' data-mark="{escape(s.mark)}"' if s.mark else "")
         # Split at NaN so gaps stay gaps.
         breaks = np.flatnonzero(~ok)
         for seg in np.split(np.arange(len(x)), breaks):
             seg = seg[ok[seg]]
             if len(seg) == 1:
-                ax.parts.append(f'<circle cx="{_f(px[seg[0]])}" cy="{_f(py[seg[0]])}" r="2.5" fill="{color}"/>')
+                dot = (f'r="{BAND_WIDTH / 2:g}" fill-opacity="{BAND_OPACITY}"' if s.band else 'r="2.5"') + \
+                    (f' data-mark="{escape(s.mark)}"' if s.mark else "")
+                ax.parts.append(f'<circle cx="{_f(px[seg[0]])}" cy="{_f(py[seg[0]])}" {dot} fill="{color}"/>')
             elif len(seg) > 1:
                 pts = " ".join(f"{_f(a)},{_f(b)}" for a, b in zip(px[seg], py[seg]))
-                ax.parts.append(f'<polyline fill="none" stroke="{color}" stroke-width="1.6"{dash} points="{pts}"/>')
-        ax.add_legend(s.label, color, s.dashed)
+                ax.parts.append(f'<polyline fill="none" stroke="{color}" {stroke}{dash} points="{pts}"/>')
+        if s.legend:
+            ax.add_legend(s.label, color, s.dashed, "band" if s.band else "line")
     return ax.finish()
 
 
