@@ -101,6 +101,9 @@ def test_evaluate_and_report_stages(project):
     first = {p.name: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
     assert set(first) >= {"adaptive.tum", "full.tum", "gt.tum", "metrics.json", "lidar_only.tum"}
     assert (out / "outage" / "full.tum").exists()
+    # explicit spans (a train sequence: the rule would give none); absolute times from the first IMU sample
+    assert (m["outage_source"], m["outage_spans_s"]) == ("explicit", [[4.0, 2.0]])
+    assert m["outage_spans_ns"] == [[9_000_000_000, 11_000_000_000]] and "outage_rule" not in m
     assert m["variants"]["supervised"] == {"status": "skipped",
                                            "reason": "network 'supervised' is not in trained_variants"}
     nets = {"baseline": "none", "plain": "plain", "gmm": "gmm", "adaptive": "plain", "full": "gmm"}
@@ -190,6 +193,22 @@ def test_outage_params_are_checked_before_any_work(tmp_path):
     root = _bare_project(tmp_path / "b", {"outages": {"cric": [{"start_s": 2.0, "duration_s": 1.0}]}})
     r = _run(root, "stages/evaluate.py", "circ")
     assert r.returncode == 2 and "evaluate.outages.cric: not a sequence; expected one of ['circ']" in r.stderr
+
+
+def test_too_short_test_sequence_for_the_outage_rule_fails_naming_it(tmp_path):
+    # a 12 s test sequence: 2 spans of 6 s after the 1 s gravity window do not fit
+    root = _bare_project(tmp_path, {"auto_outages": {"spans": 2, "duration_s": 6.0}})
+    p = yaml.safe_load((root / "params.yaml").read_text())
+    p["sequences"]["circ"]["role"] = "test"
+    p["sequences"]["other"] = {**p["sequences"]["circ"], "role": "train"}  # a dataset needs a train sequence
+    (root / "params.yaml").write_text(yaml.safe_dump(p))
+    imu, gt, icp = _simulate()
+    write_table(imu, root / "data" / "extract" / "sim" / "test" / "circ" / "imu.parquet")
+    write_table(icp, root / "data" / "refine" / "icp" / "sim" / "test" / "circ.parquet")
+    r = _run(root, "stages/evaluate.py", "circ")
+    assert r.returncode == 2, r.stderr
+    assert ("evaluate.auto_outages: sequence circ has 11.900 s of IMU and ICP edges, 10.900 s after "
+            "pgo.init_duration = 1 s; 2 spans of 6 s need more than 12 s there.") in r.stderr
 
 
 def test_evaluate_and_report_params_validation():
