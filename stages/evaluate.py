@@ -27,7 +27,7 @@ from kiss_imu.eval.evo_check import evo_ape
 from kiss_imu.eval.fusion import Edges, Solver, Weights, fuse
 from kiss_imu.eval.lidar_only import lidar_only, start_attitude
 from kiss_imu.eval.metrics import Trajectory, ape_errors, interval_errors
-from kiss_imu.eval.outages import AUTO_RULE, in_outage_ape, plan_outages, spans_ns, withheld_edges
+from kiss_imu.eval.outages import AUTO_RULE, OutagePlan, in_outage_ape, plan_outages, spans_ns, withheld_edges
 from kiss_imu.io.artifacts import atomic_dir, read_frame_checked, write_json
 from kiss_imu.io.tum import read_tum, write_tum
 from kiss_imu.model.network import infer_stream, load_model
@@ -158,16 +158,19 @@ def lidar_only_entry(out, t_imu, imu, edges: Edges, withheld, spans, gt, params)
     return entry
 
 
-def outage_plan(params, seq: str, t_imu: np.ndarray, edges: Edges) -> tuple[list[tuple[float, float]], str]:
+def outage_plan(params, seq: str, t_imu: np.ndarray, edges: Edges) -> OutagePlan:
     """The sequence's outage spans and where they come from (kiss_imu.eval.outages.plan_outages),
     over the time both the IMU and the ICP edges cover."""
     t0 = int(t_imu[0])
     lo, hi = max(t0, int(edges.t_i_ns.min())), min(int(t_imu[-1]), int(edges.t_j_ns.max()))
-    spans, source = plan_outages(params.evaluate, seq, params.sequences[seq].role, t0, lo, hi,
-                                 params.pgo.init_duration)
-    if source == "auto":
-        log.info("%s: outages by rule at %s", seq, ", ".join(f"{a:.3f}+{d:g} s" for a, d in spans))
-    return spans, source
+    plan = plan_outages(params.evaluate, seq, params.sequences[seq].role, t0, lo, hi, params.pgo.init_duration)
+    if plan.shrunk:
+        log.warning("%s: %.3f s of IMU and ICP edges is too short for %d outage spans of %g s: shrunk to %.3f s",
+                    seq, (hi - lo) * 1e-9, len(plan.spans_s), params.evaluate.auto_outages.duration_s,
+                    plan.spans_s[0][1])
+    if plan.source == "auto":
+        log.info("%s: outages by rule at %s", seq, ", ".join(f"{a:.3f}+{d:g} s" for a, d in plan.spans_s))
+    return plan
 
 
 def main(params, argv):
@@ -183,19 +186,19 @@ def main(params, argv):
                                   f"pgo.init_duration = {params.pgo.init_duration} s (the gravity window needs ICP)")
     info = params.sequences[seq]
     t_imu, imu, edges, gt = sequence_inputs(params, seq)
-    spans_s, source = outage_plan(params, seq, t_imu, edges)
-    spans = spans_ns(spans_s, int(t_imu[0]))
+    plan = outage_plan(params, seq, t_imu, edges)
+    spans = spans_ns(plan.spans_s, int(t_imu[0]))
     withheld = withheld_edges(edges.t_i_ns, edges.t_j_ns, spans)
     solver = solver_for(params)
     noise = _stage.imu_noise(params, seq)
     cache: dict = {}
     imu_cache: dict = {}
     result = {"sequence": seq, "dataset": info.dataset, "role": info.role, "ground_truth": gt is not None,
-              "outage_spans_s": [list(x) for x in spans_s], "outage_spans_ns": spans.tolist(),
-              "outage_source": source, "variants": {}}
-    if source == "auto":
+              "outage_spans_s": [list(x) for x in plan.spans_s], "outage_spans_ns": spans.tolist(),
+              "outage_source": plan.source, "variants": {}}
+    if plan.source == "auto":
         result["outage_rule"] = {**e.auto_outages.model_dump(), "init_duration_s": params.pgo.init_duration,
-                                 "placement": AUTO_RULE}
+                                 "placement": AUTO_RULE, "shrunk": plan.shrunk}
     with atomic_dir(layout.eval_dir(params, seq)) as out:
         if gt is not None:
             write_tum(out / "gt.tum", gt.t_ns, gt.xyz, gt.quat)

@@ -582,3 +582,14 @@ def test_trajectory_figures_shade_the_outage_spans(synthetic):
     assert ('<p class="note outage-source" data-sequence="seq_b">Spans placed by rule (evaluate.auto_outages: '
             "2 spans of 5.0 s") in report.html
     assert "ICP edges withheld during 5.000-7.000 s, 12.000-15.000 s" in report.html
+
+
+def test_outage_span_source_says_explicit_auto_or_shrunk():
+    from kiss_imu.report.build import span_source
+    rule = {"spans": 2, "duration_s": 5.0, "init_duration_s": 1.0, "placement": "slots"}
+    auto = span_source({"outage_source": "auto", "outage_rule": rule, "outage_spans_s": [[2.1, 5.0]]})
+    assert auto.startswith("Spans placed by rule (evaluate.auto_outages: 2 spans of 5.0 s") and "shrunk" not in auto
+    shrunk = span_source({"outage_source": "auto", "outage_rule": {**rule, "shrunk": True},
+                          "outage_spans_s": [[1.5, 0.575], [2.6, 0.575]]})
+    assert "too short for 5.0 s spans: shrunk to 0.575 s" in shrunk
+    assert span_source({"outage_source": "explicit"}) == "Spans given explicitly in evaluate.outages."

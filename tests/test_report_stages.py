@@ -195,20 +195,21 @@ def test_outage_params_are_checked_before_any_work(tmp_path):
     assert r.returncode == 2 and "evaluate.outages.cric: not a sequence; expected one of ['circ']" in r.stderr
 
 
-def test_too_short_test_sequence_for_the_outage_rule_fails_naming_it(tmp_path):
-    # a 12 s test sequence: 2 spans of 6 s after the 1 s gravity window do not fit
-    root = _bare_project(tmp_path, {"auto_outages": {"spans": 2, "duration_s": 6.0}})
+def test_test_sequence_without_time_for_the_outage_rule_fails_naming_it(tmp_path):
+    # a 12 s test sequence and a 12 s gravity window: no time left for the rule's spans
+    root = _bare_project(tmp_path, {})
     p = yaml.safe_load((root / "params.yaml").read_text())
     p["sequences"]["circ"]["role"] = "test"
     p["sequences"]["other"] = {**p["sequences"]["circ"], "role": "train"}  # a dataset needs a train sequence
+    p["pgo"] = {"init_duration": 12.0}
     (root / "params.yaml").write_text(yaml.safe_dump(p))
     imu, gt, icp = _simulate()
     write_table(imu, root / "data" / "extract" / "sim" / "test" / "circ" / "imu.parquet")
     write_table(icp, root / "data" / "refine" / "icp" / "sim" / "test" / "circ.parquet")
     r = _run(root, "stages/evaluate.py", "circ")
     assert r.returncode == 2, r.stderr
-    assert ("evaluate.auto_outages: sequence circ has 11.900 s of IMU and ICP edges, 10.900 s after "
-            "pgo.init_duration = 1 s; 2 spans of 6 s need more than 12 s there.") in r.stderr
+    assert ("evaluate.auto_outages: sequence circ has 11.900 s of IMU and ICP edges, 0.000 s after "
+            "pgo.init_duration = 12 s; 2 spans of 5 s need more than 10 s there") in r.stderr
 
 
 def test_evaluate_and_report_params_validation():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from kiss_imu.errors import ParamsError
@@ -39,41 +41,53 @@ def in_spans(t_ns: np.ndarray, spans: np.ndarray) -> np.ndarray:
 
 def auto_spans(key: str, t0_ns: int, lo_ns: int, hi_ns: int, init_s: float, n: int,
                duration_s: float) -> list[tuple[float, float]]:
-    """n spans of duration_s, (start_s, duration_s) relative to t0, placed by rule.
+    """n spans, (start_s, duration_s) relative to t0, placed by rule.
 
     The window is [lo + init_s, hi] (lo, hi: where both IMU and ICP edges exist), so the
     gravity window at the start keeps its LiDAR. It is cut into n equal slots and each span is
     centred in its slot: spans lie inside the recording and are separated by the slack of a slot.
-    Integer nanoseconds, so the placement is exact and deterministic.
+    A slot not longer than duration_s shrinks the spans to half a slot (the caller reports it:
+    a short recording added as a test sequence must not stop the pipeline). Integer
+    nanoseconds, so the placement is exact and deterministic.
     """
     if n == 0:
         return []
     a = lo_ns + round(init_s * 1e9)
-    d = round(duration_s * 1e9)
     slot = (hi_ns - a) // n
+    d = round(duration_s * 1e9)
     if slot <= d:
+        d = slot // 2
+    if d <= 0:
         raise ParamsError(
             f"evaluate.auto_outages: sequence {key} has {(hi_ns - lo_ns) * 1e-9:.3f} s of IMU and ICP edges, "
             f"{max(hi_ns - a, 0) * 1e-9:.3f} s after pgo.init_duration = {init_s:g} s; {n} spans of "
-            f"{duration_s:g} s need more than {n * duration_s:g} s there. Lower evaluate.auto_outages.spans "
-            f"or duration_s, or give evaluate.outages.{key} explicitly ([] for none)")
+            f"{duration_s:g} s need more than {n * duration_s:g} s there (shrunk, more than 0 s). Give "
+            f"evaluate.outages.{key} explicitly ([] for none) or set evaluate.auto_outages.spans: 0")
     starts = [a + k * slot + (slot - d) // 2 for k in range(n)]
-    return [((s - t0_ns) * 1e-9, duration_s) for s in starts]
+    # ns / 1e9 is correctly rounded: 7250000000 ns gives 7.25, not 7.250000000000001
+    return [((s - t0_ns) / 1e9, d / 1e9 if d != round(duration_s * 1e9) else duration_s) for s in starts]
 
 
 AUTO_RULE = ("equal slots of [first IMU-and-ICP time + pgo.init_duration, last IMU-and-ICP time], "
-             "one span centred in each")
+             "one span centred in each; spans shrink to half a slot where a slot is not longer than duration_s")
 
 
-def plan_outages(e, key: str, role: str, t0_ns: int, lo_ns: int, hi_ns: int,
-                 init_s: float) -> tuple[list[tuple[float, float]], str]:
-    """(spans, source) of one sequence from the evaluate params e: explicit evaluate.outages.<key>
-    win (also [] for none); a test (unseen) sequence without them gets auto_outages' rule."""
+@dataclass(frozen=True)
+class OutagePlan:
+    spans_s: list[tuple[float, float]]  # (start_s, duration_s) after the first IMU sample
+    source: str  # explicit (evaluate.outages), auto (evaluate.auto_outages' rule) or none
+    shrunk: bool = False  # auto: the sequence was too short for auto_outages.duration_s
+
+
+def plan_outages(e, key: str, role: str, t0_ns: int, lo_ns: int, hi_ns: int, init_s: float) -> OutagePlan:
+    """One sequence's outages from the evaluate params e: explicit evaluate.outages.<key> win
+    (also [] for none); a test (unseen) sequence without them gets auto_outages' rule."""
     if key in e.outages:
-        return [(s.start_s, s.duration_s) for s in e.outages[key]], "explicit"
+        return OutagePlan([(s.start_s, s.duration_s) for s in e.outages[key]], "explicit")
     if role != "test" or e.auto_outages.spans == 0:
-        return [], "none"
-    return auto_spans(key, t0_ns, lo_ns, hi_ns, init_s, e.auto_outages.spans, e.auto_outages.duration_s), "auto"
+        return OutagePlan([], "none")
+    spans = auto_spans(key, t0_ns, lo_ns, hi_ns, init_s, e.auto_outages.spans, e.auto_outages.duration_s)
+    return OutagePlan(spans, "auto", any(d != e.auto_outages.duration_s for _, d in spans))
 
 
 def in_outage_ape(errors: PoseErrors, spans: np.ndarray) -> float:

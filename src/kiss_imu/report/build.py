@@ -254,7 +254,7 @@ def outage_section(sequences: list[SequenceInputs], variants: list[str], params:
                          float(om.get("ape_in_outage_m", np.nan)), o.get("icp_edges_withheld", "n/a")])
         span_txt = ", ".join(f"{a:.3f}-{a + d:.3f} s" for a, d in spans)
         out.append(f"<h3>{escape(s.key)}: ICP edges withheld during {escape(span_txt)}</h3>")
-        out.append(f'<p class="note outage-source" data-sequence="{escape(s.key)}">{escape(_span_source(s.metrics))}</p>')
+        out.append(f'<p class="note outage-source" data-sequence="{escape(s.key)}">{escape(span_source(s.metrics))}</p>')
         out.append(table(["variant", "APE nominal [m]", "APE with outage [m]", "mean error inside outage [m]",
                           "ICP edges withheld"], rows))
         bridge = ((((s.metrics or {}).get("variants", {}).get(REFERENCE, {}) or {}).get("outage") or {})
@@ -272,13 +272,17 @@ def outage_section(sequences: list[SequenceInputs], variants: list[str], params:
                             "trajectory figures. Mean error inside outage: Table I's APE in outage.</p>")
 
 
-def _span_source(m: dict) -> str:
+def span_source(m: dict) -> str:
     """Where a sequence's outage spans come from, as metrics.json records it."""
     src, rule = m.get("outage_source"), m.get("outage_rule") or {}
     if src == "auto":
+        spans = m.get("outage_spans_s") or [[0.0, float("nan")]]
+        shrunk = (f" This sequence is too short for {rule.get('duration_s')} s spans: shrunk to "
+                  f"{spans[0][1]:.3f} s, so its in-outage APE is not comparable with the other sequences'."
+                  if rule.get("shrunk") else "")
         return (f"Spans placed by rule (evaluate.auto_outages: {rule.get('spans')} spans of "
                 f"{rule.get('duration_s')} s on every test sequence without explicit spans): "
-                f"{rule.get('placement', '')}; pgo.init_duration = {rule.get('init_duration_s')} s.")
+                f"{rule.get('placement', '')}; pgo.init_duration = {rule.get('init_duration_s')} s.{shrunk}")
     if src == "explicit":
         return "Spans given explicitly in evaluate.outages."
     return "Spans of unknown origin (metrics.json from an older evaluate: no outage_source)."
