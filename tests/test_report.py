@@ -575,7 +575,7 @@ def test_trajectory_figures_shade_the_outage_spans(synthetic):
         for (a, d), pts in zip(OUTAGE_SPANS_S, bands):
             rel = (s.gt.t_ns - t0) * 1e-9
             assert len(pts.split()) == int(((rel >= a - 1e-9) & (rel < a + d - 1e-9)).sum())
-        assert fig.count(">LiDAR outage (2 spans)</text>") == 1  # one legend entry for both
+        assert fig.count(">LiDAR outage</text>") == 1  # one legend entry for both
         assert fig.index('data-mark="outage-span"') < fig.index('stroke="#000000"')  # under the lines
     assert 'data-mark="outage-span"' not in _figure(report.html, "trajectory-seq_a")
     # where the spans come from is said

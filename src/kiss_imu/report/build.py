@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 VARIANT_COLORS = {REFERENCE: "#d62728", "baseline": "#7f7f7f", "plain": "#ff7f0e", "gmm": "#1f77b4",
                   "adaptive": "#9467bd", "full": "#2ca02c", "supervised": "#8c564b"}
 GT_COLOR = "#000000"
-OUTAGE_COLOR = "#f2b705"  # the band under the trajectory stretches inside the outage spans
+OUTAGE_COLOR = "#e6b000"  # the band under the trajectory stretches inside the outage spans
 TABLE_METRICS = (("rpe_m", "RPE [m]"), ("ape_m", "APE [m]"))
 # Table I's third column on sequences with outage spans: the outage run's APE over the poses in the spans.
 OUTAGE_COLUMN = ("ape_in_outage_m", "APE in outage [m]")
@@ -175,7 +175,7 @@ def outage_bands(s: SequenceInputs, t_ns: np.ndarray, xyz: np.ndarray) -> list[s
     """One wide translucent band per outage span (metrics.json `outage_spans_ns`) along the
     positions xyz at times t_ns that fall inside it; one legend entry for all."""
     spans = (s.metrics or {}).get("outage_spans_ns") or []
-    label = f"LiDAR outage ({len(spans)} span{'s' if len(spans) != 1 else ''})"
+    label = "LiDAR outage"
     bands: list[svg.Series] = []
     for a, b in spans:
         inside = (t_ns >= a) & (t_ns < b)

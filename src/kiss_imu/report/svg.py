@@ -17,7 +17,7 @@ import numpy as np
 PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 WIDTH, HEIGHT = 640, 400
 MARGIN = dict(left=70, right=160, top=36, bottom=50)
-BAND_WIDTH, BAND_OPACITY = 9, 0.35  # Series.band: stroke width in pixels and opacity
+BAND_WIDTH, BAND_OPACITY = 10, 0.45  # Series.band: stroke width in pixels and opacity
 
 
 @dataclass(frozen=True)
