@@ -61,8 +61,9 @@ def auto_spans(key: str, t0_ns: int, lo_ns: int, hi_ns: int, init_s: float, n: i
         raise ParamsError(
             f"evaluate.auto_outages: sequence {key} has {(hi_ns - lo_ns) * 1e-9:.3f} s of IMU and ICP edges, "
             f"{max(hi_ns - a, 0) * 1e-9:.3f} s after pgo.init_duration = {init_s:g} s; {n} spans of "
-            f"{duration_s:g} s need more than {n * duration_s:g} s there (shrunk, more than 0 s). Give "
-            f"evaluate.outages.{key} explicitly ([] for none) or set evaluate.auto_outages.spans: 0")
+            f"{duration_s:g} s need more than {n * duration_s:g} s there, and spans shrunk to half a slot "
+            f"still need some. Give evaluate.outages.{key} explicitly ([] for none) or set "
+            f"evaluate.auto_outages.spans: 0")
     starts = [a + k * slot + (slot - d) // 2 for k in range(n)]
     # ns / 1e9 is correctly rounded: 7250000000 ns gives 7.25, not 7.250000000000001
     return [((s - t0_ns) / 1e9, d / 1e9 if d != round(duration_s * 1e9) else duration_s) for s in starts]
