@@ -212,6 +212,34 @@ def test_test_sequence_without_time_for_the_outage_rule_fails_naming_it(tmp_path
             "pgo.init_duration = 12 s; 2 spans of 5 s need more than 10 s there") in r.stderr
 
 
+@pytest.mark.slow
+def test_default_rule_places_two_outages_on_a_test_sequence(tmp_path):
+    root = _bare_project(tmp_path, {})
+    p = yaml.safe_load((root / "params.yaml").read_text())
+    p["sequences"]["circ"]["role"] = "test"
+    p["sequences"]["other"] = {**p["sequences"]["circ"], "role": "train"}  # a dataset needs a train sequence
+    p.update(variants=["lidar_only", "baseline"], trained_variants=[])
+    (root / "params.yaml").write_text(yaml.safe_dump(p))
+    imu, gt, icp = _simulate()
+    write_table(imu, root / "data" / "extract" / "sim" / "test" / "circ" / "imu.parquet")
+    write_table(gt, root / "data" / "extract" / "sim" / "test" / "circ" / "gt.parquet")
+    write_table(icp, root / "data" / "refine" / "icp" / "sim" / "test" / "circ.parquet")
+    r = _run(root, "stages/evaluate.py", "circ")
+    assert r.returncode == 0, r.stderr
+    m = json.loads((root / "data" / "eval" / "sim" / "test" / "circ" / "metrics.json").read_text())
+    # edges cover 0-11.9 s; window [1, 11.9] s in two slots of 5.45 s, a 5 s span centred in each
+    assert m["outage_source"] == "auto" and m["outage_spans_s"] == [[1.225, 5.0], [6.675, 5.0]]
+    assert m["outage_rule"]["shrunk"] is False and m["outage_rule"]["spans"] == 2
+    t0 = int(imu.t_ns.iloc[0])
+    assert m["outage_spans_ns"] == [[t0 + 1_225_000_000, t0 + 6_225_000_000], [t0 + 6_675_000_000, t0 + 11_675_000_000]]
+    ti, tj = icp.t_i_ns.to_numpy() - t0, icp.t_j_ns.to_numpy() - t0
+    hit = ((tj > 1_225_000_000) & (ti < 6_225_000_000)) | ((tj > 6_675_000_000) & (ti < 11_675_000_000))
+    for v in ("lidar_only", "baseline"):
+        o = m["variants"][v]["outage"]
+        assert o["icp_edges_withheld"] == int(hit.sum()), v
+        assert np.isfinite(o["metrics"]["ape_in_outage_m"])
+
+
 def test_evaluate_and_report_params_validation():
     from pydantic import ValidationError
     from kiss_imu.config.evaluate import EvaluateParams, ReportParams

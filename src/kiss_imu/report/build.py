@@ -254,7 +254,8 @@ def outage_section(sequences: list[SequenceInputs], variants: list[str], params:
                          float(om.get("ape_in_outage_m", np.nan)), o.get("icp_edges_withheld", "n/a")])
         span_txt = ", ".join(f"{a:.3f}-{a + d:.3f} s" for a, d in spans)
         out.append(f"<h3>{escape(s.key)}: ICP edges withheld during {escape(span_txt)}</h3>")
-        out.append(f'<p class="note outage-source" data-sequence="{escape(s.key)}">{escape(span_source(s.metrics))}</p>')
+        out.append(f'<p class="note outage-source" data-sequence="{escape(s.key)}">'
+                   f"{escape(span_source(s.metrics))}</p>")
         out.append(table(["variant", "APE nominal [m]", "APE with outage [m]", "mean error inside outage [m]",
                           "ICP edges withheld"], rows))
         bridge = ((((s.metrics or {}).get("variants", {}).get(REFERENCE, {}) or {}).get("outage") or {})
