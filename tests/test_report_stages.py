@@ -101,6 +101,9 @@ def test_evaluate_and_report_stages(project):
     first = {p.name: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
     assert set(first) >= {"adaptive.tum", "full.tum", "gt.tum", "metrics.json", "lidar_only.tum"}
     assert (out / "outage" / "full.tum").exists()
+    # explicit spans (a train sequence: the rule would give none); absolute times from the first IMU sample
+    assert (m["outage_source"], m["outage_spans_s"]) == ("explicit", [[4.0, 2.0]])
+    assert m["outage_spans_ns"] == [[9_000_000_000, 11_000_000_000]] and "outage_rule" not in m
     assert m["variants"]["supervised"] == {"status": "skipped",
                                            "reason": "network 'supervised' is not in trained_variants"}
     nets = {"baseline": "none", "plain": "plain", "gmm": "gmm", "adaptive": "plain", "full": "gmm"}
@@ -192,6 +195,51 @@ def test_outage_params_are_checked_before_any_work(tmp_path):
     root = _bare_project(tmp_path / "b", {"outages": {"cric": [{"start_s": 2.0, "duration_s": 1.0}]}})
     r = _run(root, "stages/evaluate.py", "circ")
     assert r.returncode == 2 and "evaluate.outages.cric: not a sequence; expected one of ['circ']" in r.stderr
+
+
+def test_test_sequence_without_time_for_the_outage_rule_fails_naming_it(tmp_path):
+    # a 12 s test sequence and a 12 s gravity window: no time left for the rule's spans
+    root = _bare_project(tmp_path, {})
+    p = yaml.safe_load((root / "params.yaml").read_text())
+    p["sequences"]["circ"]["role"] = "test"
+    p["sequences"]["other"] = {**p["sequences"]["circ"], "role": "train"}  # a dataset needs a train sequence
+    p["pgo"] = {"init_duration": 12.0}
+    (root / "params.yaml").write_text(yaml.safe_dump(p))
+    imu, gt, icp = _simulate()
+    write_table(imu, root / "data" / "extract" / "sim" / "test" / "circ" / "imu.parquet")
+    write_table(icp, root / "data" / "refine" / "icp" / "sim" / "test" / "circ.parquet")
+    r = _run(root, "stages/evaluate.py", "circ")
+    assert r.returncode == 2, r.stderr
+    assert ("evaluate.auto_outages: sequence circ has 11.900 s of IMU and ICP edges, 0.000 s after "
+            "pgo.init_duration = 12 s; 2 spans of 5 s need more than 10 s there") in r.stderr
+
+
+@pytest.mark.slow
+def test_default_rule_places_two_outages_on_a_test_sequence(tmp_path):
+    root = _bare_project(tmp_path, {})
+    p = yaml.safe_load((root / "params.yaml").read_text())
+    p["sequences"]["circ"]["role"] = "test"
+    p["sequences"]["other"] = {**p["sequences"]["circ"], "role": "train"}  # a dataset needs a train sequence
+    p.update(variants=["lidar_only", "baseline"], trained_variants=[])
+    (root / "params.yaml").write_text(yaml.safe_dump(p))
+    imu, gt, icp = _simulate()
+    write_table(imu, root / "data" / "extract" / "sim" / "test" / "circ" / "imu.parquet")
+    write_table(gt, root / "data" / "extract" / "sim" / "test" / "circ" / "gt.parquet")
+    write_table(icp, root / "data" / "refine" / "icp" / "sim" / "test" / "circ.parquet")
+    r = _run(root, "stages/evaluate.py", "circ")
+    assert r.returncode == 0, r.stderr
+    m = json.loads((root / "data" / "eval" / "sim" / "test" / "circ" / "metrics.json").read_text())
+    # edges cover 0-11.9 s; window [1, 11.9] s in two slots of 5.45 s, a 5 s span centred in each
+    assert m["outage_source"] == "auto" and m["outage_spans_s"] == [[1.225, 5.0], [6.675, 5.0]]
+    assert m["outage_rule"]["shrunk"] is False and m["outage_rule"]["spans"] == 2
+    t0 = int(imu.t_ns.iloc[0])
+    assert m["outage_spans_ns"] == [[t0 + 1_225_000_000, t0 + 6_225_000_000], [t0 + 6_675_000_000, t0 + 11_675_000_000]]
+    ti, tj = icp.t_i_ns.to_numpy() - t0, icp.t_j_ns.to_numpy() - t0
+    hit = ((tj > 1_225_000_000) & (ti < 6_225_000_000)) | ((tj > 6_675_000_000) & (ti < 11_675_000_000))
+    for v in ("lidar_only", "baseline"):
+        o = m["variants"][v]["outage"]
+        assert o["icp_edges_withheld"] == int(hit.sum()), v
+        assert np.isfinite(o["metrics"]["ape_in_outage_m"])
 
 
 def test_evaluate_and_report_params_validation():

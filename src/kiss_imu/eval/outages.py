@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+from kiss_imu.errors import ParamsError
+from kiss_imu.eval.metrics import PoseErrors
 
 
 def spans_ns(spans_s: list[tuple[float, float]], t0_ns: int) -> np.ndarray:
@@ -32,3 +37,62 @@ def in_spans(t_ns: np.ndarray, spans: np.ndarray) -> np.ndarray:
     if len(spans) == 0:
         return np.zeros(len(t), dtype=bool)
     return ((t >= spans[None, :, 0]) & (t < spans[None, :, 1])).any(axis=1)
+
+
+def auto_spans(key: str, t0_ns: int, lo_ns: int, hi_ns: int, init_s: float, n: int,
+               duration_s: float) -> list[tuple[float, float]]:
+    """n spans, (start_s, duration_s) relative to t0, placed by rule.
+
+    The window is [lo + init_s, hi] (lo, hi: where both IMU and ICP edges exist), so the
+    gravity window at the start keeps its LiDAR. It is cut into n equal slots and each span is
+    centred in its slot: spans lie inside the recording and are separated by the slack of a slot.
+    A slot not longer than duration_s shrinks the spans to half a slot (the caller reports it:
+    a short recording added as a test sequence must not stop the pipeline). Integer
+    nanoseconds, so the placement is exact and deterministic.
+    """
+    if n == 0:
+        return []
+    a = lo_ns + round(init_s * 1e9)
+    slot = (hi_ns - a) // n
+    d = round(duration_s * 1e9)
+    if slot <= d:
+        d = slot // 2
+    if d <= 0:
+        raise ParamsError(
+            f"evaluate.auto_outages: sequence {key} has {(hi_ns - lo_ns) * 1e-9:.3f} s of IMU and ICP edges, "
+            f"{max(hi_ns - a, 0) * 1e-9:.3f} s after pgo.init_duration = {init_s:g} s; {n} spans of "
+            f"{duration_s:g} s need more than {n * duration_s:g} s there, and spans shrunk to half a slot "
+            f"still need some. Give evaluate.outages.{key} explicitly ([] for none) or set "
+            f"evaluate.auto_outages.spans: 0")
+    starts = [a + k * slot + (slot - d) // 2 for k in range(n)]
+    # ns / 1e9 is correctly rounded: 7250000000 ns gives 7.25, not 7.250000000000001
+    return [((s - t0_ns) / 1e9, d / 1e9 if d != round(duration_s * 1e9) else duration_s) for s in starts]
+
+
+AUTO_RULE = ("equal slots of [first IMU-and-ICP time + pgo.init_duration, last IMU-and-ICP time], "
+             "one span centred in each; spans shrink to half a slot where a slot is not longer than duration_s")
+
+
+@dataclass(frozen=True)
+class OutagePlan:
+    spans_s: list[tuple[float, float]]  # (start_s, duration_s) after the first IMU sample
+    source: str  # explicit (evaluate.outages), auto (evaluate.auto_outages' rule) or none
+    shrunk: bool = False  # auto: the sequence was too short for auto_outages.duration_s
+
+
+def plan_outages(e, key: str, role: str, t0_ns: int, lo_ns: int, hi_ns: int, init_s: float) -> OutagePlan:
+    """One sequence's outages from the evaluate params e: explicit evaluate.outages.<key> win
+    (also [] for none); a test (unseen) sequence without them gets auto_outages' rule."""
+    if key in e.outages:
+        return OutagePlan([(s.start_s, s.duration_s) for s in e.outages[key]], "explicit")
+    if role != "test" or e.auto_outages.spans == 0:
+        return OutagePlan([], "none")
+    spans = auto_spans(key, t0_ns, lo_ns, hi_ns, init_s, e.auto_outages.spans, e.auto_outages.duration_s)
+    return OutagePlan(spans, "auto", any(d != e.auto_outages.duration_s for _, d in spans))
+
+
+def in_outage_ape(errors: PoseErrors, spans: np.ndarray) -> float:
+    """Mean of the per-pose APE over the poses inside the spans (the alignment is the whole
+    trajectory's, so this is the error the outage leaves in the full trajectory); NaN if none."""
+    inside = in_spans(errors.t_ns, spans)
+    return float(errors.errors[inside].mean()) if inside.any() else float("nan")
