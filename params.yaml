@@ -274,7 +274,7 @@ pgo:
   deskew_overlap: true
   selection_z: 2.0
 labels:
-  source: select
+  source: pgo
 gmm:
   window_s: 0.2
   features: [gyro_mean_z, gyro_norm_mean, gyro_norm_std, acc_lin_norm_mean, acc_lin_norm_std]

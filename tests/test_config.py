@@ -65,9 +65,9 @@ def test_lidar_only_is_a_variant_first_by_default_and_in_ttest_pairs():
     assert ReportParams(ttest_pairs=[("lidar_only", "gmm")]).ttest_pairs == [("lidar_only", "gmm")]
 
 
-def test_labels_source_defaults_to_select_and_rejects_unknown_sources():
-    assert validate_params(_minimal()).labels.source == "select"
-    for ok in ("pgo", "icp"):
+def test_labels_source_defaults_to_pgo_and_rejects_unknown_sources():
+    assert validate_params(_minimal()).labels.source == "pgo"  # measured (docs/training.md)
+    for ok in ("select", "icp"):
         assert validate_params(dict(_minimal(), labels={"source": ok})).labels.source == ok
     with pytest.raises(ParamsError) as err:
         validate_params(dict(_minimal(), labels={"source": "truth"}))

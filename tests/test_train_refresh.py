@@ -150,7 +150,8 @@ def test_train_stage_refreshes_labels_and_records_the_switch_share(tree):
     params = _params(refresh_every=1)
     # The plain comparison (z = 0): these ICP edges are exact off the corrupted ones, so with a
     # margin every tie would go to PGO and the count below would not tell the corrupted edges apart.
-    params = params.model_copy(update={"pgo": params.pgo.model_copy(update={"selection_z": 0.0})})
+    params = params.model_copy(update={"pgo": params.pgo.model_copy(update={"selection_z": 0.0}),
+                                       "labels": params.labels.model_copy(update={"source": "select"})})
     seq, _ = simulate(duration_s=6.0, acc_bias=(0.05, 0, 0), name="s1")
     st = seq.states
     t = np.r_[st.t_i_ns, st.t_j_ns[-1]]

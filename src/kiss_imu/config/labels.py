@@ -15,5 +15,5 @@ class LabelsParams(Section):
     # The overlap rule's own settings stay in `pgo` (selection_z, deskew_overlap): the
     # select stage scores both candidates whatever the source, so the artifact keeps them.
     source: Literal["select", "pgo", "icp"] = Field(
-        "select", description="select = the overlap rule (pgo.selection_z), pgo = every edge the pose graph's "
+        "pgo", description="select = the overlap rule (pgo.selection_z), pgo = every edge the pose graph's "
         "relative pose, icp = every edge the (refined) ICP edge")
