@@ -1,0 +1,204 @@
+"""Learning curves of the IMU network over a small recipe grid (epochs, lr, segment_intervals).
+
+    .venv/bin/python benchmarks/learning_curve.py [--project DIR] [--epochs 40] [--lrs 1e-3 3e-3]
+        [--segments 1 5 10] [--eval-segments 1 10] [--gmm] [--datasets wheeled quadruped]
+
+For every dataset of DIR/params.yaml (default DIR: this repository) and the `plain` variant (`--gmm`
+adds `gmm`), the train stage's own code (stages/train.py: sequence_states, sequence_samples;
+kiss_imu.train: build_interval_set, fit) trains one network per (lr, segment_intervals) for
+`--epochs` epochs on DIR's pseudo-labels; everything else is DIR's train params. No ground truth is
+read. A run's weights after epoch e equal those of an e-epoch run (constant lr, epoch e's batch order
+from (seed, e)), so one run gives the whole curve.
+
+Validation losses at different segment lengths are not comparable (a longer segment integrates
+more IMU error and more covariance). So after every epoch each network is also scored on fixed
+validation protocols: the project's loss on the same held-out edges (the split is by edge first,
+kiss_imu.train.dataset.split_segments, so every segment length holds out the same edges) cut into
+segments of `--eval-segments` intervals. Every model is then compared on the same samples with the
+same loss, whatever it was trained on.
+
+Writes reports/learning_curve.md and .csv (one row per run) and reports/learning_curve_epochs.csv
+(one row per run and epoch). DIR's data/ and models/ are only read: models go to a temporary
+directory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "stages"))
+
+
+def load_sets(params, dataset: str, variant: str, lengths: list[int]):
+    """{L: (train_set, val_set)} of a dataset at each segment length, built by the train stage's code,
+    and the first held-out edge time per sequence and length (to check the split is the same)."""
+    import layout
+    import train as train_stage
+    from kiss_imu.io.artifacts import read_frame_checked
+    from kiss_imu.train.dataset import IMU_COLUMNS, build_interval_set
+
+    p = params.train
+    weights_df = None
+    if variant in ("gmm", "supervised"):
+        from kiss_imu.motion.weights import window_weights_at
+        weights_df = read_frame_checked(layout.gmm_dir(dataset) / "weights.parquet",
+                                        ("sequence", "t_start_ns", "t_end_ns", "weight"), what="GMM weights")
+    inputs = []
+    for seq in params.sequences_of(dataset, "train"):
+        states, _ = train_stage.sequence_states(params, seq, variant)
+        if states is None:
+            continue
+        imu = read_frame_checked(layout.extract_dir(params, seq) / "imu.parquet", IMU_COLUMNS, what="IMU table")
+        imu = (imu["t_ns"].to_numpy(np.int64), imu[list(IMU_COLUMNS[1:])].to_numpy(np.float64))
+        wf = ((lambda a, b, seq=seq: window_weights_at(weights_df, a, b, sequence=seq)) if weights_df is not None
+              else (lambda a, b: np.ones(len(a))))
+        inputs.append((seq, states, imu, wf))
+    sets, val_start = {}, {}
+    for L in lengths:
+        pl = p.model_copy(update={"segment_intervals": L})
+        tr_parts, va_parts = [], []
+        for seq, states, imu, wf in inputs:
+            tr, va, _ = train_stage.sequence_samples(seq, states, imu, wf, pl)
+            tr_parts.append(tr)
+            va_parts.append(va)
+            val_start[(seq, L)] = int(va.states.t_i_ns.min()) if len(va.states) else None
+        ctx = p.network.context
+        sets[L] = (build_interval_set(tr_parts, ctx), build_interval_set(va_parts, ctx))
+    for seq, *_ in inputs:  # the held-out edges must be the same at every length
+        starts = {val_start[(seq, L)] for L in lengths}
+        if len(starts) != 1:
+            raise AssertionError(f"{seq}: validation starts at {starts} for lengths {lengths}")
+    return sets
+
+
+def run_one(params, dataset: str, lr: float, L: int, epochs: int, sets: dict, eval_lengths: list[int],
+            tmp: Path) -> tuple[dict, list[dict]]:
+    from kiss_imu.model.device import pick_device
+    from kiss_imu.model.network import build_network
+    from kiss_imu.train.loop import _evaluate, fit
+
+    p = params.train
+    noise = params.datasets[dataset].imu_noise
+    # As stages/train.py: the network's densities start at the unit's noise model.
+    net_cfg = p.network.model_copy(update={
+        "gyro_eta_init": p.network.gyro_eta_init or noise.gyro_noise_density ** 2,
+        "acc_eta_init": p.network.acc_eta_init or noise.accel_noise_density ** 2})
+    p = p.model_copy(update={"network": net_cfg, "lr": lr, "segment_intervals": L, "epochs": epochs})
+    train_set, val_set = sets[L]
+    ckpt = tmp / f"{dataset}-{lr:g}-{L}.pt"
+    ckpt.unlink(missing_ok=True)
+    device = pick_device(p.device)
+    probe = build_network(p.network, p.seed).to(device)
+    common: list[dict] = []
+    eval_s = [0.0]
+
+    def on_epoch_end(epoch: int) -> None:
+        # The checkpoint fit() has just written holds this epoch's weights.
+        t0 = time.perf_counter()
+        probe.load_state_dict(torch.load(ckpt, map_location="cpu", weights_only=False)["net"])
+        common.append({f"val{E}_loss": _evaluate(probe, sets[E][1], p, device)["loss"] for E in eval_lengths})
+        eval_s[0] += time.perf_counter() - t0
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = fit(train_set, val_set, p, checkpoint=ckpt, on_epoch_end=on_epoch_end)
+    wall = time.perf_counter() - t0 - eval_s[0]
+    cpu = time.process_time() - c0
+    ckpt.unlink(missing_ok=True)
+    steps_per_epoch = math.ceil(len(train_set) / p.batch_size)
+    curve = []
+    for row, c in zip(res.curves, common):
+        curve.append({"dataset": dataset, "lr": lr, "segment_intervals": L, "epoch": row["epoch"],
+                      "train_loss": row["train_loss"], "val_loss": row["val_loss"], **c,
+                      "adam_steps": row["epoch"] * steps_per_epoch - sum(r["skipped_batches"] for r in
+                                                                         res.curves[:row["epoch"]])})
+    best = res.metrics["best_epoch"]
+    summary = {"dataset": dataset, "lr": lr, "segment_intervals": L, "n_train": len(train_set),
+               "n_val": len(val_set), "best_epoch": best, "best_val_loss": res.metrics["best_val_loss"],
+               "adam_steps_to_best": curve[best - 1]["adam_steps"], "adam_steps": curve[-1]["adam_steps"],
+               "train_wall_s": wall, "cpu_s": cpu, "s_per_epoch": wall / epochs}
+    for E in eval_lengths:
+        k = f"val{E}_loss"
+        vals = np.array([c[k] for c in curve])
+        e_min = int(np.nanargmin(vals)) + 1
+        summary[f"{k}_at_best"] = float(vals[best - 1])  # the checkpoint the stage would keep
+        summary[f"{k}_min"] = float(vals[e_min - 1])
+        summary[f"{k}_min_epoch"] = e_min
+    return summary, curve
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--project", type=Path, default=ROOT, help="project directory whose params.yaml, data/ are read")
+    ap.add_argument("--epochs", type=int, default=40)
+    ap.add_argument("--lrs", type=float, nargs="+", default=[1e-3, 3e-3])
+    ap.add_argument("--segments", type=int, nargs="+", default=[1, 5, 10])
+    ap.add_argument("--eval-segments", type=int, nargs="+", default=[1, 10])
+    ap.add_argument("--gmm", action="store_true", help="also the gmm variant")
+    ap.add_argument("--datasets", nargs="+", default=None)
+    ap.add_argument("--out", type=Path, default=ROOT / "reports", help="where the tables go")
+    a = ap.parse_args()
+    import layout
+    from kiss_imu.config import load_params
+    from kiss_imu.io.artifacts import write_text
+
+    project = a.project.resolve()
+    layout.DATA, layout.REPORTS = project / "data", project / "reports"  # read-only here
+    params = load_params(project / "params.yaml")
+    torch.set_num_threads(params.train.threads)
+    datasets = a.datasets or list(params.dataset_names)
+    variants = ["plain"] + (["gmm"] if a.gmm else [])
+    rows, curves = [], []
+    t_start = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="learning_curve.") as tmp:
+        layout.MODELS = Path(tmp)
+        for dataset in datasets:
+            for variant in variants:
+                sets = load_sets(params, dataset, variant, sorted(set(a.segments) | set(a.eval_segments)))
+                for L in a.segments:
+                    for lr in a.lrs:
+                        s, c = run_one(params, dataset, lr, L, a.epochs, sets, a.eval_segments, Path(tmp))
+                        s, c = {"variant": variant, **s}, [{"variant": variant, **r} for r in c]
+                        rows.append(s)
+                        curves += c
+                        ev = ", ".join(f"val{E} {s[f'val{E}_loss_at_best']:.4g} (min {s[f'val{E}_loss_min']:.4g} "
+                                       f"@{s[f'val{E}_loss_min_epoch']})" for E in a.eval_segments)
+                        print(f"{dataset}/{variant} lr {lr:g} seg {L}: best epoch {s['best_epoch']}, own val "
+                              f"{s['best_val_loss']:.4g}; {ev}; {s['train_wall_s']:.0f} s "
+                              f"({time.perf_counter() - t_start:.0f} s so far)", flush=True)
+    df = pd.DataFrame(rows)
+    ep = pd.DataFrame(curves)
+    cols = ["dataset", "variant", "lr", "segment_intervals", "best_epoch", "best_val_loss"]
+    for E in a.eval_segments:
+        cols += [f"val{E}_loss_at_best", f"val{E}_loss_min", f"val{E}_loss_min_epoch"]
+    cols += ["adam_steps", "train_wall_s", "s_per_epoch"]
+    md = [f"# Learning curves ({a.epochs} epochs, project {project})", "",
+          df[cols].to_markdown(index=False, floatfmt=".4g"), "",
+          "best_epoch / best_val_loss: the epoch the train stage would keep (lowest validation loss at the "
+          "run's own segment length) and that loss; not comparable across segment lengths. "
+          + " ".join(f"val{E}_loss_*: the same held-out edges cut into {E}-interval segments, the project's "
+                     f"loss, at best_epoch (`_at_best`) and its minimum over epochs (and that epoch)."
+                     for E in a.eval_segments)
+          + " No ground truth is read. adam_steps: over all epochs; train_wall_s: fit() wall time without "
+          "the extra validation protocols (shared machine, one torch thread).", "",
+          f"Total {time.perf_counter() - t_start:.0f} s. Reproduce: `.venv/bin/python benchmarks/learning_curve.py"
+          f" --project {project} --epochs {a.epochs} --lrs {' '.join(f'{x:g}' for x in a.lrs)} --segments "
+          f"{' '.join(map(str, a.segments))}{' --gmm' if a.gmm else ''}`"]
+    text = "\n".join(md) + "\n"
+    print(text)
+    write_text(text, a.out / "learning_curve.md")
+    write_text(df.to_csv(index=False, lineterminator="\n", float_format="%.6g"), a.out / "learning_curve.csv")
+    write_text(ep.to_csv(index=False, lineterminator="\n", float_format="%.6g"), a.out / "learning_curve_epochs.csv")
+
+
+if __name__ == "__main__":
+    main()
