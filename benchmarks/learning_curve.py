@@ -17,8 +17,10 @@ kiss_imu.train.dataset.split_segments, so every segment length holds out the sam
 segments of `--eval-segments` intervals. Every model is then compared on the same samples with the
 same loss, whatever it was trained on.
 
-Writes reports/learning_curve.md and .csv (one row per run) and reports/learning_curve_epochs.csv
-(one row per run and epoch). DIR's data/ and models/ are only read: models go to a temporary
+Writes reports/learning_curve.md and .csv (one row per run), reports/learning_curve_epochs.csv
+(one row per run and epoch) and reports/learning_curve_recipes.csv (per run and epochs = 8, 12, 16,
+20, 30, 40: the checkpoint the train stage would keep with that many epochs, its fixed-protocol
+losses and its training time). DIR's data/ and models/ are only read: models go to a temporary
 directory.
 """
 
@@ -146,12 +148,16 @@ def main() -> None:
     ap.add_argument("--gmm", action="store_true", help="also the gmm variant")
     ap.add_argument("--datasets", nargs="+", default=None)
     ap.add_argument("--out", type=Path, default=ROOT / "reports", help="where the tables go")
+    ap.add_argument("--from-csv", action="store_true", help="re-render the tables from --out's CSVs, no training")
     a = ap.parse_args()
     import layout
     from kiss_imu.config import load_params
     from kiss_imu.io.artifacts import write_text
 
     project = a.project.resolve()
+    if a.from_csv:
+        render(pd.read_csv(a.out / "learning_curve.csv"), pd.read_csv(a.out / "learning_curve_epochs.csv"), a, project)
+        return
     layout.DATA, layout.REPORTS = project / "data", project / "reports"  # read-only here
     params = load_params(project / "params.yaml")
     torch.set_num_threads(params.train.threads)
@@ -177,10 +183,39 @@ def main() -> None:
                               f"({time.perf_counter() - t_start:.0f} s so far)", flush=True)
     df = pd.DataFrame(rows)
     ep = pd.DataFrame(curves)
+    write_text(df.to_csv(index=False, lineterminator="\n", float_format="%.6g"), a.out / "learning_curve.csv")
+    write_text(ep.to_csv(index=False, lineterminator="\n", float_format="%.6g"), a.out / "learning_curve_epochs.csv")
+    render(df, ep, a, project, f"Total {time.perf_counter() - t_start:.0f} s. ")
+
+
+def recipes(ep: pd.DataFrame, df: pd.DataFrame, budgets: list[int], eval_lengths: list[int]) -> pd.DataFrame:
+    """Each (lr, segment_intervals, epochs = N): the checkpoint the train stage keeps with N epochs (lowest
+    own validation loss among epochs 1..N; the first of equals), its fixed-protocol losses and its time."""
+    out = []
+    for key, g in ep.groupby(["dataset", "variant", "lr", "segment_intervals"], sort=False):
+        g = g.sort_values("epoch")
+        run = df.set_index(["dataset", "variant", "lr", "segment_intervals"]).loc[key]
+        for n in budgets:
+            h = g[g["epoch"] <= n]
+            if len(h) < n:
+                continue
+            kept = h.iloc[int(np.nanargmin(h["val_loss"].to_numpy()))]
+            row = dict(zip(("dataset", "variant", "lr", "segment_intervals"), key))
+            row.update({"epochs": n, "kept_epoch": int(kept["epoch"])})
+            row.update({f"val{E}_loss": float(kept[f"val{E}_loss"]) for E in eval_lengths})
+            row.update({"adam_steps": int(h["adam_steps"].iloc[-1]), "train_s": float(run["s_per_epoch"]) * n})
+            out.append(row)
+    return pd.DataFrame(out)
+
+
+def render(df: pd.DataFrame, ep: pd.DataFrame, a, project: Path, total: str = "") -> None:
+    from kiss_imu.io.artifacts import write_text
+
     cols = ["dataset", "variant", "lr", "segment_intervals", "best_epoch", "best_val_loss"]
     for E in a.eval_segments:
         cols += [f"val{E}_loss_at_best", f"val{E}_loss_min", f"val{E}_loss_min_epoch"]
     cols += ["adam_steps", "train_wall_s", "s_per_epoch"]
+    rec = recipes(ep, df, [n for n in (8, 12, 16, 20, 30, 40) if n <= a.epochs], a.eval_segments)
     md = [f"# Learning curves ({a.epochs} epochs, project {project})", "",
           df[cols].to_markdown(index=False, floatfmt=".4g"), "",
           "best_epoch / best_val_loss: the epoch the train stage would keep (lowest validation loss at the "
@@ -190,15 +225,18 @@ def main() -> None:
                      for E in a.eval_segments)
           + " No ground truth is read. adam_steps: over all epochs; train_wall_s: fit() wall time without "
           "the extra validation protocols (shared machine, one torch thread).", "",
-          f"Total {time.perf_counter() - t_start:.0f} s. Reproduce: `.venv/bin/python benchmarks/learning_curve.py"
+          "## Recipes: the checkpoint the train stage keeps with `epochs` = N", "",
+          rec.to_markdown(index=False, floatfmt=".4g"), "",
+          "kept_epoch: lowest own-length validation loss among epochs 1..N; train_s: N x the run's s_per_epoch "
+          "(one model; data loading and process start-up not included).", "",
+          f"{total}Reproduce: `.venv/bin/python benchmarks/learning_curve.py"
           f" --project {project} --epochs {a.epochs} --lrs {' '.join(f'{x:g}' for x in a.lrs)} --segments "
-          f"{' '.join(map(str, a.segments))}{' --gmm' if a.gmm else ''}`"]
+          f"{' '.join(map(str, a.segments))}{' --gmm' if a.gmm else ''}` "
+          "(`--from-csv` re-renders these tables from the CSVs without training)"]
     text = "\n".join(md) + "\n"
     print(text)
     write_text(text, a.out / "learning_curve.md")
-    write_text(df.to_csv(index=False, lineterminator="\n", float_format="%.6g"), a.out / "learning_curve.csv")
-    write_text(ep.to_csv(index=False, lineterminator="\n", float_format="%.6g"), a.out / "learning_curve_epochs.csv")
-
+    write_text(rec.to_csv(index=False, lineterminator="\n", float_format="%.6g"), a.out / "learning_curve_recipes.csv")
 
 if __name__ == "__main__":
     main()
