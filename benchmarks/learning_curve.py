@@ -147,6 +147,7 @@ def main() -> None:
     ap.add_argument("--eval-segments", type=int, nargs="+", default=[1, 10])
     ap.add_argument("--gmm", action="store_true", help="also the gmm variant")
     ap.add_argument("--datasets", nargs="+", default=None)
+    ap.add_argument("--seed", type=int, default=None, help="train.seed (default: the project's)")
     ap.add_argument("--out", type=Path, default=ROOT / "reports", help="where the tables go")
     ap.add_argument("--from-csv", action="store_true", help="re-render the tables from --out's CSVs, no training")
     a = ap.parse_args()
@@ -160,6 +161,8 @@ def main() -> None:
         return
     layout.DATA, layout.REPORTS = project / "data", project / "reports"  # read-only here
     params = load_params(project / "params.yaml")
+    if a.seed is not None:
+        params = params.model_copy(update={"train": params.train.model_copy(update={"seed": a.seed})})
     torch.set_num_threads(params.train.threads)
     datasets = a.datasets or list(params.dataset_names)
     variants = ["plain"] + (["gmm"] if a.gmm else [])
@@ -208,6 +211,18 @@ def recipes(ep: pd.DataFrame, df: pd.DataFrame, budgets: list[int], eval_lengths
     return pd.DataFrame(out)
 
 
+def side_by_side(rec: pd.DataFrame, eval_lengths: list[int], models_per_dataset: int = 3) -> pd.DataFrame:
+    """One row per recipe: every dataset's fixed-protocol losses, and the fit time of the default
+    pipeline's models (`models_per_dataset` per dataset: plain, gmm, supervised train on the same
+    samples, so each costs what plain does)."""
+    key = ["variant", "lr", "segment_intervals", "epochs"]
+    wide = rec.pivot_table(index=key, columns="dataset", values=[f"val{E}_loss" for E in eval_lengths], sort=False)
+    wide.columns = [f"{d}_{v}" for v, d in wide.columns]
+    wide = wide[[f"{d}_val{E}_loss" for d in rec["dataset"].unique() for E in eval_lengths]]
+    wide["models_fit_s"] = rec.groupby(key, sort=False)["train_s"].sum() * models_per_dataset
+    return wide.reset_index()
+
+
 def render(df: pd.DataFrame, ep: pd.DataFrame, a, project: Path, total: str = "") -> None:
     from kiss_imu.io.artifacts import write_text
 
@@ -229,9 +244,14 @@ def render(df: pd.DataFrame, ep: pd.DataFrame, a, project: Path, total: str = ""
           rec.to_markdown(index=False, floatfmt=".4g"), "",
           "kept_epoch: lowest own-length validation loss among epochs 1..N; train_s: N x the run's s_per_epoch "
           "(one model; data loading and process start-up not included).", "",
+          "## Recipes side by side", "",
+          side_by_side(rec, a.eval_segments).to_markdown(index=False, floatfmt=".4g"), "",
+          "models_fit_s: 3 x the datasets' train_s summed, the fit time of the default pipeline's six models "
+          "(plain, gmm and supervised train on the same samples).", "",
           f"{total}Reproduce: `.venv/bin/python benchmarks/learning_curve.py"
           f" --project {project} --epochs {a.epochs} --lrs {' '.join(f'{x:g}' for x in a.lrs)} --segments "
-          f"{' '.join(map(str, a.segments))}{' --gmm' if a.gmm else ''}` "
+          f"{' '.join(map(str, a.segments))}{' --gmm' if a.gmm else ''}"
+          f"{f' --seed {a.seed}' if a.seed is not None else ''}` "
           "(`--from-csv` re-renders these tables from the CSVs without training)"]
     text = "\n".join(md) + "\n"
     print(text)
