@@ -19,7 +19,7 @@ same loss, whatever it was trained on.
 
 Writes reports/learning_curve.md and .csv (one row per run), reports/learning_curve_epochs.csv
 (one row per run and epoch) and reports/learning_curve_recipes.csv (per run and epochs = 8, 12, 16,
-20, 30, 40: the checkpoint the train stage would keep with that many epochs, its fixed-protocol
+20, 30, 40 and --epochs: the checkpoint the train stage would keep with that many epochs, its fixed-protocol
 losses and its training time). DIR's data/ and models/ are only read: models go to a temporary
 directory.
 """
@@ -230,7 +230,7 @@ def render(df: pd.DataFrame, ep: pd.DataFrame, a, project: Path, total: str = ""
     for E in a.eval_segments:
         cols += [f"val{E}_loss_at_best", f"val{E}_loss_min", f"val{E}_loss_min_epoch"]
     cols += ["adam_steps", "train_wall_s", "s_per_epoch"]
-    rec = recipes(ep, df, [n for n in (8, 12, 16, 20, 30, 40) if n <= a.epochs], a.eval_segments)
+    rec = recipes(ep, df, sorted({n for n in (8, 12, 16, 20, 30, 40) if n <= a.epochs} | {a.epochs}), a.eval_segments)
     md = [f"# Learning curves ({a.epochs} epochs, project {project})", "",
           df[cols].to_markdown(index=False, floatfmt=".4g"), "",
           "best_epoch / best_val_loss: the epoch the train stage would keep (lowest validation loss at the "
