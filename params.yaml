@@ -294,14 +294,14 @@ gmm:
   beta: 0.999
   hist_bins: 40
 train:
-  epochs: 8
+  epochs: 10
   batch_size: 64
-  lr: 0.001
+  lr: 0.003
   weight_decay: 0.0
   grad_clip: 1.0
   epsilon: 0.001
   label_anchor: pgo
-  segment_intervals: 1
+  segment_intervals: 5
   data_ratio: 1.0
   val_fraction: 0.2
   min_intervals: 8

@@ -187,7 +187,7 @@ def test_an_interrupted_run_resumes_to_the_same_result(tmp_path):
     assert fresh.curves == resumed.curves
 
     # A checkpoint of other params is not resumed: the run equals a fresh one with them.
-    other = _params(epochs=3, lr=3e-3)
+    other = _params(epochs=3, lr=1e-2)
     epochs_run.clear()
     res = fit(*_split(ds, other), other, checkpoint=ckpt, on_epoch_end=epochs_run.append)
     assert epochs_run == [1, 2, 3]

@@ -1,13 +1,13 @@
-# Training of the IMU network (docs/training.md). Sized for ~30 s per model on one CPU
+# Training of the IMU network (docs/training.md). Sized for ~15 s per model on one CPU
 # core; the paper trains 30 epochs (epochs: 30) with data_ratio 1.0, 0.6 or 0.2.
-epochs: 8                 # training epochs (paper: 30)
+epochs: 10                # training epochs (paper: 30); measured: docs/training.md, "Training recipe"
 batch_size: 64            # intervals (or segments) per optimisation step
-lr: 0.001                 # Adam learning rate
+lr: 0.003                 # Adam learning rate (measured, as epochs)
 weight_decay: 0.0         # Adam weight decay
 grad_clip: 1.0            # gradient-norm clip (0 = none)
 epsilon: 0.001            # weight of the Gaussian-NLL terms (paper eq. 10)
 label_anchor: pgo         # interval start states: pgo = PGO node at t_i (default), chain = chained labels (paper)
-segment_intervals: 1      # consecutive scan intervals propagated as one sample (1 = paper)
+segment_intervals: 5      # consecutive scan intervals propagated as one sample (1 = paper; 5 measured)
 data_ratio: 1.0           # share of each training sequence's labels used (paper: 1.0 / 0.6 / 0.2)
 val_fraction: 0.2         # tail share of each training sequence held out for validation
 min_intervals: 8          # fewest usable training samples accepted

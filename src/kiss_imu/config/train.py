@@ -42,16 +42,16 @@ class NetworkParams(Section):
 
 
 class TrainParams(Section):
-    epochs: int = Field(8, ge=1, le=1000, description="training epochs (paper: 30)")
+    epochs: int = Field(10, ge=1, le=1000, description="training epochs (paper: 30)")
     batch_size: int = Field(64, ge=1, le=65536, description="intervals (or segments) per optimisation step")
-    lr: float = Field(1e-3, gt=0, le=1.0, description="Adam learning rate")
+    lr: float = Field(3e-3, gt=0, le=1.0, description="Adam learning rate")
     weight_decay: float = Field(0.0, ge=0, le=1.0, description="Adam weight decay")
     grad_clip: float = Field(1.0, ge=0, le=1e6, description="gradient-norm clip (0 = none)")
     epsilon: float = Field(1e-3, ge=0, le=100.0,
                            description="weight of the Gaussian-NLL terms (paper eq. 10's epsilon)")
     label_anchor: Literal["chain", "pgo"] = Field(
         "pgo", description="interval start states: chain = labels chained (paper), pgo = the PGO node at t_i")
-    segment_intervals: int = Field(1, ge=1, le=50,
+    segment_intervals: int = Field(5, ge=1, le=50,
                                    description="consecutive scan intervals propagated as one segment (1 = paper)")
     data_ratio: float = Field(1.0, gt=0, le=1.0,
                               description="share of each training sequence's labels used (paper: 1.0, 0.6, 0.2)")
