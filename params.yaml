@@ -351,6 +351,7 @@ report:
   - [gmm, full]
   - [adaptive, full]
   significance: 0.05
+  rpe_tolerance: 0.01
 scaling:
   default:
     cpus: 1

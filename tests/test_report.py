@@ -197,6 +197,13 @@ def test_claims_stated_with_numbers(synthetic):
     assert "+50.0 %" in c[1].detail
     assert check_claims(table, {"s1": "train"})[0].status == "cannot be checked"
     assert len(c) == 3  # no lidar_only among the variants: no LiDAR-only claim
+    # claim 2 against the seed spread: a difference inside it decides nothing, outside it does
+    close = {"s1": {**table["s1"], "gmm": {"ape_m": 1.5, "rpe_m": 0.197}}}  # -1.5 %
+    c2 = check_claims(close, {"s1": "test"}, rpe_tolerance=0.02)[1]
+    assert c2.status == "cannot be checked" and "within the seed spread of +-2.0 %" in c2.detail
+    assert check_claims(close, {"s1": "test"}, rpe_tolerance=0.01)[1].status == "holds"
+    assert check_claims(close, {"s1": "test"})[1].status == "holds"  # no tolerance: the sign alone
+    assert check_claims(table, {"s1": "test"}, rpe_tolerance=0.4)[1].status == "does not hold"  # +50 %
 
 
 def test_lidar_only_claim_names_each_failing_variant_per_sequence():

@@ -97,12 +97,14 @@ class Claim:
 
 
 def check_claims(table: dict[str, dict[str, dict[str, float]]], roles: dict[str, str],
-                 with_gt: set[str] | None = None) -> list[Claim]:
+                 with_gt: set[str] | None = None, rpe_tolerance: float = 0.0) -> list[Claim]:
     """The issue's expected results, checked on this data.
 
     table[seq][variant] = {"ape_m": .., "rpe_m": ..}; roles[seq] = train/test; with_gt: the
     sequences with ground truth (default: those where any variant has an APE). The
-    LiDAR-only claim is added where lidar_only is among the variants.
+    LiDAR-only claim is added where lidar_only is among the variants. rpe_tolerance: the relative
+    mean-RPE difference of gmm against plain that training seeds alone produce; within it claim 2
+    says neither.
     """
     unseen = [s for s in table if roles.get(s) == "test"]
     claims = []
@@ -133,8 +135,14 @@ def check_claims(table: dict[str, dict[str, dict[str, float]]], roles: dict[str,
                             if unseen else "no unseen sequence"))
     else:
         mg, mp = float(np.mean(g)), float(np.mean(p))
-        claims.append(Claim(text, "holds" if mg < mp else "does not hold",
-                            f"mean RPE gmm {mg:.4f} m vs plain {mp:.4f} m ({(mg - mp) / mp * 100:+.1f} %)"))
+        rel = (mg - mp) / mp
+        detail = f"mean RPE gmm {mg:.4f} m vs plain {mp:.4f} m ({rel * 100:+.1f} %"
+        if abs(rel) <= rpe_tolerance:  # one training seed's luck, not the balancing
+            claims.append(Claim(text, "cannot be checked", detail + f", within the seed spread of "
+                                f"+-{rpe_tolerance * 100:.1f} %: no difference shown)"))
+        else:
+            claims.append(Claim(text, "holds" if rel < 0 else "does not hold",
+                                detail + f"; seed spread +-{rpe_tolerance * 100:.1f} %)"))
     # 3. full < gmm APE on every sequence
     text = "full has lower APE than gmm (every sequence)"
     pairs = [(s, val(s, "full", "ape_m"), val(s, "gmm", "ape_m")) for s in table]

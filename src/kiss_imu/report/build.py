@@ -157,9 +157,10 @@ def reference_table(sequences: list[SequenceInputs], variants: list[str]) -> str
             + table(head, rows, classes, table_id="reference-table"))
 
 
-def claims_section(sequences: list[SequenceInputs], variants: list[str]) -> str:
+def claims_section(sequences: list[SequenceInputs], variants: list[str], rpe_tolerance: float = 0.0) -> str:
     tbl = {s.key: {v: {m: metric(s.metrics, v, m) for m, _ in TABLE_METRICS} for v in variants} for s in sequences}
-    claims = check_claims(tbl, {s.key: s.role for s in sequences}, {s.key for s in sequences if _has_gt(s)})
+    claims = check_claims(tbl, {s.key: s.role for s in sequences}, {s.key for s in sequences if _has_gt(s)},
+                          rpe_tolerance)
     items = []
     for c in claims:
         cls = {"holds": "claim-holds", "does not hold": "claim-fails"}.get(c.status, "missing")
@@ -544,7 +545,7 @@ def build_report(sequences: list[SequenceInputs], datasets: list[DatasetInputs],
     body.append(section("Results (paper Table I)",
                         _guard("The metrics table", lambda: metrics_table(sequences, variants))
                         + "<h3>Expected results, checked on this data</h3>"
-                        + _guard("The claims check", lambda: claims_section(sequences, variants)),
+                        + _guard("The claims check", lambda: claims_section(sequences, variants, params.rpe_tolerance)),
                         "results"))
     body.append(section("Trajectories and APE per sequence (paper Fig. 9)",
                         "\n".join(sequence_section(s, variants, params, max_diff_s, ttest_rows) for s in sequences)
