@@ -85,17 +85,13 @@ def load_sets(params, dataset: str, variant: str, lengths: list[int]):
 
 def run_one(params, dataset: str, lr: float, L: int, epochs: int, sets: dict, eval_lengths: list[int],
             tmp: Path) -> tuple[dict, list[dict]]:
+    import train as train_stage
     from kiss_imu.model.device import pick_device
     from kiss_imu.model.network import build_network
-    from kiss_imu.train.loop import _evaluate, fit
+    from kiss_imu.train.loop import evaluate, fit
 
-    p = params.train
-    noise = params.datasets[dataset].imu_noise
-    # As stages/train.py: the network's densities start at the unit's noise model.
-    net_cfg = p.network.model_copy(update={
-        "gyro_eta_init": p.network.gyro_eta_init or noise.gyro_noise_density ** 2,
-        "acc_eta_init": p.network.acc_eta_init or noise.accel_noise_density ** 2})
-    p = p.model_copy(update={"network": net_cfg, "lr": lr, "segment_intervals": L, "epochs": epochs})
+    p = train_stage.train_params_for(params, dataset).model_copy(
+        update={"lr": lr, "segment_intervals": L, "epochs": epochs})
     train_set, val_set = sets[L]
     ckpt = tmp / f"{dataset}-{lr:g}-{L}.pt"
     ckpt.unlink(missing_ok=True)
@@ -108,7 +104,7 @@ def run_one(params, dataset: str, lr: float, L: int, epochs: int, sets: dict, ev
         # The checkpoint fit() has just written holds this epoch's weights.
         t0 = time.perf_counter()
         probe.load_state_dict(torch.load(ckpt, map_location="cpu", weights_only=False)["net"])
-        common.append({f"val{E}_loss": _evaluate(probe, sets[E][1], p, device)["loss"] for E in eval_lengths})
+        common.append({f"val{E}_loss": evaluate(probe, sets[E][1], p, device)["loss"] for E in eval_lengths})
         eval_s[0] += time.perf_counter() - t0
 
     t0, c0 = time.perf_counter(), time.process_time()

@@ -152,6 +152,16 @@ def make_refresher(params, imus, weight_fns):
     return refresh
 
 
+def train_params_for(params, dataset: str):
+    """The train section with the network's densities starting at the dataset unit's own noise model
+    (not a constant): without evidence in the labels the learned densities stay the datasheet's."""
+    p, noise = params.train, params.datasets[dataset].imu_noise
+    net_cfg = p.network.model_copy(update={
+        "gyro_eta_init": p.network.gyro_eta_init or noise.gyro_noise_density ** 2,
+        "acc_eta_init": p.network.acc_eta_init or noise.accel_noise_density ** 2})
+    return p.model_copy(update={"network": net_cfg})
+
+
 def main(params, argv):
     dataset, variant = parse_key(params, argv)
     p = params.train
@@ -194,13 +204,7 @@ def main(params, argv):
     refresher = None
     if p.refresh_every > 0:
         refresher = make_refresher(params, imus, weight_fns)
-    # The network's uncertainty starts at the unit's own noise model (not a constant): without
-    # evidence in the labels the learned densities stay what the datasheet says.
-    noise = params.datasets[dataset].imu_noise
-    net_cfg = p.network.model_copy(update={
-        "gyro_eta_init": p.network.gyro_eta_init or noise.gyro_noise_density ** 2,
-        "acc_eta_init": p.network.acc_eta_init or noise.accel_noise_density ** 2})
-    p = p.model_copy(update={"network": net_cfg})
+    p = train_params_for(params, dataset)
     res = fit(train_set, val_set, p, checkpoint=ckpt, progress=True, refresh=refresher)
     metrics = {"dataset": dataset, "variant": variant, "sequences": counts, **res.metrics,
                "nonfinite_first": res.nonfinite[:20]}

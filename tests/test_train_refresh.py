@@ -83,13 +83,15 @@ def test_refresh_switches_corrupted_icp_edges_to_pgo_and_counts_switches():
     net, inp, st, R, p, icp_T, s_icp, bad, old = _case()
     # z = 0: the paper's plain comparison. ICP is exact off the corrupted edges: PGO takes
     # those, and elsewhere a few near-ties only (PGO, nearly exact too, scoring higher by < 0.01).
-    res = refresh_sequence(net, inp, RefreshSettings(overlap_distance=0.3, selection_z=0.0, solver=SOLVER))
+    res = refresh_sequence(net, inp, RefreshSettings(overlap_distance=0.3, selection_z=0.0, solver=SOLVER,
+                                                    label_source="select"))
     pgo0 = np.flatnonzero(res.sources == "pgo")
     extra = np.setdiff1d(pgo0, bad)
     assert set(bad) <= set(pgo0) and len(extra) <= 0.1 * len(icp_T)
     assert (np.abs(res.s_pgo[extra] - s_icp[extra]) < 0.01).all()
     # with a margin, ties go to PGO: strictly more edges, the z = 0 ones included
-    res_z = refresh_sequence(net, inp, RefreshSettings(overlap_distance=0.3, selection_z=2.0, solver=SOLVER))
+    res_z = refresh_sequence(net, inp, RefreshSettings(overlap_distance=0.3, selection_z=2.0, solver=SOLVER,
+                                                      label_source="select"))
     pgo2 = np.flatnonzero(res_z.sources == "pgo")
     assert set(pgo2) > set(pgo0)
     assert (res.s_pgo[bad] > s_icp[bad] + 0.05).all()

@@ -72,7 +72,7 @@ class TrainResult:
     nonfinite: list[dict] = field(default_factory=list)
 
 
-def _evaluate(net: ImuNet, data: IntervalSet, p: TrainParams, device: torch.device) -> dict[str, float]:
+def evaluate(net: ImuNet, data: IntervalSet, p: TrainParams, device: torch.device) -> dict[str, float]:
     """Mean loss and parts over a set, without gradients (non-finite samples excluded, counted)."""
     if len(data) == 0:
         return {}
@@ -196,7 +196,7 @@ def fit(train_set: IntervalSet, val_set: IntervalSet, params: TrainParams, *, ch
         bar.close()
         skipped_total += skipped
         elapsed = time.perf_counter() - t0
-        val = _evaluate(net, val_set, p, device)
+        val = evaluate(net, val_set, p, device)
         row = {"epoch": epoch + 1, "train_loss": sums["loss"] / max(n_used, 1)}
         row.update({f"train_{k}": sums[k] / max(n_used, 1) for k in COMPONENTS})
         row["val_loss"] = val.get("loss", float("nan"))

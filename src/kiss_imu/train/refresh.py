@@ -67,7 +67,7 @@ class RefreshSettings:
     selection_z: float = 2.0  # as pgo.selection_z
     bias_prior_scale: float = 0.5  # as pgo.learned_bias_prior_scale
     label_anchor: str = "chain"  # as train.label_anchor: how training states are formed
-    label_source: str = "select"  # as labels.source: the refresh labels edges as the select stage does
+    label_source: str = "pgo"  # as labels.source: the refresh labels edges as the select stage does
 
 
 @dataclass
