@@ -220,9 +220,10 @@ def test_each_label_source_takes_the_pose_it_names(scene):
             for src in ("select", "pgo", "icp")}
     default, _ = select_sequence(reader, edges, nodes, T_IMU_LIDAR, 0.05, 0.1, 50.0, True)
     pd.testing.assert_frame_equal(runs["select"], default)  # select is today's behaviour
-    for lab in runs.values():  # the scoring path does not depend on the source
-        cols = ["s_icp", "s_pgo", "s_margin"]
-        pd.testing.assert_frame_equal(lab[cols], default[cols])
+    cols = ["s_icp", "s_pgo", "s_margin"]
+    assert np.isfinite(default[cols].to_numpy()).all()
+    for src in ("pgo", "icp"):  # one source named: nothing reads the scores, none are computed
+        assert np.isnan(runs[src][cols].to_numpy()).all()
     # pgo: each label is the relative pose of the PGO nodes at the edge's ends
     Tn = _pose(nodes)
     k = np.searchsorted(nodes["t_ns"].to_numpy(), edges["t_i_ns"].to_numpy())

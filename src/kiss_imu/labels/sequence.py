@@ -52,8 +52,9 @@ def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lida
                     voxel_size: float, distance: float, max_range: float, deskew: bool, z: float = 2.0,
                     progress: callable = lambda it, **kw: it, source: str = "select") -> tuple[pd.DataFrame, dict]:
     """reader: ``ScanReader``-like (``index`` with t_start_ns/t_end_ns, ``scan(i)`` -> (xyz, dt_s));
-    z: standard errors ICP's score must lead by (``selection.score_margin``); source: labels.source
-    (both candidates are scored whatever it is, so the artifact's s_* columns mean the same)."""
+    z: standard errors ICP's score must lead by (``selection.score_margin``); source: labels.source.
+    Only the overlap rule (``select``) reads the scores: with one source named the candidates are
+    not scored (s_* columns NaN), which was a tenth of the default pipeline's stage time."""
     ti, tj = edges["t_i_ns"].to_numpy(np.int64), edges["t_j_ns"].to_numpy(np.int64)
     si, sj = edge_scans(reader, ti, tj)
     icp_ok = edges["ok"].to_numpy(bool)
@@ -65,13 +66,16 @@ def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lida
     n_icp = np.zeros(len(edges), np.int64)
     n_pgo = np.zeros(len(edges), np.int64)
     scans = TimedScans(reader)
-    for e in progress(range(len(edges)), total=len(edges), desc="select", unit="edge"):
+    scored = source == "select"
+    if not scored:
+        log.info("select: labels.source %s: every edge takes that source; overlap not scored", source)
+    for e in progress(range(len(edges)) if scored else (), total=len(edges), desc="select", unit="edge"):
         a, b = scans[si[e]], scans[sj[e]]
         if icp_ok[e]:
             s_icp[e], n_icp[e] = score_edge(a, b, T_icp[e], T_imu_lidar, voxel_size, distance, max_range, deskew)
         if pgo_ok[e]:
             s_pgo[e], n_pgo[e] = score_edge(a, b, T_pgo[e], T_imu_lidar, voxel_size, distance, max_range, deskew)
-    margin = score_margin(s_icp, n_icp, s_pgo, n_pgo, z)
+    margin = score_margin(s_icp, n_icp, s_pgo, n_pgo, z) if scored else np.full(len(edges), np.nan)
     labels = label_table(edges, T_icp, icp_ok, T_pgo, pgo_ok, s_icp, s_pgo, margin, anchors, mode=source)
     summary = {"source": source, "edges": int(len(labels)), "valid": int(labels["valid"].sum()),
                "pgo_selected": int((labels["source"] == "pgo").sum()),
