@@ -135,3 +135,32 @@ def test_scan_error_graph_does_no_harm_on_independent_edge_errors():
         assert scan.summary[f"variance_scale_scan_{axis}"] < 0.01 * scan.summary[f"variance_scale_icp_{axis}"], scan.summary
         assert 9 / 1.5 < edge.summary[f"variance_scale_icp_{axis}"] < 9 * 1.5, edge.summary
     assert _relative_error(scan, T) < 1.02 * _relative_error(edge, T)
+
+
+def _split_of(errors):
+    """split_edge_variance of a chain at rest whose edges measure Exp(errors) (unit information)."""
+    from kiss_imu.graph.factors import PoseFactors, States
+    from kiss_imu.graph.scan_errors import split_edge_variance
+
+    n = len(errors)
+    f = PoseFactors(np.arange(n), np.arange(n) + 1, lie.se3_exp(errors), np.broadcast_to(np.eye(6), (n, 6, 6)).copy())
+    X = States(np.broadcast_to(np.eye(3), (n + 1, 3, 3)).copy(), np.zeros((n + 1, 3)), np.zeros((n + 1, 3)))
+    return split_edge_variance(f, X, f.info)
+
+
+def test_scan_share_follows_the_lag_one_correlation_and_leaves_the_edges_a_share_it_can_estimate():
+    """Differenced scan errors plus white edge errors correlate at -s_n / s: the scan share reads it.
+    Residuals correlating beyond -1/2 (what a pure scan error gives; a solved graph's residuals can
+    go further) leave the edges two standard errors of their share, not nothing."""
+    rng = np.random.default_rng(3)
+    n = 2000
+    scan = rng.normal(size=(n + 1, 6))
+    mixed = scan[1:] - scan[:-1] + rng.normal(size=(n, 6)) * np.sqrt(2.0)  # s_n = 1, s_w = 2: rho = -1/4
+    se = 1.0 / np.sqrt(3 * (n - 1))  # samples: consecutive pairs times three rows
+    for axis, (share, edge, rho) in _split_of(1e-3 * mixed).items():
+        assert abs(rho + 0.25) < 3 * se and abs(share + rho) < 1e-12 and abs(edge - (1 + 2 * rho)) < 1e-12, axis
+    alternating = (-1.0) ** np.arange(n)[:, None] * np.ones(6) + 0.1 * rng.normal(size=(n, 6))  # rho ~ -0.99
+    for axis, (share, edge, rho) in _split_of(1e-3 * alternating).items():
+        assert rho < -0.9, (axis, rho)
+        assert abs(share - (0.5 - 2 * se)) < 1e-12 and abs(edge - 4 * se) < 1e-9, (axis, share, edge)
+

@@ -12,8 +12,9 @@ How the variance splits between scans and edges is a property of the recording: 
 residuals of independent edges do not correlate, those of a scan error correlate at -1/2 (the
 error enters one edge with + and the next with -). For an edge variance s = 2 s_n + s_w the
 lag-one correlation is rho = -s_n / s, so s_n = -rho s and s_w = (1 + 2 rho) s (a correlation
-within two standard errors of zero, or positive, leaves the scans a negligible share); the pose
-graph's variance-component estimation then refines both from there.
+within two standard errors of zero, or positive, leaves the scans a negligible share; one within
+two standard errors of -1/2, or beyond it, leaves the edges the share two standard errors allow);
+the pose graph's variance-component estimation then refines both from there.
 """
 
 from __future__ import annotations
@@ -61,8 +62,13 @@ def split_edge_variance(pose_factors, states, info: np.ndarray) -> dict[str, tup
         rho = float((a * b).sum() / (0.5 * ((a * a).sum() + (b * b).sum())))
         # A correlation within two standard errors (1 / sqrt(samples)) of zero is no evidence of
         # scan errors: sampling noise alone would give the scans a share and cost accuracy.
-        evident = -rho > 2.0 / np.sqrt(a.size)
-        share = float(np.clip(-rho, MIN_SHARE, 0.5 - MIN_SHARE / 2)) if evident else MIN_SHARE
+        se = 1.0 / np.sqrt(a.size)
+        evident = -rho > 2.0 * se
+        # The same at the other end: the residuals of a solved graph can correlate below -1/2, which
+        # the model cannot (s_w < 0). Left at a negligible share the edges' own component has no
+        # redundancy, the estimation cannot raise it again and the graph takes the chain as exact
+        # between scan errors (docs/math.md, 'Scan errors': adaptive graphs at LiDAR-only accuracy).
+        share = float(np.clip(-rho, MIN_SHARE, 0.5 - 2.0 * se)) if evident else MIN_SHARE
         out[name] = (share, max(1.0 - 2.0 * share, MIN_SHARE), rho)
     return out
 
