@@ -85,11 +85,11 @@ def sequence_samples(seq, states, imu, weight_fn, p):
 
 
 def refresh_inputs(params, seq: str, imu) -> label_refresh.RefreshInputs:
-    """Everything a refresh of `seq` reuses: ICP edges and scores, prepared scans, PGO states."""
+    """Everything a refresh of `seq` reuses: ICP edges and scores, the select stage's scorer, PGO states."""
     from kiss_imu.graph.sequence import edges_to_poses, states_from_nodes
     from kiss_imu.information.table import has_information, information_from_table
     from kiss_imu.io.scans import ScanReader, read_extrinsic
-    from kiss_imu.lidar import lidar_pose_from_imu, overlap, prepare
+    from kiss_imu.labels.sequence import EdgeScorer
 
     ext = layout.extract_dir(params, seq)
     icp_file, pgo_file = layout.refined_icp_path(params, seq), layout.refined_pgo_path(params, seq)
@@ -108,19 +108,15 @@ def refresh_inputs(params, seq: str, imu) -> label_refresh.RefreshInputs:
     T = edges_to_poses(icp)
     ok = icp["ok"].to_numpy(bool) & np.isfinite(T).all((1, 2))
     T[~ok] = np.eye(4)
-    reader = ScanReader(ext)
-    row_of = {int(te): i for i, te in enumerate(reader.index["t_end_ns"].to_numpy(np.int64))}
-    missing = [int(x) for x in t if int(x) not in row_of]
-    if missing:
-        raise InputError(f"{ext / 'scans.parquet'}: no scan ends at node time(s) {missing[:3]} ns "
-                         f"({len(missing)} in all); expected one scan per PGO node")
     o = params.overlap
-    scans = [prepare(reader.scan(row_of[int(x)])[0], o.voxel_size, o.max_range) for x in t]
-    T_il = read_extrinsic(ext)
-    s_icp = np.array([overlap(scans[k], scans[k + 1], lidar_pose_from_imu(T[k], T_il), o.distance) if ok[k]
-                      else 0.0 for k in range(len(T))])
+    # the select stage's scorer (same scans, deskewing, voxels); it names a node without a scan
+    score = EdgeScorer(ScanReader(ext), t[:-1], t[1:], read_extrinsic(ext), o.voxel_size, o.distance, o.max_range,
+                       params.pgo.deskew_overlap)
+    s_icp, n_icp = np.full(len(T), np.nan), np.zeros(len(T), np.int64)
+    if params.labels.source == "select":
+        s_icp, n_icp = score.score_all(T, ok)
     pgo = states_from_nodes(nodes)
-    return label_refresh.RefreshInputs(seq, imu[0], imu[1], t, T, ok, s_icp, scans, T_il, pgo,
+    return label_refresh.RefreshInputs(seq, imu[0], imu[1], t, T, ok, s_icp, n_icp, score, pgo,
                                        labels["source"].to_numpy(str), _stage.imu_noise(params, seq),
                                        information_from_table(icp) if has_information(icp) else None,
                                        icp["fail_reason"].to_numpy(str) == "degenerate" if "fail_reason" in icp else None)
@@ -129,7 +125,7 @@ def refresh_inputs(params, seq: str, imu) -> label_refresh.RefreshInputs:
 def make_refresher(params, imus, weight_fns):
     """fit()'s refresh callback: new labels for every training sequence from the network."""
     p, g = params.train, params.pgo
-    settings = label_refresh.RefreshSettings(overlap_distance=params.overlap.distance, w_icp=g.w_icp,
+    settings = label_refresh.RefreshSettings(w_icp=g.w_icp,
                                              solver=Solver.from_params(g), selection_z=g.selection_z,
                                              bias_prior_scale=g.learned_bias_prior_scale,
                                              label_anchor=p.label_anchor, label_source=params.labels.source)

@@ -62,15 +62,18 @@ def _case():
     icp_T = true_T.copy()
     bad = np.array([5, 17, 28])
     icp_T[bad, :3, 3] += [0.35, -0.2, 0.1]  # a registration that slid along the scene
-    eye = np.eye(4)
-    s_icp = np.array([overlap(scans[k], scans[k + 1], icp_T[k], 0.3) for k in range(len(icp_T))])
+    def score(k, T):  # the scans are in the IMU frame here, without point times (no deskewing)
+        return overlap(scans[k], scans[k + 1], T, 0.3), scans[k].n + scans[k + 1].n
+
+    s_icp = np.array([score(k, icp_T[k])[0] for k in range(len(icp_T))])
+    n_icp = np.array([score(k, icp_T[k])[1] for k in range(len(icp_T))])
     # the labels in use came from ICP everywhere except edge 33 (PGO)
     old = np.array(["icp"] * len(icp_T))
     old[33] = "pgo"
     noisy = p + rng.normal(0, 0.02, p.shape)  # warm start off by 2 cm, node 0 (the anchor) exact
     noisy[0] = p[0]
     init = graph.States(R.copy(), noisy, v.copy())
-    inp = RefreshInputs("sim", seq.t_ns, seq.imu, t, icp_T, np.ones(len(icp_T), bool), s_icp, scans, eye,
+    inp = RefreshInputs("sim", seq.t_ns, seq.imu, t, icp_T, np.ones(len(icp_T), bool), s_icp, n_icp, score,
                         init, old, ImuNoise(1e-5, 1e-6, 1e-4, 1e-5, 1e-3, 1e-2))  # an exact IMU
     net = build_network(NetworkParams(context=10), seed=0)
     with torch.no_grad():  # an exact IMU: the network must not change it
@@ -83,14 +86,14 @@ def test_refresh_switches_corrupted_icp_edges_to_pgo_and_counts_switches():
     net, inp, st, R, p, icp_T, s_icp, bad, old = _case()
     # z = 0: the paper's plain comparison. ICP is exact off the corrupted edges: PGO takes
     # those, and elsewhere a few near-ties only (PGO, nearly exact too, scoring higher by < 0.01).
-    res = refresh_sequence(net, inp, RefreshSettings(overlap_distance=0.3, selection_z=0.0, solver=SOLVER,
+    res = refresh_sequence(net, inp, RefreshSettings(selection_z=0.0, solver=SOLVER,
                                                     label_source="select"))
     pgo0 = np.flatnonzero(res.sources == "pgo")
     extra = np.setdiff1d(pgo0, bad)
     assert set(bad) <= set(pgo0) and len(extra) <= 0.1 * len(icp_T)
     assert (np.abs(res.s_pgo[extra] - s_icp[extra]) < 0.01).all()
     # with a margin, ties go to PGO: strictly more edges, the z = 0 ones included
-    res_z = refresh_sequence(net, inp, RefreshSettings(overlap_distance=0.3, selection_z=2.0, solver=SOLVER,
+    res_z = refresh_sequence(net, inp, RefreshSettings(selection_z=2.0, solver=SOLVER,
                                                       label_source="select"))
     pgo2 = np.flatnonzero(res_z.sources == "pgo")
     assert set(pgo2) > set(pgo0)
@@ -112,7 +115,7 @@ def test_refresh_obeys_labels_source():
     corrupted ones too), chained from node 0 (label_anchor chain)."""
     net, inp, st, R, p, icp_T, s_icp, bad, old = _case()
     for src in ("pgo", "icp"):
-        res = refresh_sequence(net, inp, RefreshSettings(overlap_distance=0.3, solver=SOLVER, label_source=src))
+        res = refresh_sequence(net, inp, RefreshSettings(solver=SOLVER, label_source=src))
         assert (res.sources == src).all()
         assert res.switched == int((old != src).sum())
         X = res.pgo
@@ -197,3 +200,15 @@ def test_train_stage_refreshes_labels_and_records_the_switch_share(tree):
     np.testing.assert_array_equal(inp.node_t_ns, t[2:])
     np.testing.assert_allclose(inp.icp_T, T[2:], atol=1e-12)
     assert len(inp.sources) == len(T) - 2 and len(inp.s_icp) == len(T) - 2
+    # one scoring path: the refresh scores as the select stage does (deskewed, the same voxels)
+    from kiss_imu.io.scans import ScanReader
+    from kiss_imu.labels.sequence import select_sequence
+
+    edges = pd.read_parquet(layout.refined_icp_path(params, "s1")).iloc[2:].reset_index(drop=True)
+    o = params.overlap
+    sel, _ = select_sequence(ScanReader(ext), edges, nodes, np.eye(4), o.voxel_size, o.distance, o.max_range,
+                             params.pgo.deskew_overlap, 0.0, source="select")
+    assert params.pgo.deskew_overlap and np.isfinite(inp.s_icp).all()
+    np.testing.assert_array_equal(inp.s_icp, sel["s_icp"].to_numpy())
+    rel = np.linalg.inv(inp.pgo.poses()[:-1]) @ inp.pgo.poses()[1:]
+    np.testing.assert_allclose([inp.score(k, rel[k])[0] for k in range(len(rel))], sel["s_pgo"], atol=1e-12)

@@ -13,7 +13,7 @@ from kiss_imu.labels.selection import label_table, pgo_relative_poses, score_edg
 
 log = logging.getLogger(__name__)
 
-__all__ = ["select_sequence", "edge_scans", "TimedScans"]
+__all__ = ["select_sequence", "edge_scans", "TimedScans", "EdgeScorer"]
 
 
 def edge_scans(reader, ti: np.ndarray, tj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -48,6 +48,34 @@ class TimedScans:
         return self.cache[k]
 
 
+class EdgeScorer:
+    """``score_edge`` of edge e's two scans under a candidate relative pose (IMU frame), deskewed with
+    that candidate's motion when ``deskew``: the one scoring path of the select stage and of the
+    training-time refresh, so a source cannot switch from how it was scored."""
+
+    def __init__(self, reader, t_i_ns: np.ndarray, t_j_ns: np.ndarray, T_imu_lidar: np.ndarray,
+                 voxel_size: float, distance: float, max_range: float, deskew: bool):
+        self.si, self.sj = edge_scans(reader, np.asarray(t_i_ns, np.int64), np.asarray(t_j_ns, np.int64))
+        self.scans = TimedScans(reader)
+        self.args = (T_imu_lidar, voxel_size, distance, max_range, deskew)
+
+    def __len__(self) -> int:
+        return len(self.si)
+
+    def __call__(self, e: int, T_imu_ij: np.ndarray) -> tuple[float, int]:
+        """(symmetric overlap, voxels it was computed over) of edge e under T_imu_ij."""
+        return score_edge(self.scans[self.si[e]], self.scans[self.sj[e]], T_imu_ij, *self.args)
+
+    def score_all(self, T: np.ndarray, ok: np.ndarray, progress=lambda it, **kw: it,
+                  desc: str = "score") -> tuple[np.ndarray, np.ndarray]:
+        """(scores, voxel counts) of every edge's pose T[e] where ok (NaN, 0 elsewhere)."""
+        s, n = np.full(len(self), np.nan), np.zeros(len(self), np.int64)
+        for e in progress(range(len(self)), total=len(self), desc=desc, unit="edge"):
+            if ok[e]:
+                s[e], n[e] = self(e, T[e])
+        return s, n
+
+
 def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lidar: np.ndarray,
                     voxel_size: float, distance: float, max_range: float, deskew: bool, z: float = 2.0,
                     progress: callable = lambda it, **kw: it, source: str = "select") -> tuple[pd.DataFrame, dict]:
@@ -56,26 +84,19 @@ def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lida
     Only the overlap rule (``select``) reads the scores: with one source named the candidates are
     not scored (s_* columns NaN), which was a tenth of the default pipeline's stage time."""
     ti, tj = edges["t_i_ns"].to_numpy(np.int64), edges["t_j_ns"].to_numpy(np.int64)
-    si, sj = edge_scans(reader, ti, tj)
+    score = EdgeScorer(reader, ti, tj, T_imu_lidar, voxel_size, distance, max_range, deskew)
     icp_ok = edges["ok"].to_numpy(bool)
     T_icp = edges_to_poses(edges)
     T_icp[~icp_ok] = np.nan
     T_pgo, pgo_ok, anchors = pgo_relative_poses(nodes, ti, tj)
-    s_icp = np.full(len(edges), np.nan)
-    s_pgo = np.full(len(edges), np.nan)
-    n_icp = np.zeros(len(edges), np.int64)
-    n_pgo = np.zeros(len(edges), np.int64)
-    scans = TimedScans(reader)
-    scored = source == "select"
-    if not scored:
+    nan = np.full(len(edges), np.nan)
+    s_icp, s_pgo, margin = nan, nan.copy(), nan.copy()
+    if source == "select":
+        s_icp, n_icp = score.score_all(T_icp, icp_ok, progress, "select ICP")
+        s_pgo, n_pgo = score.score_all(T_pgo, pgo_ok, progress, "select PGO")
+        margin = score_margin(s_icp, n_icp, s_pgo, n_pgo, z)
+    else:
         log.info("select: labels.source %s: every edge takes that source; overlap not scored", source)
-    for e in progress(range(len(edges)) if scored else (), total=len(edges), desc="select", unit="edge"):
-        a, b = scans[si[e]], scans[sj[e]]
-        if icp_ok[e]:
-            s_icp[e], n_icp[e] = score_edge(a, b, T_icp[e], T_imu_lidar, voxel_size, distance, max_range, deskew)
-        if pgo_ok[e]:
-            s_pgo[e], n_pgo[e] = score_edge(a, b, T_pgo[e], T_imu_lidar, voxel_size, distance, max_range, deskew)
-    margin = score_margin(s_icp, n_icp, s_pgo, n_pgo, z) if scored else np.full(len(edges), np.nan)
     labels = label_table(edges, T_icp, icp_ok, T_pgo, pgo_ok, s_icp, s_pgo, margin, anchors, mode=source)
     summary = {"source": source, "edges": int(len(labels)), "valid": int(labels["valid"].sum()),
                "pgo_selected": int((labels["source"] == "pgo").sum()),

@@ -2,8 +2,9 @@
 current network's corrected IMU and learned covariance.
 
 Per sequence, the parts that do not depend on the network are computed once and reused
-for every refresh: the ICP edges and their overlap scores s_ICP, and the scans' voxelised
-clouds with their KD-trees (`kiss_imu.lidar.prepare`). A refresh then
+for every refresh: the ICP edges and their overlap scores s_ICP, and the scorer of the select
+stage (`kiss_imu.labels.sequence.EdgeScorer`: the same scans, deskewing and voxels, so a source
+cannot switch from how it was scored). A refresh then
 1. corrects the IMU stream with the network (`infer_stream`) and preintegrates it between
    the PGO nodes with the learned densities (eq. 2, 3, 5);
 2. solves the sequence's graph (`kiss_imu.graph.sequence.solve_sequence`, the one every stage
@@ -11,8 +12,9 @@ clouds with their KD-trees (`kiss_imu.lidar.prepare`). A refresh then
    bias-aware IMU factors with the inverse propagated covariance of the learned densities,
    the residual bias with the tighter prior of learned variants, warm-started at the previous
    PGO solution;
-3. scores each PGO relative pose with the symmetric overlap (eq. 7) and keeps, per edge,
-   the source by the select stage's rule (or the one source `labels.source` names) and builds
+3. scores each PGO relative pose with the symmetric overlap (eq. 7; only for the overlap rule)
+   and keeps, per edge, the source by the select stage's rule (or the one source `labels.source`
+   names) and builds
    the label table with its own function (`kiss_imu.labels.label_table`: `choose` with the
    `selection_z` margin, then the chained supervisory states, restarting at the PGO state after
    an invalid edge), and turns it into
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import pandas as pd
@@ -32,7 +35,6 @@ from kiss_imu import graph
 from kiss_imu.graph.sequence import Edges, Solver, Weights, nodes_frame, solve_sequence
 from kiss_imu.information import ImuNoise
 from kiss_imu.labels.selection import label_table, score_margin
-from kiss_imu.lidar import PreparedScan, lidar_pose_from_imu, overlap
 from kiss_imu.model.network import ImuNet, infer_stream
 from kiss_imu.train.dataset import EdgeStates, pseudo_label_states
 
@@ -49,9 +51,9 @@ class RefreshInputs:
     node_t_ns: np.ndarray  # (E+1,) int64 PGO node (scan) times
     icp_T: np.ndarray  # (E, 4, 4) ICP relative poses, IMU frame (node k+1 in node k)
     icp_ok: np.ndarray  # (E,) bool
-    s_icp: np.ndarray  # (E,) overlap score of each ICP pose (fixed)
-    scans: list[PreparedScan]  # (E+1) voxelised scans with KD-trees, LiDAR frame
-    T_imu_lidar: np.ndarray  # (4, 4)
+    s_icp: np.ndarray  # (E,) overlap score of each ICP pose (fixed; NaN when labels.source names one source)
+    n_icp: np.ndarray  # (E,) voxels each s_icp was computed over
+    score: Callable[[int, np.ndarray], tuple[float, int]]  # (edge, IMU-frame pose) -> (overlap, voxels)
     pgo: graph.States  # current PGO solution: warm start and node-0 anchor
     sources: np.ndarray  # (E,) 'icp' | 'pgo' of the labels in use
     noise: ImuNoise  # the dataset's IMU noise model (bias random walk and prior)
@@ -61,7 +63,6 @@ class RefreshInputs:
 
 @dataclass(frozen=True)
 class RefreshSettings:
-    overlap_distance: float  # eq. 7 neighbour distance, m
     w_icp: float = 1.0  # the paper's w1: multiplier on each edge's ICP information
     solver: Solver = Solver()  # the pgo section's solver settings
     selection_z: float = 2.0  # as pgo.selection_z
@@ -93,12 +94,14 @@ def refresh_sequence(net: ImuNet, inp: RefreshInputs, s: RefreshSettings) -> Ref
                          Weights("adaptive", icp="fixed", w_icp=s.w_icp), eta=eta, solver=s.solver, init=warm,
                          bias_prior_scale=s.bias_prior_scale, source=f"refresh {inp.name}")
     rel_pgo = graph.relative_poses(res.states)
-    s_pgo = np.array([overlap(inp.scans[k], inp.scans[k + 1], lidar_pose_from_imu(rel_pgo[k], inp.T_imu_lidar),
-                              s.overlap_distance) for k in range(n_edges)])
     icp_ok = np.asarray(inp.icp_ok, bool)
     pgo_ok = np.isfinite(rel_pgo).all((1, 2))
-    n_vox = np.array([inp.scans[k].n + inp.scans[k + 1].n for k in range(n_edges)])
-    margin = score_margin(np.asarray(inp.s_icp, np.float64), n_vox, s_pgo, n_vox, s.selection_z)
+    s_pgo, margin = np.full(n_edges, np.nan), np.full(n_edges, np.nan)
+    if s.label_source == "select":  # only the overlap rule reads scores
+        n_pgo = np.zeros(n_edges, np.int64)
+        for k in np.flatnonzero(pgo_ok):
+            s_pgo[k], n_pgo[k] = inp.score(int(k), rel_pgo[k])
+        margin = score_margin(np.asarray(inp.s_icp, np.float64), inp.n_icp, s_pgo, n_pgo, s.selection_z)
     X = res.states
     edges = pd.DataFrame({"edge": idx.astype(np.int32), "t_i_ns": t[:-1], "t_j_ns": t[1:]})
     labels = label_table(edges, np.asarray(inp.icp_T), icp_ok, rel_pgo, pgo_ok, np.asarray(inp.s_icp, np.float64),
