@@ -1,6 +1,7 @@
 """Can the symmetric overlap tell ICP's relative pose from PGO's? The ground-truth pose is scored too.
 
-    .venv/bin/python benchmarks/selection_resolution.py [--edges 80] [--voxel V --distance D] [--z Z]
+    .venv/bin/python benchmarks/selection_resolution.py [--edges 80] [--voxel V --distance D] [--z Z ...]
+                                                        [--role train]
 
 Run after `dvc repro`. For every sequence with pseudo-labels and ground truth, `--edges` evenly
 spaced edges where both candidates exist are scored with the select stage's own function
@@ -12,6 +13,10 @@ spaced edges where both candidates exist are scored with the select stage's own 
 - truth_beats_icp / truth_beats_pgo: share of edges where the ground-truth pose scores higher
   than the candidate. About 0.5 means the candidate's error is invisible to the score.
 - corr: correlation of the score lead (s_pgo - s_icp) with the error lead (err_icp - err_pgo).
+
+Several `--z` give one err_label / pgo_share column pair each; `--role train` keeps the training
+sequences only: a self-supervised default (pgo.selection_z) may be chosen on their ground truth, never
+on a test sequence's (docs/math.md, "Stage select").
 
 A second table covers every valid label, no scoring: mean errors of ICP, PGO and the label,
 and the PGO share overall, on the simulator's degenerate stretch (edges touching a truth sample
@@ -34,7 +39,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "stages"))
 
 
-def sequence_row(params, seq: str, n_edges: int, voxel: float, distance: float, z: float) -> dict | None:
+def sequence_row(params, seq: str, n_edges: int, voxel: float, distance: float, zs: list[float]) -> dict | None:
     import layout
     from kiss_imu.io.scans import ScanReader, read_extrinsic
     from kiss_imu.labels.resolution import score_candidates, summarize_resolution
@@ -52,13 +57,16 @@ def sequence_row(params, seq: str, n_edges: int, voxel: float, distance: float, 
     pick = both[np.unique(np.linspace(0, len(both) - 1, min(n_edges, len(both))).round().astype(int))]
     df = score_candidates(ScanReader(ext), labels, gt, read_extrinsic(ext), pick, voxel, distance,
                           params.overlap.max_range, params.pgo.deskew_overlap)
-    s = summarize_resolution(df, z)
+    s = summarize_resolution(df, zs[0])
     cm = {k: 100 * v for k, v in s.items() if k.startswith("mean_err")}
-    return {"sequence": seq, "role": params.sequences[seq].role, "edges": s["edges"],
-            "icp_closer": s["icp_closer"], "err_icp": cm["mean_err_t_icp"], "err_pgo": cm["mean_err_t_pgo"],
-            "err_label_z0": cm["mean_err_t_label_z0"], f"err_label_z{z:g}": cm[f"mean_err_t_label_z{z:g}"],
-            "picks_closer_z0": s["picks_closer_z0"], f"pgo_share_z{z:g}": s[f"pgo_share_z{z:g}"],
-            "truth_beats_icp": s["truth_beats_icp"], "truth_beats_pgo": s["truth_beats_pgo"],
+    row = {"sequence": seq, "role": params.sequences[seq].role, "edges": s["edges"],
+           "icp_closer": s["icp_closer"], "err_icp": cm["mean_err_t_icp"], "err_pgo": cm["mean_err_t_pgo"],
+           "err_label_z0": cm["mean_err_t_label_z0"], "picks_closer_z0": s["picks_closer_z0"]}
+    for z in zs:
+        sz = summarize_resolution(df, z)
+        row[f"err_label_z{z:g}"] = 100 * sz[f"mean_err_t_label_z{z:g}"]
+        row[f"pgo_share_z{z:g}"] = sz[f"pgo_share_z{z:g}"]
+    return {**row, "truth_beats_icp": s["truth_beats_icp"], "truth_beats_pgo": s["truth_beats_pgo"],
             "corr": s["corr_score_lead_vs_error_lead"]}
 
 
@@ -97,10 +105,13 @@ def main() -> None:
     ap.add_argument("--edges", type=int, default=80, help="edges scored per sequence")
     ap.add_argument("--voxel", type=float, default=params.overlap.voxel_size, help="overlap voxel size [m]")
     ap.add_argument("--distance", type=float, default=params.overlap.distance, help="overlap distance [m]")
-    ap.add_argument("--z", type=float, default=params.pgo.selection_z, help="selection margin in standard errors")
+    ap.add_argument("--z", type=float, nargs="+", default=[params.pgo.selection_z],
+                    help="selection margins in standard errors (one column pair each)")
+    ap.add_argument("--role", choices=["all", "train", "test"], default="all", help="sequences of this role only")
     args = ap.parse_args()
+    seqs = [k for k, v in params.sequences.items() if args.role in ("all", v.role)]
     rows = []
-    for seq in params.sequences:
+    for seq in seqs:
         row = sequence_row(params, seq, args.edges, args.voxel, args.distance, args.z)
         if row is not None:
             rows.append(row)
@@ -108,7 +119,7 @@ def main() -> None:
     if not rows:
         raise SystemExit("no sequence with pseudo-labels and ground truth: run `dvc repro` first")
     df = pd.DataFrame(rows)
-    every = pd.DataFrame([r for seq in params.sequences if (r := all_edges_row(params, seq)) is not None])
+    every = pd.DataFrame([r for seq in seqs if (r := all_edges_row(params, seq)) is not None])
     md = (f"# Selection resolution: overlap (voxel {args.voxel:g} m, distance {args.distance:g} m) of ICP, PGO "
           "and the ground-truth relative pose\n\nErrors are mean translation errors in cm over the scored "
           "edges; truth_beats_*: share of edges where the true pose outscores the candidate (0.5 = the "
@@ -116,7 +127,8 @@ def main() -> None:
           + "\n\nEvery valid label (mean translation errors in cm; degenerate = the simulator's flagged "
           "stretch):\n\n" + every.set_index("sequence").round(2).T.to_markdown()
           + f"\n\nReproduce: `.venv/bin/python benchmarks/selection_resolution.py --edges {args.edges} "
-          f"--voxel {args.voxel:g} --distance {args.distance:g} --z {args.z:g}`\n")
+          f"--voxel {args.voxel:g} --distance {args.distance:g} --z {' '.join(f'{z:g}' for z in args.z)} "
+          f"--role {args.role}`\n")
     print(md)
     write_text(md, ROOT / "reports" / "selection_resolution.md")
     write_text(df.to_csv(index=False), ROOT / "reports" / "selection_resolution.csv")
