@@ -14,6 +14,11 @@ is scored under two covariances (eq. 5): from the dataset's noise model as it is
 the graph uses with pgo.imu_noise: recording; imu/in_motion.py), per block (rotation 3, velocity 3, position 3: each under its marginal
 covariance) and all 9. A consistent model reads near 1 (mean); > 1 is over-confident, < 1 conservative.
 
+Where the pipeline trained networks for the sequence's dataset (models/<dataset>/<variant>/model.pt),
+each one's corrected IMU is scored under its own learned densities (eq. 2, 5: what the adaptive
+variants' graphs use), with no bias subtracted: the correction is meant to remove it, and what it
+leaves is part of the error its covariance must cover (noise `learned:<variant>`).
+
 Writes reports/bench_imu_nees.md and .csv.
 """
 
@@ -46,6 +51,7 @@ def main() -> None:
     from kiss_imu.imu import preintegrate_stream
     from kiss_imu.imu import in_motion_densities
     from kiss_imu.io.scans import read_imu
+    from kiss_imu.model.network import infer_stream, load_model
 
     params = load_params(ROOT / "params.yaml")
     rows = []
@@ -76,19 +82,28 @@ def main() -> None:
             models["recording"] = noise.at_least(measured.gyro, measured.accel)
         g = np.array([0.0, 0.0, -params.pgo.gravity])
         Rit = np.swapaxes(R[:-1], 1, 2)
-        for name, model in models.items():
-            pre = preintegrate_stream(t_imu, gyro, acc, t[:-1], t[1:], eta=model.eta, bias=bias[:-1],
+        streams = {name: (gyro, acc, model.eta, bias[:-1], model) for name, model in models.items()}
+        for variant in ("plain", "gmm", "supervised"):
+            path = layout.model_dir(info.dataset, variant) / "model.pt"
+            if path.exists():
+                net, _ = load_model(path, device="cpu")
+                sigma, eta = infer_stream(net, np.hstack([gyro, acc]))
+                m = np.hstack([gyro, acc]) + sigma
+                streams[f"learned:{variant}"] = (m[:, :3], m[:, 3:], eta, None, None)
+        for name, (gyro_s, acc_s, eta_s, bias_s, model) in streams.items():
+            pre = preintegrate_stream(t_imu, gyro_s, acc_s, t[:-1], t[1:], eta=eta_s, bias=bias_s,
                                       integration=params.pgo.integration, jacobians=False)
             dt = pre.dt_total[:, None]
             e = np.hstack([lie.so3_log(np.swapaxes(pre.dR, 1, 2) @ Rit @ R[1:]),
                            np.einsum("nij,nj->ni", Rit, v[1:] - v[:-1] - g * dt) - pre.dv,
                            np.einsum("nij,nj->ni", Rit, p[1:] - p[:-1] - v[:-1] * dt - 0.5 * g * dt * dt) - pre.dp])
             n = block_nees(e, pre.cov)
-            rows.append({"sequence": seq, "noise": name, "gyro_density": model.gyro_noise_density,
-                         "accel_density": model.accel_noise_density, "edges": len(e), "rot_mean": n["rot"].mean(),
+            rows.append({"sequence": seq, "role": info.role, "noise": name,
+                         "gyro_density": model.gyro_noise_density if model else float("nan"),
+                         "accel_density": model.accel_noise_density if model else float("nan"), "edges": len(e), "rot_mean": n["rot"].mean(),
                          "vel_mean": n["vel"].mean(), "pos_mean": n["pos"].mean(), "all_mean": n["all"].mean(),
                          "rot_median": np.median(n["rot"]), "vel_median": np.median(n["vel"])})
-            print(f"{seq:24s} {name:9s} NEES/dof rot {n['rot'].mean():8.2f} vel {n['vel'].mean():8.2f} "
+            print(f"{seq:24s} {name:18s} NEES/dof rot {n['rot'].mean():8.2f} vel {n['vel'].mean():8.2f} "
                   f"pos {n['pos'].mean():8.2f} all {n['all'].mean():8.2f}", flush=True)
     if not rows:
         raise SystemExit("no simulated sequence with pgo artifacts and truth.parquet: run `dvc repro pgo` first")
@@ -97,7 +112,9 @@ def main() -> None:
     df.to_csv(REPORTS / "bench_imu_nees.csv", index=False)
     md = ("# NEES per dof of the IMU factors (deltas at the true bias)\n\n"
           "noise: `model` = datasets.<name>.imu_noise as it is; `recording` = its white noise raised to the "
-          "recording's in-motion densities (what the graph uses, pgo.imu_noise). Consistent: mean 1. Command: `.venv/bin/python benchmarks/bench_imu_nees.py`.\n\n"
+          "recording's in-motion densities (what the graph uses, pgo.imu_noise); `learned:<variant>` = that "
+          "network's corrected IMU under its own learned densities, no bias subtracted (what the adaptive variants "
+          "use). Consistent: mean 1. Command: `.venv/bin/python benchmarks/bench_imu_nees.py`.\n\n"
           + df.to_markdown(index=False, floatfmt=".3g") + "\n")
     (REPORTS / "bench_imu_nees.md").write_text(md)
     print(md)
