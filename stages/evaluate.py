@@ -27,7 +27,8 @@ from kiss_imu.eval.evo_check import evo_ape
 from kiss_imu.eval.fusion import Edges, Solver, Weights, fuse
 from kiss_imu.eval.lidar_only import lidar_only, start_attitude
 from kiss_imu.eval.metrics import Trajectory, ape_errors, interval_errors
-from kiss_imu.eval.outages import AUTO_RULE, OutagePlan, in_outage_ape, plan_outages, spans_ns, withheld_edges
+from kiss_imu.eval.outages import (AUTO_RULE, OutagePlan, in_outage_ape, outage_drift, plan_outages, spans_ns,
+                                   withheld_edges)
 from kiss_imu.io.artifacts import atomic_dir, read_frame_checked, write_json
 from kiss_imu.io.tum import read_tum, write_tum
 from kiss_imu.model.device import pick_device
@@ -155,7 +156,8 @@ def lidar_only_entry(out, t_imu, imu, edges: Edges, withheld, spans, gt, params)
             if gt is not None:
                 est = Trajectory(*read_tum(path), name=str(path))
                 errs = ape_errors(gt, est, "origin", e.max_time_diff_s)
-                o["metrics"] = {"ape_m": errs.mean, "ape_in_outage_m": in_outage_ape(errs, spans)}
+                o["metrics"] = {"ape_m": errs.mean, "ape_in_outage_m": in_outage_ape(errs, spans),
+                                "drift_in_outage_m": outage_drift(gt, est, spans, e.max_time_diff_s)}
             entry["outage"] = o
     return entry
 
@@ -241,7 +243,8 @@ def main(params, argv):
                     if gt is not None:
                         est = Trajectory(*read_tum(path), name=str(path))
                         errs = ape_errors(gt, est, "origin", e.max_time_diff_s)
-                        o["metrics"] = {"ape_m": errs.mean, "ape_in_outage_m": in_outage_ape(errs, spans)}
+                        o["metrics"] = {"ape_m": errs.mean, "ape_in_outage_m": in_outage_ape(errs, spans),
+                                        "drift_in_outage_m": outage_drift(gt, est, spans, e.max_time_diff_s)}
                     entry["outage"] = o
             result["variants"][variant] = entry
         write_json(_json_safe(result), out / "metrics.json")

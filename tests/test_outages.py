@@ -99,3 +99,37 @@ def test_in_outage_ape_is_the_mean_error_inside_the_spans_after_first_pose_align
     assert got == pytest.approx(err[inside].mean(), rel=1e-9)
     assert got != pytest.approx(err.mean(), rel=1e-3)  # not the whole-sequence APE
     assert np.isnan(in_outage_ape(ape_errors(gt, est), spans_ns([(100.0, 1.0)], int(t[0]))))
+
+
+def test_outage_drift_reads_only_the_error_grown_inside_each_span():
+    """An estimate in another world frame, off by a large constant before the spans and drifting at
+    c m/s inside them (from the last pose before each span): the drift is c times the mean time
+    since the span's entry pose, whatever the offset it carried in; in_outage_ape reads the offset."""
+    from kiss_imu.eval.outages import outage_drift
+
+    n = 300
+    t = T0 + np.arange(n, dtype=np.int64) * (S // 10)
+    s = np.arange(n) / 10.0
+    yaw = 0.1 * s
+    gt = Trajectory(t, np.c_[5 * np.sin(yaw), 5 * (1 - np.cos(yaw)), 0.1 * s],
+                    Rotation.from_euler("z", yaw[:, None]).as_quat(), "gt")
+    spans = spans_ns([(5.0, 4.0), (20.0, 3.05)], int(t[0]))
+    rel = (t - t[0]) / S
+    c, u = 0.05, np.array([0.6, -0.8, 0.0])
+    since = np.zeros(n)
+    for a, d in ((5.0, 4.0), (20.0, 3.05)):
+        inside = (rel >= a - 1e-9) & (rel < a + d - 1e-9)
+        entry = np.flatnonzero(rel < a - 1e-9)[-1]
+        since[inside] = rel[inside] - rel[entry]
+    # drift carried into the spans (grown outside them only, from zero at the first pose): not the
+    # outage's doing; inside, c m/s more since the entry pose
+    outside = np.r_[0.0, np.cumsum(np.diff(rel) * (since[1:] == 0))]
+    delta = 0.2 * outside[:, None] * np.array([1.0, -0.5, 0.25]) + c * since[:, None] * u
+    Rw = Rotation.from_euler("xyz", [0.1, -0.2, 0.7])
+    est = Trajectory(t, Rw.apply(gt.xyz + delta) + np.array([3.0, -1.0, 2.0]),
+                     (Rw * Rotation.from_quat(gt.quat)).as_quat(), "est")
+    inside = since > 0
+    assert inside.sum() == 40 + 31
+    assert outage_drift(gt, est, spans, 0.01) == pytest.approx(c * since[inside].mean(), rel=1e-9)
+    assert in_outage_ape(ape_errors(gt, est, "origin", 0.01), spans) > 10 * outage_drift(gt, est, spans, 0.01)
+    assert np.isnan(outage_drift(gt, est, spans_ns([(100.0, 1.0)], int(t[0])), 0.01))

@@ -134,7 +134,7 @@ def test_evaluate_and_report_stages(project):
     assert lo["outage"]["icp_edges_withheld"] == 20
     assert lo["outage"]["bridge"]["method"] == "constant_velocity" and lo["outage"]["bridge"]["edges_bridged"] == 20
     assert lo["outage"]["counts"]["icp_edges_used"] == 99
-    assert lo["outage"]["metrics"]["ape_in_outage_m"] < 1e-9
+    assert lo["outage"]["metrics"]["ape_in_outage_m"] < 1e-9 and lo["outage"]["metrics"]["drift_in_outage_m"] < 1e-9
     # same world frame as the fused variants: the graph's initial pose (origin, attitude from gravity),
     # which the PGO then refines by the initialisation's error (here ~3 mrad: one-sided finite-difference
     # velocity on a circle, kiss_imu.graph.init)
@@ -240,6 +240,7 @@ def test_default_rule_places_two_outages_on_a_test_sequence(tmp_path):
         o = m["variants"][v]["outage"]
         assert o["icp_edges_withheld"] == int(hit.sum()), v
         assert np.isfinite(o["metrics"]["ape_in_outage_m"])
+        assert np.isfinite(o["metrics"]["drift_in_outage_m"]) and o["metrics"]["drift_in_outage_m"] >= 0, v
 
 
 def test_evaluate_and_report_params_validation():

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kiss_imu.errors import ParamsError
-from kiss_imu.eval.metrics import PoseErrors
+from kiss_imu.eval.metrics import PoseErrors, Trajectory, associate
 
 
 def spans_ns(spans_s: list[tuple[float, float]], t0_ns: int) -> np.ndarray:
@@ -89,6 +89,28 @@ def plan_outages(e, key: str, role: str, t0_ns: int, lo_ns: int, hi_ns: int, ini
         return OutagePlan([], "none")
     spans = auto_spans(key, t0_ns, lo_ns, hi_ns, init_s, e.auto_outages.spans, e.auto_outages.duration_s)
     return OutagePlan(spans, "auto", any(d != e.auto_outages.duration_s for _, d in spans))
+
+
+def outage_drift(gt: Trajectory, est: Trajectory, spans: np.ndarray, max_diff_s: float) -> float:
+    """Mean position error inside the spans of the motion since each span's entry: per pose
+    ||dp_est - dp_gt||, dp = the pose's translation in the frame of the span's entry pose (the last
+    pose before the span, else its first). What the IMU had to bridge, without the drift the
+    trajectory carried into the span (which in_outage_ape includes); NaN if no pose is inside."""
+    i_gt, i_est = associate(gt.t_ns, est.t_ns, max_diff_s)
+    t = est.t_ns[i_est]
+    Rg, Re = gt.rotations()[i_gt], est.rotations()[i_est]
+    pg, pe = gt.xyz[i_gt], est.xyz[i_est]
+    errs = []
+    for start, end in np.asarray(spans, np.int64).reshape(-1, 2):
+        inside = np.flatnonzero((t >= start) & (t < end))
+        if not len(inside):
+            continue
+        before = np.flatnonzero(t < start)
+        a = before[-1] if len(before) else inside[0]
+        dg = (pg[inside] - pg[a]) @ Rg[a]  # R_a^T (p - p_a), row-wise
+        de = (pe[inside] - pe[a]) @ Re[a]
+        errs.append(np.linalg.norm(de - dg, axis=1))
+    return float(np.concatenate(errs).mean()) if errs else float("nan")
 
 
 def in_outage_ape(errors: PoseErrors, spans: np.ndarray) -> float:
