@@ -268,3 +268,14 @@ def test_a_single_source_flags_the_edges_it_lacks_as_invalid():
         assert out[m].loc[~ok, ["px", "x"]].isna().all().all()  # no state on an invalid label
     with pytest.raises(InputError, match="labels.source"):
         label_table(edges, T_icp, icp_ok, T_pgo, pgo_ok, s_icp, s_pgo, 0.0, anchors, mode="truth")
+
+
+def test_edges_of_other_scans_are_refused_naming_the_scan_index(scene):
+    """An ICP artifact whose edge times match no scan's end (it came from other scans) is an error
+    naming the edge, its times and the extract's scans.parquet, before any scoring."""
+    from kiss_imu.errors import InputError
+
+    reader, edges, nodes, _ = scene
+    shifted = edges.assign(t_i_ns=edges["t_i_ns"] + 1, t_j_ns=edges["t_j_ns"] + 1)
+    with pytest.raises(InputError, match=r"ICP edge 0: times \d+ -> \d+ ns match no scan's t_end_ns in .*scans\.parquet"):
+        select_sequence(reader, shifted, nodes, T_IMU_LIDAR, 0.05, 0.1, 50.0, True, source="select")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -24,8 +25,10 @@ def edge_scans(reader, ti: np.ndarray, tj: np.ndarray) -> tuple[np.ndarray, np.n
     bad |= (t_end[np.minimum(si, len(t_end) - 1)] != ti) | (t_end[np.minimum(sj, len(t_end) - 1)] != tj)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
-        raise InputError(f"ICP edge {k}: times {ti[k]} -> {tj[k]} ns match no scan's t_end_ns "
-                         "(the ICP artifact is from other scans: rerun icp)")
+        where = getattr(reader, "extract_dir", None)
+        raise InputError(f"ICP edge {k}: times {ti[k]} -> {tj[k]} ns match no scan's t_end_ns"
+                         + (f" in {Path(where) / 'scans.parquet'}" if where is not None else "")
+                         + " (the ICP artifact is from other scans: rerun icp)")
     return si, sj
 
 
