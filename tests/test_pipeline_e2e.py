@@ -5,6 +5,7 @@ does nothing, editing one sequence's seed dirties only that sequence's stages (a
 aggregate stages downstream of it), and rerunning a stage gives byte-identical outputs.
 """
 
+import re
 from pathlib import Path
 
 import pytest
@@ -115,8 +116,10 @@ def test_forced_rerun_is_byte_identical(project):
     before = _lock_outs(project)
     params = yaml.safe_load((project / "params.yaml").read_text())
     seq = next(iter(params["sequences"]))
-    for stage in (f"simulate@{seq}", f"extract@{seq}", f"icp@{seq}", f"refine@{seq}"):
-        run(["dvc", "repro", "-f", "-s", stage], project)
+    # One dvc call for the four (with -s, DVC runs its targets in the order given, each forced).
+    stages = [f"simulate@{seq}", f"extract@{seq}", f"icp@{seq}", f"refine@{seq}"]
+    out = run(["dvc", "repro", "-f", "-s", *stages], project)
+    assert re.findall(r"Running stage '([^']+)'", out) == stages, out[-2000:]
     after = _lock_outs(project)
     assert before == after
 
@@ -124,8 +127,6 @@ def test_forced_rerun_is_byte_identical(project):
 def test_own_recording_walkthrough(project):
     """README's walkthrough on the run graph: a recording added with `kiss-imu add` as a test sequence of
     an existing dataset reruns only its own stages, the dataset's motion distances and the report."""
-    import re
-
     from simconf import sim_params
     from kiss_imu.sim.simulate import write_sequence
     params_path = project / "params.yaml"
