@@ -179,3 +179,5 @@ datasets:
 dataset_names:
 - wheeled
 - quadruped
+train:
+  epochs: 2  # default 10 (docs/training.md); the tests check the graph's artifacts and bookkeeping, not the models
