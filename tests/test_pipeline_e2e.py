@@ -11,17 +11,17 @@ from pathlib import Path
 import pytest
 import yaml
 
-from scratch import BIN, copy_project, run
+from scratch import BIN, run
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def project(tmp_path_factory):
-    dst = copy_project(tmp_path_factory.mktemp("proj"))
-    run([str(BIN / "kiss-imu"), "params", "dataset=tiny"], dst)
-    run(["dvc", "repro"], dst, timeout=1200)
-    return dst
+def project(tiny_graph):
+    """A scratch copy with params from `kiss-imu params dataset=tiny` after `dvc repro` (conftest.py
+    starts both at the first test of the session; this waits for them)."""
+    tiny_graph.wait()
+    return tiny_graph.cwd
 
 
 def _lock_outs(project: Path) -> dict[str, str]:
