@@ -114,7 +114,7 @@ def refresh_inputs(params, seq: str, imu) -> label_refresh.RefreshInputs:
                        params.pgo.deskew_overlap)
     s_icp, n_icp = np.full(len(T), np.nan), np.zeros(len(T), np.int64)
     if params.labels.source == "select":
-        s_icp, n_icp = score.score_all(T, ok)
+        s_icp, n_icp = score.score_all({"icp": (T, ok)})["icp"]
     pgo = states_from_nodes(nodes)
     return label_refresh.RefreshInputs(seq, imu[0], imu[1], t, T, ok, s_icp, n_icp, score, pgo,
                                        labels["source"].to_numpy(str), _stage.imu_noise(params, seq),

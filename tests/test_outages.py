@@ -76,13 +76,19 @@ def test_plan_explicit_spans_override_the_rule_and_only_test_sequences_get_it():
         plan_outages(e, "c", "test", *short)
 
 
-def test_in_outage_ape_is_the_mean_error_inside_the_spans_after_first_pose_alignment():
-    n = 300
+def _helix(n=300):
+    """(t, s, ground truth): a 10 Hz climbing circle, s seconds since its start."""
     t = T0 + np.arange(n, dtype=np.int64) * (S // 10)
     s = np.arange(n) / 10.0
     yaw = 0.1 * s
     gt = Trajectory(t, np.c_[5 * np.sin(yaw), 5 * (1 - np.cos(yaw)), 0.1 * s],
                     Rotation.from_euler("z", yaw[:, None]).as_quat(), "gt")
+    return t, s, gt
+
+
+def test_in_outage_ape_is_the_mean_error_inside_the_spans_after_first_pose_alignment():
+    n = 300
+    t, s, gt = _helix(n)
     # estimate in another frame (rotated, shifted) with a growing error
     Rw = Rotation.from_euler("xyz", [0.1, -0.2, 0.7])
     p_est = Rw.apply(gt.xyz + 0.01 * s[:, None] ** 1.5 * np.array([1.0, -0.3, 0.2])) + np.array([3.0, -1.0, 2.0])
@@ -102,17 +108,13 @@ def test_in_outage_ape_is_the_mean_error_inside_the_spans_after_first_pose_align
 
 
 def test_outage_drift_reads_only_the_error_grown_inside_each_span():
-    """An estimate in another world frame, off by a large constant before the spans and drifting at
-    c m/s inside them (from the last pose before each span): the drift is c times the mean time
-    since the span's entry pose, whatever the offset it carried in; in_outage_ape reads the offset."""
+    """An estimate in another world frame that drifts outside the spans (carried into them) and at
+    c m/s more inside them (from the last pose before each span): the drift is c times the mean time
+    since the span's entry pose, whatever it carried in; in_outage_ape reads what was carried in."""
     from kiss_imu.eval.outages import outage_drift
 
     n = 300
-    t = T0 + np.arange(n, dtype=np.int64) * (S // 10)
-    s = np.arange(n) / 10.0
-    yaw = 0.1 * s
-    gt = Trajectory(t, np.c_[5 * np.sin(yaw), 5 * (1 - np.cos(yaw)), 0.1 * s],
-                    Rotation.from_euler("z", yaw[:, None]).as_quat(), "gt")
+    t, s, gt = _helix(n)
     spans = spans_ns([(5.0, 4.0), (20.0, 3.05)], int(t[0]))
     rel = (t - t[0]) / S
     c, u = 0.05, np.array([0.6, -0.8, 0.0])

@@ -15,8 +15,8 @@ import pandas as pd
 from kiss_imu.errors import InputError
 from kiss_imu.graph.sequence import edges_to_poses
 from kiss_imu.labels.metrics import interpolate_poses
-from kiss_imu.labels.selection import choose, score_edge, score_margin
-from kiss_imu.labels.sequence import TimedScans, edge_scans
+from kiss_imu.labels.selection import choose, score_margin
+from kiss_imu.labels.sequence import EdgeScorer
 
 __all__ = ["score_candidates", "summarize_resolution"]
 
@@ -30,22 +30,15 @@ def score_candidates(reader, labels: pd.DataFrame, gt: pd.DataFrame, T_imu_lidar
         raise InputError("score_candidates: no edges to score")
     lab = labels.iloc[edges]
     ti, tj = lab["t_i_ns"].to_numpy(np.int64), lab["t_j_ns"].to_numpy(np.int64)
-    si, sj = edge_scans(reader, ti, tj)
+    score = EdgeScorer(reader, ti, tj, T_imu_lidar, voxel_size, distance, max_range, deskew)
     T = {"icp": edges_to_poses(lab, "icp_"), "pgo": edges_to_poses(lab, "pgo_"),
          "gt": np.linalg.inv(interpolate_poses(gt, ti, "edge starts")) @ interpolate_poses(gt, tj, "edge ends")}
     out = {"edge": lab["edge"].to_numpy(), "t_i_ns": ti, "t_j_ns": tj}
     for name in ("icp", "pgo"):
         out[f"err_t_{name}"] = np.linalg.norm(T[name][:, :3, 3] - T["gt"][:, :3, 3], axis=1)
-    scans = TimedScans(reader)
-    s = {name: np.full(len(edges), np.nan) for name in T}
-    n = {name: np.zeros(len(edges), np.int64) for name in T}
-    for k in range(len(edges)):  # edge-major: each scan pair is read once for all three poses
-        for name, Tc in T.items():
-            if np.isfinite(Tc[k]).all():
-                s[name][k], n[name][k] = score_edge(scans[si[k]], scans[sj[k]], Tc[k], T_imu_lidar, voxel_size,
-                                                    distance, max_range, deskew)
-    for name in T:
-        out[f"s_{name}"], out[f"n_{name}"] = s[name], n[name]
+    scored = score.score_all({name: (Tc, np.isfinite(Tc).all(axis=(1, 2))) for name, Tc in T.items()})
+    for name, (s, n) in scored.items():
+        out[f"s_{name}"], out[f"n_{name}"] = s, n
     return pd.DataFrame(out)
 
 

@@ -69,14 +69,16 @@ class EdgeScorer:
         """(symmetric overlap, voxels it was computed over) of edge e under T_imu_ij."""
         return score_edge(self.scans[self.si[e]], self.scans[self.sj[e]], T_imu_ij, *self.args)
 
-    def score_all(self, T: np.ndarray, ok: np.ndarray, progress=lambda it, **kw: it,
-                  desc: str = "score") -> tuple[np.ndarray, np.ndarray]:
-        """(scores, voxel counts) of every edge's pose T[e] where ok (NaN, 0 elsewhere)."""
-        s, n = np.full(len(self), np.nan), np.zeros(len(self), np.int64)
+    def score_all(self, candidates: dict, progress=lambda it, **kw: it,
+                  desc: str = "score") -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """{name: (scores, voxel counts)} of every edge's pose T[e] for candidates {name: (T, ok)},
+        where ok (NaN, 0 elsewhere). Edge-major: each scan pair is read once for all candidates."""
+        out = {name: (np.full(len(self), np.nan), np.zeros(len(self), np.int64)) for name in candidates}
         for e in progress(range(len(self)), total=len(self), desc=desc, unit="edge"):
-            if ok[e]:
-                s[e], n[e] = self(e, T[e])
-        return s, n
+            for name, (T, ok) in candidates.items():
+                if ok[e]:
+                    out[name][0][e], out[name][1][e] = self(e, T[e])
+        return out
 
 
 def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lidar: np.ndarray,
@@ -95,8 +97,8 @@ def select_sequence(reader, edges: pd.DataFrame, nodes: pd.DataFrame, T_imu_lida
     nan = np.full(len(edges), np.nan)
     s_icp, s_pgo, margin = nan, nan.copy(), nan.copy()
     if source == "select":
-        s_icp, n_icp = score.score_all(T_icp, icp_ok, progress, "select ICP")
-        s_pgo, n_pgo = score.score_all(T_pgo, pgo_ok, progress, "select PGO")
+        scored = score.score_all({"icp": (T_icp, icp_ok), "pgo": (T_pgo, pgo_ok)}, progress, "select")
+        (s_icp, n_icp), (s_pgo, n_pgo) = scored["icp"], scored["pgo"]
         margin = score_margin(s_icp, n_icp, s_pgo, n_pgo, z)
     else:
         log.info("select: labels.source %s: every edge takes that source; overlap not scored", source)
