@@ -1,6 +1,6 @@
 """Benchmark: the bias-aware pose-graph solver vs gtsam LM on the same chains, and preintegration throughput.
 
-    .venv/bin/python benchmarks/bench_pgo.py [--sizes 1000 10000 100000]
+    .venv/bin/python benchmarks/bench_pgo.py [--sizes 1000 10000 100000] [--seeds 0 1 2 3]
 
 Each (solver, size) runs in a fresh process so its peak resident memory (ru_maxrss) is
 its own; "peak MB" is the rise of the peak RSS over the RSS after the problem was built.
@@ -90,11 +90,11 @@ def _prior_cov():
     return np.diag([1e-8] * 3 + [1e-8] * 3 + [1e-8] * 3)
 
 
-def run_ours(n: int, tol: float, scan: bool = False):
+def run_ours(n: int, tol: float, seed: int = 0, scan: bool = False):
     from kiss_imu.graph import BiasFactors, ImuFactors, PoseFactors, Prior, solve_chain
     from kiss_imu.graph.factors import ScanFactors
 
-    truth, pims, pre, Z, icp_cov, init = make_problem(n)
+    truth, pims, pre, Z, icp_cov, init = make_problem(n, seed)
     info = np.empty((n - 1, 9, 9))
     for e, pim in enumerate(pims):
         M = np.zeros((9, 9))
@@ -121,8 +121,8 @@ def run_ours(n: int, tol: float, scan: bool = False):
                 peak_mb=_peak_mb() - rss0, p=_rel_t(res.states.R, res.states.p))
 
 
-def run_ours_scan(n: int, tol: float):
-    return run_ours(n, tol, scan=True)
+def run_ours_scan(n: int, tol: float, seed: int = 0):
+    return run_ours(n, tol, seed, scan=True)
 
 
 def _rel_t(R, p):
@@ -130,11 +130,11 @@ def _rel_t(R, p):
     return np.einsum("kji,kj->ki", R[:-1], p[1:] - p[:-1])
 
 
-def run_gtsam(n: int, tol: float):
+def run_gtsam(n: int, tol: float, seed: int = 0):
     import gtsam
     from gtsam.symbol_shorthand import B, V, X
 
-    truth, pims, pre, Z, icp_cov, init = make_problem(n)
+    truth, pims, pre, Z, icp_cov, init = make_problem(n, seed)
     rss0 = _rss_mb()
     t0 = time.perf_counter()
     graph = gtsam.NonlinearFactorGraph()
@@ -202,8 +202,8 @@ def preintegration_throughput(B=5000, K=20, repeats=3):
     return rows
 
 
-def _child(fn, n, tol):
-    return globals()[fn](n, tol)
+def _child(fn, n, tol, seed):
+    return globals()[fn](n, tol, seed)
 
 
 def main():
@@ -211,6 +211,8 @@ def main():
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
     ap.add_argument("--gtsam-max", type=int, default=10000,
                     help="largest chain gtsam is run on (its LM takes minutes beyond 10k bias-aware nodes)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0],
+                    help="problem seeds (noise, initial values); each size runs once per seed")
     ap.add_argument("--rel-tol", type=float, default=None,
                     help="relative cost-decrease tolerance of both solvers (default: params' pgo.rel_tol default)")
     args = ap.parse_args()
@@ -220,8 +222,8 @@ def main():
     ctx = mp.get_context("spawn")
     results = []
     thr = preintegration_throughput()
-    for n in args.sizes:
-        row = {"nodes": n}
+    for n, seed in ((n, seed) for n in args.sizes for seed in args.seeds):
+        row = {"nodes": n, "seed": seed}
         for name in ("ours", "ours_scan", "gtsam"):
             if name == "gtsam" and n > args.gtsam_max:
                 row[name] = dict(build_s=np.nan, solve_s=np.nan, iterations=0, cost=np.nan, peak_mb=np.nan, p=None,
@@ -229,14 +231,14 @@ def main():
                 continue
             with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as ex:
                 try:
-                    row[name] = ex.submit(_child, f"run_{name}", n, tol).result()
+                    row[name] = ex.submit(_child, f"run_{name}", n, tol, seed).result()
                 except cf.process.BrokenProcessPool:  # e.g. gtsam segfaulting on a 100k chain
                     row[name] = dict(build_s=np.nan, solve_s=np.nan, iterations=0, cost=np.nan,
                                      peak_mb=np.nan, p=None, crashed=True)
         ok = row["ours"]["p"] is not None and row["gtsam"]["p"] is not None
         row["agree_m"] = float(np.abs(row["ours"]["p"] - row["gtsam"]["p"]).max()) if ok else float("nan")
         results.append(row)
-        print(f"n={n}: ours {row['ours']['solve_s']:.2f} s, with scan errors {row['ours_scan']['solve_s']:.2f} s, "
+        print(f"n={n} seed {seed}: ours {row['ours']['solve_s']:.2f} s, with scan errors {row['ours_scan']['solve_s']:.2f} s, "
               f"gtsam {row['gtsam']['solve_s']:.2f} s", flush=True)
         write_report(results, thr, tol)  # after every size: a long 100k gtsam run leaves the rest on disk
 
@@ -254,22 +256,22 @@ def write_report(results, thr, tol):
              "generation; gtsam's 'build' is constructing its factor graph from Python. 'scan' columns: ours "
              "with scan errors as states (21 per node, pgo.icp_errors: scan), same factors plus a scan-error factor "
              "per node.", "",
-             "| nodes | ours solve s | ours iters | ours ms/iter | ours peak MB | gtsam build s | gtsam LM s | "
+             "| nodes | seed | ours solve s | ours iters | ours ms/iter | ours peak MB | gtsam build s | gtsam LM s | "
              "gtsam iters | gtsam ms/iter | gtsam peak MB | LM time ratio gtsam/ours | max per-edge rel. translation gap m | "
              "scan solve s | scan iters | scan ms/iter | scan peak MB |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    csv = ["nodes,ours_build_s,ours_solve_s,ours_iterations,ours_peak_mb,gtsam_build_s,gtsam_lm_s,"
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    csv = ["nodes,seed,ours_build_s,ours_solve_s,ours_iterations,ours_peak_mb,gtsam_build_s,gtsam_lm_s,"
            "gtsam_iterations,gtsam_peak_mb,ratio_lm,max_position_gap_m,scan_solve_s,scan_iterations,scan_peak_mb"]
     for r in results:
         o, g, sc = r["ours"], r["gtsam"], r["ours_scan"]
         ratio = g["solve_s"] / o["solve_s"]
-        lines.append(f"| {r['nodes']} | {o['solve_s']:.3f} | {o['iterations']} | "
+        lines.append(f"| {r['nodes']} | {r['seed']} | {o['solve_s']:.3f} | {o['iterations']} | "
                      f"{1e3 * o['solve_s'] / max(o['iterations'], 1):.1f} | {o['peak_mb']:.0f} | "
                      f"{g['build_s']:.2f} | {g['solve_s']:.3f} | {g['iterations']} | "
                      f"{1e3 * g['solve_s'] / max(g['iterations'], 1):.1f} | {g['peak_mb']:.0f} | "
                      f"{ratio:.2f} | {r['agree_m']:.1e} | {sc['solve_s']:.3f} | {sc['iterations']} | "
                      f"{1e3 * sc['solve_s'] / max(sc['iterations'], 1):.1f} | {sc['peak_mb']:.0f} |")
-        csv.append(f"{r['nodes']},{o['build_s']:.4f},{o['solve_s']:.4f},{o['iterations']},{o['peak_mb']:.1f},"
+        csv.append(f"{r['nodes']},{r['seed']},{o['build_s']:.4f},{o['solve_s']:.4f},{o['iterations']},{o['peak_mb']:.1f},"
                    f"{g['build_s']:.4f},{g['solve_s']:.4f},{g['iterations']},{g['peak_mb']:.1f},{ratio:.3f},"
                    f"{r['agree_m']:.3e},{sc['solve_s']:.4f},{sc['iterations']},{sc['peak_mb']:.1f}")
     crashed = [str(r["nodes"]) for r in results for k in ("ours", "ours_scan", "gtsam") if r[k].get("crashed")]

@@ -61,3 +61,49 @@ def test_assembly_solve_and_model_decrease_match_dense(shape):
     step = rng.normal(size=(n, D))
     s = step.reshape(-1)
     np.testing.assert_allclose(ne.model_decrease(step), -(g @ s) - 0.5 * s @ H @ s, rtol=1e-12)
+
+
+@pytest.mark.parametrize("scan", [False, True])
+def test_banded_solve_orders_columns_for_the_narrowest_band(scan):
+    """Factors with the pose graph's own column patterns: ICP on the poses (and scan errors), IMU from
+    node i's navigation state and biases to node j's navigation state, the bias walk on the biases.
+    With a full IMU information every navigation column of node i reaches every one of node j, so a
+    bias-aware chain keeps the tangent's order and half-bandwidth D + 8 = 23 (not 2 D - 1 = 29); with
+    scan errors [v, R, p, n, b_g, b_a] gives 32 instead of 41. Either way the solve matches dense."""
+    from kiss_imu.graph.linear import _band_order
+
+    Dg = 21 if scan else 15
+    rng = np.random.default_rng(4 + scan)
+    n = 9
+    i, j = np.arange(n - 1), np.arange(1, n)
+    nav, bias = np.arange(9), np.arange(9, 15)
+    icp_cols = np.r_[0:6, 15:21] if scan else np.arange(6)
+    factors = [(icp_cols, icp_cols, 6), (np.arange(15), nav, 9), (bias, bias, 6)]  # (columns at i, at j, rows)
+    ne = NormalEquations(n, Dg)
+    H, g = np.zeros((n * Dg, n * Dg)), np.zeros(n * Dg)
+    for ci, cj, d in factors:
+        r, Ji, Jj = rng.normal(size=(n - 1, d)), rng.normal(size=(n - 1, d, ci.size)), rng.normal(size=(n - 1, d, cj.size))
+        for e in range(n - 1):
+            J = np.zeros((d, n * Dg))
+            J[:, Dg * i[e] + ci] += Ji[e]
+            J[:, Dg * j[e] + cj] += Jj[e]
+            H += J.T @ J
+            g += J.T @ r[e]
+        if scan and ci is icp_cols:  # columns that are not one slice: add them as their zero-padded full rows
+            Fi, Fj = np.zeros((n - 1, d, Dg)), np.zeros((n - 1, d, Dg))
+            Fi[:, :, ci], Fj[:, :, cj] = Ji, Jj
+            ne.add(i, j, r, Fi, Fj)
+        else:
+            ne.add(i, j, r, Ji, Jj, slice(ci[0], ci[-1] + 1), slice(cj[0], cj[-1] + 1))
+    J0 = rng.normal(size=(1, Dg, Dg))
+    ne.add(np.array([0]), None, np.zeros((1, Dg)), J0)
+    H[:Dg, :Dg] += J0[0].T @ J0[0]
+    order, U = _band_order(ne.chain, Dg)
+    if scan:
+        assert U == 32 and list(order) == [6, 7, 8, 0, 1, 2, 3, 4, 5, 15, 16, 17, 18, 19, 20, 9, 10, 11, 12, 13, 14]
+    else:
+        assert U == 23 and list(order) == list(range(15))
+    assert _band_order(np.ones((1, Dg, Dg)), Dg)[1] == 2 * Dg - 1  # every column reaching every one: no gain
+    lam = 1e-4
+    np.testing.assert_allclose(ne.solve(lam).reshape(-1), np.linalg.solve(H + lam * np.diag(np.diag(H)), -g),
+                               rtol=1e-9, atol=1e-12)

@@ -230,12 +230,17 @@ def se3_jr_inv(xi: torch.Tensor) -> torch.Tensor:
     c3 = torch.where(small, 1.0 / 120 - t2 / 2520 + t2 * t2 / 120960,
                      (2 * t - 3 * s + t * c) / (2 * t2s * t2s * t))
     P, Rh = hat(phi), hat(rho)
-    PR, RP = P @ Rh, Rh @ P
-    PRP = PR @ P
-    Q = (0.5 * Rh + c1[..., None, None] * (PR + RP + PRP)
-         + c2[..., None, None] * (P @ PR + RP @ P - 3 * PRP)
-         + c3[..., None, None] * (PRP @ P + P @ PRP))
-    Jinv = so3_jr_inv(xi[..., :3])  # Jl(-phi)^-1 = Jr(phi)^-1
+    # P and Rh are skew, so (P Rh)^T = Rh P, (P P Rh)^T = -Rh P P, (P Rh P P)^T = P P Rh P: four
+    # products instead of seven.
+    PP, PR = P @ P, P @ Rh
+    PRP, PPR = PR @ P, PP @ Rh
+    PRPP = PRP @ P
+    Q = (0.5 * Rh + c1[..., None, None] * (PR + PR.transpose(-1, -2) + PRP)
+         + c2[..., None, None] * (PPR - PPR.transpose(-1, -2) - 3 * PRP)
+         + c3[..., None, None] * (PRPP + PRPP.transpose(-1, -2)))
+    # Jl(-phi)^-1 = Jr(phi)^-1 = I + K/2 + d K^2 with K = hat(xi_rot) = -P.
+    _, _, _, d = _coeffs(xi[..., :3])
+    Jinv = _eye(phi) - 0.5 * P + d[..., None, None] * PP
     z = torch.zeros_like(Jinv)
     return torch.cat([torch.cat([Jinv, z], -1), torch.cat([-Jinv @ Q @ Jinv, Jinv], -1)], -2)
 

@@ -2,12 +2,15 @@
 
 A chain (factors between consecutive nodes only) gives a block-tridiagonal Hessian of
 D x D blocks (D = 9, or 15 with bias states), a symmetric band matrix with half-bandwidth
-2D - 1: LAPACK's banded
+at most 2D - 1 (less where the chain blocks' last columns are zero): LAPACK's banded
 Cholesky (``scipy.linalg.solveh_banded``) solves it in O(N). Graphs with other edges
 fall back to a sparse LU (``scipy.sparse.linalg.splu``).
 """
 
 from __future__ import annotations
+
+import contextlib
+import itertools
 
 import numpy as np
 import scipy.linalg
@@ -17,19 +20,30 @@ import scipy.sparse.linalg
 from kiss_imu.errors import InputError
 
 _CONTROLLER = None
+_LIMITED = 0  # depth of nested one_blas_thread blocks
 
 
-def _one_blas_thread():
+@contextlib.contextmanager
+def one_blas_thread():
     """OpenBLAS's threaded banded Cholesky (pbsv) is thousands of times slower than its
     single-threaded one on small bands (measured here: 0.78 s vs 0.06 ms for 261 rows),
-    so the solve always runs on one BLAS thread."""
-    global _CONTROLLER
+    so the solve always runs on one BLAS thread. Setting the limit costs ~2 ms, so the solver
+    holds it for a whole solve (lm.py) and the nested blocks inside are free."""
+    global _CONTROLLER, _LIMITED
+    if _LIMITED:
+        yield
+        return
     if _CONTROLLER is None:
         from threadpoolctl import ThreadpoolController
         _CONTROLLER = ThreadpoolController()
-    return _CONTROLLER.limit(limits=1, user_api="blas")
+    with _CONTROLLER.limit(limits=1, user_api="blas"):
+        _LIMITED += 1
+        try:
+            yield
+        finally:
+            _LIMITED -= 1
 
-__all__ = ["NormalEquations", "SingularSystem"]
+__all__ = ["NormalEquations", "SingularSystem", "one_blas_thread"]
 
 
 class SingularSystem(InputError):
@@ -50,27 +64,35 @@ def _scatter_add(target: np.ndarray, idx: np.ndarray, vals: np.ndarray) -> None:
     target += np.bincount(flat, weights=vals.reshape(-1), minlength=target.size).reshape(target.shape)
 
 
-_BAND_CACHE: dict = {}
+_ORDER_CACHE: dict = {}
 
 
-def _band_indices(n: int, D: int):
-    """Flat indices into abT (n D, 2 D) of the diagonal blocks' upper triangles (entries (a, b),
-    a <= b, in that order per node) and of the chain blocks (all D x D entries, row-major)."""
-    key = (n, D)
-    if key not in _BAND_CACHE:
-        U = 2 * D - 1
-        a, b = np.triu_indices(D)
-        k = np.arange(n)[:, None]
-        col = k * D + b[None, :]
-        d_idx = (col * (U + 1) + (U + a - b)[None, :]).ravel()
-        aa, bb = np.meshgrid(np.arange(D), np.arange(D), indexing="ij")
-        kc = np.arange(max(n - 1, 0))[:, None]
-        colc = (kc + 1) * D + bb.ravel()[None, :]
-        c_idx = (colc * (U + 1) + (U + aa.ravel() - bb.ravel() - D)[None, :]).ravel()
-        if len(_BAND_CACHE) > 8:
-            _BAND_CACHE.clear()
-        _BAND_CACHE[key] = (d_idx, c_idx, a, b)
-    return _BAND_CACHE[key]
+def _band_order(chain: np.ndarray, D: int):
+    """(order, U): the order of a node's D columns that gives the block-tridiagonal matrix the
+    narrowest band, and that half-bandwidth U. A chain block's entry (a, b) lies D + pos(b) - pos(a)
+    above the diagonal (a diagonal block reaches D - 1), and only entries nonzero somewhere count.
+    The columns move in their groups of three (rotation, position, velocity, the two biases, the
+    scan error's two halves). A bias-aware chain needs 23 in any order (a full IMU information ties
+    every navigation column of node i to every one of node j), a chain with scan errors 32 in the
+    order [v, R, p, n, b_g, b_a] instead of 41 in the tangent's; the banded Cholesky costs U^2.
+    Ties keep the earlier order, the tangent's own first."""
+    nz = np.any(chain != 0, axis=0) if chain.size else np.zeros((D, D), bool)
+    key = (D, nz.tobytes())
+    if key not in _ORDER_CACHE:
+        a, b = np.nonzero(nz)
+        G = D // 3 if D % 3 == 0 else 1
+        size = D // G
+        perms = np.array(list(itertools.permutations(range(G))), dtype=np.int64)  # (P, G); 5040 for G = 7
+        # pos[p, column]: where the column lands under group order p.
+        rank = np.argsort(perms, axis=1)
+        pos = (rank[:, np.arange(D) // size] * size + np.arange(D) % size)
+        reach = (pos[:, b] - pos[:, a]).max(axis=1) if a.size else np.full(len(perms), -D)
+        best = int(np.argmin(reach))
+        order = (perms[best][:, None] * size + np.arange(size)[None, :]).ravel()
+        if len(_ORDER_CACHE) > 16:
+            _ORDER_CACHE.clear()
+        _ORDER_CACHE[key] = (order, max(D - 1, D + int(reach[best])))
+    return _ORDER_CACHE[key]
 
 
 class NormalEquations:
@@ -141,30 +163,40 @@ class NormalEquations:
     def solve(self, lam: float) -> np.ndarray:
         """Solve (H + lam diag(H)) dx = -g; returns dx (N,D)."""
         D = self.D
-        diag = self.diag.copy()
-        dvals = np.einsum("nkk->nk", diag)
+        dvals = np.einsum("nkk->nk", self.diag)
         floor = 1e-12 * max(float(dvals.max()), 1e-300)
-        diag[:, np.arange(D), np.arange(D)] += lam * np.maximum(dvals, floor)
-        rhs = -self.grad.reshape(-1)
+        damping = lam * np.maximum(dvals, floor)
         if not self.off_i:
-            return self._solve_banded(diag, rhs).reshape(self.n, D)
+            order, U = _band_order(self.chain, D)
+            dx = np.empty((self.n, D))
+            dx[:, order] = self._solve_banded(damping, order, U, -self.grad[:, order].reshape(-1)).reshape(self.n, D)
+            return dx
+        diag = self.diag.copy()
+        diag[:, np.arange(D), np.arange(D)] += damping
         i, j, H = self._offdiag()
-        return self._solve_sparse(diag, i, j, H, rhs).reshape(self.n, D)
+        return self._solve_sparse(diag, i, j, H, -self.grad.reshape(-1)).reshape(self.n, D)
 
-    def _solve_banded(self, diag, rhs):
-        # LAPACK's upper band storage ab[U + r - c, c] = A[r, c], written as its transpose
-        # abT[c, U + r - c] (C order, so abT.T is the Fortran array LAPACK wants) with two
-        # scatters through index arrays cached per (n, D).
+    def _solve_banded(self, damping, order, U, rhs):
+        # LAPACK's lower band storage ab[r - c, c] = A[r, c], written as its transpose abT[c, r - c]
+        # (C order, so abT.T is the Fortran array LAPACK wants). With the node's columns in `order`,
+        # column c = k D + b holds diagonal block k's row order[b] at columns order[b:], then chain block
+        # k's row order[b] (H_{k+1,k} = chain_k^T) at columns order[:m]; entries past the band U are zero
+        # (_band_order). Lower storage factors ~10 % faster than upper.
         D, n = self.D, self.n
-        U = 2 * D - 1  # half-bandwidth of a block-tridiagonal matrix
-        d_idx, c_idx, a, b = _band_indices(n, D)
-        abT = np.zeros((n * D, U + 1))
-        abT.ravel()[d_idx] = diag[:, a, b].ravel()
-        abT.ravel()[c_idx] = self.chain.ravel()
-        ab = abT.T
+        same = bool(np.array_equal(order, np.arange(D)))  # slices, not gathers
+        abT = np.zeros((n, D, U + 1))
+        for b in range(D):
+            row = order[b]
+            m = min(D, U + 1 - (D - b))
+            abT[:, b, :D - b] = self.diag[:, row, b:] if same else self.diag[:, row][:, order[b:]]
+            if n > 1:
+                abT[:-1, b, D - b:D - b + m] = self.chain[:, row, :m] if same else self.chain[:, row][:, order[:m]]
+        abT[:, :, 0] += damping[:, order]
+        ab = abT.reshape(n * D, U + 1).T
         try:
-            with _one_blas_thread():
-                return scipy.linalg.solveh_banded(ab, rhs, lower=False, check_finite=False)
+            with one_blas_thread():
+                return scipy.linalg.solveh_banded(ab, rhs, lower=True, check_finite=False, overwrite_ab=True,
+                                                  overwrite_b=True)
         except np.linalg.LinAlgError:
             raise SingularSystem("pose graph: the normal equations are singular; the graph leaves some "
                                  "degrees of freedom free (is there a prior on the first node and a "

@@ -22,7 +22,7 @@ from kiss_imu.errors import InputError
 from kiss_imu.graph import residuals
 from kiss_imu.graph.factors import (BIAS_DIM, NAV_DIM, SCAN_DIM, BiasFactors, ImuFactors, PoseFactors, Prior,
                                     ScanFactors, States, check_finite, check_information)
-from kiss_imu.graph.linear import NormalEquations, SingularSystem
+from kiss_imu.graph.linear import NormalEquations, SingularSystem, one_blas_thread
 from kiss_imu.graph.variance import group_statistics
 
 log = logging.getLogger(__name__)
@@ -160,10 +160,13 @@ class _Problem:
         for name, i, j, r, Ji, Jj, ci, cj in terms:
             # IRLS: the kernel's weight rho'(s) scales the whitened residual and Jacobians by
             # sqrt(rho'), so the gradient J^T rho' r is the kernel's exact gradient.
+            cj = cj if cj is not None else slice(None)
+            if name != "icp" or self.kernel == "none":  # weight 1: no rescaled copies
+                ne.add(i, j, r, Ji, Jj, ci, cj)
+                continue
             _, w = self._weights(name, r)
             sw = np.sqrt(w)
-            ne.add(i, j, r * sw[:, None], Ji * sw[:, None, None], None if Jj is None else Jj * sw[:, None, None], ci,
-                   cj if cj is not None else slice(None))
+            ne.add(i, j, r * sw[:, None], Ji * sw[:, None, None], None if Jj is None else Jj * sw[:, None, None], ci, cj)
         return ne
 
     def variance_statistics(self, X: States, blocks: dict | None = None) -> dict:
@@ -216,6 +219,11 @@ def _lm(problem: _Problem, X: States, max_iterations: int, rel_tol: float, lam0:
     """LM from X; converged is True only when it stopped at an optimum (the model or the cost
     decrease fell below rel_tol, or the step vanished), False when it gave up (damping past
     1e12, no finite trial cost) or ran out of iterations."""
+    with one_blas_thread():
+        return _lm_loop(problem, X, max_iterations, rel_tol, lam0)
+
+
+def _lm_loop(problem: _Problem, X: States, max_iterations: int, rel_tol: float, lam0: float):
     terms, cost = problem.linearise(X)
     cost0, lam, it, converged = cost, lam0, 0, False
     for it in range(1, max_iterations + 1):
@@ -308,11 +316,16 @@ def solve_chain(t_ns, init: States, pose_factors: PoseFactors | None = None,
                 bias_factors: BiasFactors | None = None, repreintegration: Repreintegration | None = None,
                 scan_factors: ScanFactors | None = None,
                 robust: str = "none", robust_scale: float = 1.0, gravity=(0.0, 0.0, -9.81),
-                max_iterations: int = 20, rel_tol: float = 1e-10, lambda_initial: float = 1e-5,
+                max_iterations: int = 20, rel_tol: float = 1e-10, lambda_initial: float = 0.0,
                 window: int | None = None, window_prior_info: np.ndarray | None = None,
                 variance: bool | dict = False) -> SolveResult:
     """Minimise the pose-graph cost from ``init``; see the module docstring.
 
+    lambda_initial: the first iteration's damping (relative to diag(H)). 0 tries the Gauss-Newton
+    step first; a rejected step is damped from 1e-9 up. Long chains have drift modes whose
+    curvature is ~1e-12 of the largest diagonal, so any initial damping turns the first iterations
+    into slow descent along them (benchmarks/bench_pgo.py, 10k nodes, four problem seeds: 6-11
+    iterations at 0 against 13-22 at 1e-5, which also stopped at higher costs).
     variance: also the variance-component statistics {group: (chi2, redundancy)} at the solution;
     a dict {factor name: [(group, residual rows)]} splits factor types into groups.
     scan_factors: the nodes' scan registration errors become states, and every ICP factor reads

@@ -96,7 +96,9 @@ def imu(Ri, pi, vi, Rj, pj, vj, dR, dv, dp, dt, g, jacobians=True, bi=None, J_bi
     dpw = pj - pi - vi * dtc - 0.5 * g * dtc * dtc
     a = np.einsum("nij,nj->ni", Rit, dvw)
     b = np.einsum("nij,nj->ni", Rit, dpw)
-    rR = lie.so3_log(np.swapaxes(dR, -1, -2) @ Rit @ Rj)
+    RitRj = Rit @ Rj
+    ER = np.swapaxes(dR, -1, -2) @ RitRj  # Exp(r_R)
+    rR = lie.so3_log(ER)
     r = np.concatenate([rR, a - dv, b - dp], axis=1)
     if not jacobians:
         return r, None, None
@@ -105,7 +107,7 @@ def imu(Ri, pi, vi, Rj, pj, vj, dR, dv, dp, dt, g, jacobians=True, bi=None, J_bi
     Ji, Jj = np.zeros((n, 9, D)), np.zeros((n, 9, D))
     eye = np.broadcast_to(np.eye(3), (n, 3, 3))
     # rows: r_R 0:3, r_v 3:6, r_p 6:9; columns: d_phi 0:3, d_p 3:6, d_v 6:9
-    Ji[:, 0:3, 0:3] = -Jr_inv @ np.swapaxes(Rj, -1, -2) @ Ri
+    Ji[:, 0:3, 0:3] = -Jr_inv @ np.swapaxes(RitRj, -1, -2)
     Jj[:, 0:3, 0:3] = Jr_inv
     Ji[:, 3:6, 0:3] = lie.hat(a)
     Ji[:, 3:6, 6:9] = -Rit
@@ -113,12 +115,12 @@ def imu(Ri, pi, vi, Rj, pj, vj, dR, dv, dp, dt, g, jacobians=True, bi=None, J_bi
     Ji[:, 6:9, 0:3] = lie.hat(b)
     Ji[:, 6:9, 3:6] = -eye
     Ji[:, 6:9, 6:9] = -Rit * dtc[:, :, None]
-    Jj[:, 6:9, 3:6] = Rit @ Rj
+    Jj[:, 6:9, 3:6] = RitRj
     if bias_aware:
         if D < 15:
             raise ValueError("a bias-aware IMU factor needs the 15-dim node tangent")
         JRg = J_bias[:, 0:3, 0:3]
-        Ji[:, 0:3, 9:12] = -Jr_inv @ np.swapaxes(lie.so3_exp(rR), 1, 2) @ lie.so3_jr(phi_b) @ JRg
+        Ji[:, 0:3, 9:12] = -Jr_inv @ np.swapaxes(ER, 1, 2) @ (lie.so3_jr(phi_b) @ JRg)
         Ji[:, 3:6, 9:15] = -J_bias[:, 3:6]
         Ji[:, 6:9, 9:15] = -J_bias[:, 6:9]
     return r, Ji, Jj
