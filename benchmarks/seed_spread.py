@@ -7,6 +7,12 @@ pipeline's pseudo-labels with train.seed = each seed (models go to a temporary d
 pipeline's models/ are not touched), then the IMU-only RPE (paper protocol, the evaluate
 stage's definition) of each network on the dataset's unseen sequences. Prints and writes
 reports/seed_spread.md and .csv: per seed, the mean unseen RPE of both and their difference.
+
+Balancing is meant for rare motions, which a sequence mean can hide. So the unseen RPE intervals
+are also split by how rare their motion is in the training set: an interval is "rare" when its mean
+measured rotation rate |gyro| is above the training sequences' `--rare-quantile` (default 0.95)
+quantile of the same quantity over their RPE intervals. The rare and common means of both networks
+are reported side by side (measured IMU only: no ground truth picks the classes).
 """
 
 from __future__ import annotations
@@ -23,7 +29,26 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "stages"))
 
 
-def unseen_rpe_mm(params, dataset: str, variant: str) -> dict[str, float]:
+def _interval_rate(t_imu, imu, e) -> tuple[np.ndarray, np.ndarray]:
+    """(interval start times, mean |gyro| over each interval) of the RPE protocol's intervals."""
+    from kiss_imu.eval.metrics import cut_intervals
+
+    iv = cut_intervals(t_imu, e.rpe_interval_s, e.max_imu_gap_s)
+    c = np.r_[0.0, np.cumsum(np.linalg.norm(imu[:, :3], axis=1))]
+    return t_imu[iv.start], (c[iv.end + 1] - c[iv.start]) / (iv.end - iv.start + 1)
+
+
+def rare_rate(params, dataset: str, quantile: float) -> float:
+    """The training sequences' `quantile` of the per-interval mean rotation rate (rad/s)."""
+    import evaluate as ev
+
+    rates = [_interval_rate(*ev.sequence_inputs(params, seq)[:2], params.evaluate)[1]
+             for seq in params.sequences_of(dataset, "train")]
+    return float(np.quantile(np.concatenate(rates), quantile))
+
+
+def unseen_rpe_mm(params, dataset: str, variant: str, rare: float = np.inf) -> dict[str, float]:
+    """{seq: mean RPE mm, seq_rare / seq_common: over intervals whose mean |gyro| is above / not above `rare`}."""
     import evaluate as ev
     from kiss_imu.eval.metrics import interval_errors
 
@@ -34,13 +59,21 @@ def unseen_rpe_mm(params, dataset: str, variant: str) -> dict[str, float]:
             continue
         gyro, acc, _ = ev.corrected_imu(dataset, variant, imu, {})
         e = params.evaluate
-        out[seq] = 1e3 * interval_errors(t_imu, gyro, acc, gt, e.rpe_interval_s, params.pgo.gravity, e.max_imu_gap_s).mean
+        err = interval_errors(t_imu, gyro, acc, gt, e.rpe_interval_s, params.pgo.gravity, e.max_imu_gap_s)
+        out[seq] = 1e3 * err.mean
+        t0, rate = _interval_rate(t_imu, imu, e)
+        is_rare = np.isin(err.t_start_ns, t0[rate > rare])
+        out[f"{seq}_rare"] = 1e3 * float(err.errors[is_rare].mean()) if is_rare.any() else float("nan")
+        out[f"{seq}_common"] = 1e3 * float(err.errors[~is_rare].mean()) if (~is_rare).any() else float("nan")
+        out[f"{seq}_rare_share"] = float(is_rare.mean())
     return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
+    ap.add_argument("--rare-quantile", type=float, default=0.95,
+                    help="training-set quantile of the per-interval rotation rate above which an unseen interval is rare")
     args = ap.parse_args()
     import layout
     import train as train_stage
@@ -52,27 +85,39 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="seed_spread.") as tmp:
         layout.MODELS = Path(tmp)  # retrained models stay out of the pipeline's models/
         for dataset in base.dataset_names:
+            rare = rare_rate(base, dataset, args.rare_quantile)
             for seed in args.seeds:
                 params = base.model_copy(update={"train": base.train.model_copy(update={"seed": seed})})
-                row = {"dataset": dataset, "seed": seed}
+                row = {"dataset": dataset, "seed": seed, "rare_rate_rad_s": rare}
                 for variant in ("plain", "gmm"):
                     train_stage.main(params, [dataset, variant])
-                    rpe = unseen_rpe_mm(params, dataset, variant)
-                    row.update({f"{variant}_{k}_mm": v for k, v in rpe.items()})
-                    row[f"{variant}_mean_mm"] = float(np.mean(list(rpe.values())))
-                row["gmm_minus_plain_pct"] = 100 * (row["gmm_mean_mm"] / row["plain_mean_mm"] - 1)
+                    rpe = unseen_rpe_mm(params, dataset, variant, rare)
+                    seqs = [k for k in rpe if not k.endswith(("_rare", "_common", "_rare_share"))]
+                    row.update({f"{variant}_{k}_mm" if not k.endswith("_share") else k: v for k, v in rpe.items()})
+                    for part in ("", "_rare", "_common"):
+                        row[f"{variant}{part}_mean_mm"] = float(np.nanmean([rpe[f"{q}{part}"] for q in seqs]))
+                for part in ("", "_rare", "_common"):
+                    row[f"gmm_minus_plain{part}_pct"] = 100 * (row[f"gmm{part}_mean_mm"] / row[f"plain{part}_mean_mm"] - 1)
                 rows.append(row)
                 print(f"{dataset} seed {seed}: plain {row['plain_mean_mm']:.3f} mm, gmm {row['gmm_mean_mm']:.3f} mm "
-                      f"({row['gmm_minus_plain_pct']:+.1f} %)", flush=True)
+                      f"({row['gmm_minus_plain_pct']:+.1f} %); rare intervals {row['gmm_minus_plain_rare_pct']:+.1f} %, "
+                      f"common {row['gmm_minus_plain_common_pct']:+.1f} %", flush=True)
     df = pd.DataFrame(rows)
     summary = df.groupby("dataset").agg(plain_min=("plain_mean_mm", "min"), plain_max=("plain_mean_mm", "max"),
                                         gmm_min=("gmm_mean_mm", "min"), gmm_max=("gmm_mean_mm", "max"),
                                         gmm_better=("gmm_minus_plain_pct", lambda x: int((x < 0).sum())))
     summary["gmm_better"] = summary["gmm_better"].astype(str)  # a count: keep it out of floatfmt
+    shares = ", ".join(f"{c[:-len('_rare_share')]} {100 * df[c].dropna().iloc[0]:.1f} %"
+                       for c in df.columns if c.endswith("_rare_share"))
     md = ("# plain vs gmm across training seeds (mean IMU-only RPE over unseen sequences, mm)\n\n"
           + df[["dataset", "seed", "plain_mean_mm", "gmm_mean_mm", "gmm_minus_plain_pct"]].to_markdown(index=False, floatfmt=".3f")
+          + f"\n\nThe same split by motion: rare = intervals whose mean |gyro| is above the training sequences' "
+          f"{args.rare_quantile:g} quantile (rare_rate_rad_s); share of rare intervals per unseen sequence: {shares}.\n\n"
+          + df[["dataset", "seed", "rare_rate_rad_s", "plain_rare_mean_mm", "gmm_rare_mean_mm", "gmm_minus_plain_rare_pct",
+                "plain_common_mean_mm", "gmm_common_mean_mm", "gmm_minus_plain_common_pct"]].to_markdown(index=False, floatfmt=".3f")
           + "\n\nSpread per dataset (gmm_better: seeds where gmm < plain):\n\n" + summary.to_markdown(floatfmt=".3f")
-          + f"\n\nReproduce: `.venv/bin/python benchmarks/seed_spread.py --seeds {' '.join(map(str, args.seeds))}`\n")
+          + f"\n\nReproduce: `.venv/bin/python benchmarks/seed_spread.py --seeds {' '.join(map(str, args.seeds))} "
+            f"--rare-quantile {args.rare_quantile:g}`\n")
     print(md)
     write_text(md, ROOT / "reports" / "seed_spread.md")
     write_text(df.to_csv(index=False), ROOT / "reports" / "seed_spread.csv")
