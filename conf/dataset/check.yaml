@@ -81,6 +81,39 @@ simulation:
       motion:
         gait_scale: 1.3
         turns_per_min: 6.0
+    check_quadruped_test_s43:  # another realization of check_quadruped_test (seed 43): one decides nothing
+      scene: garden
+      platform: quadruped
+      unit: consumer_b
+      lidar: os1_32
+      seed: 43
+      duration_s: 40.0
+      format: mcap
+      motion:
+        gait_scale: 1.3
+        turns_per_min: 6.0
+    check_quadruped_test_s44:  # another realization of check_quadruped_test (seed 44): one decides nothing
+      scene: garden
+      platform: quadruped
+      unit: consumer_b
+      lidar: os1_32
+      seed: 44
+      duration_s: 40.0
+      format: mcap
+      motion:
+        gait_scale: 1.3
+        turns_per_min: 6.0
+    check_quadruped_test_s45:  # another realization of check_quadruped_test (seed 45): one decides nothing
+      scene: garden
+      platform: quadruped
+      unit: consumer_b
+      lidar: os1_32
+      seed: 45
+      duration_s: 40.0
+      format: mcap
+      motion:
+        gait_scale: 1.3
+        turns_per_min: 6.0
 # Sequence entries as `kiss-imu add` would write them; imu_noise: each unit's own model.
 sequences:
   check_wheeled_train:
@@ -127,6 +160,39 @@ sequences:
       topic: /ouster/points}
     role: test
     root: data/raw/check_quadruped_test
+  check_quadruped_test_s43:
+    bag: recording
+    dataset: check_quadruped
+    extrinsic:
+      T_imu_lidar: [0.15, 0.0, 0.12, -0.01745224, -0.004362645, 0.999838177, -7.615e-05]
+    ground_truth: {format: tum, frame: imu, path: gt.tum}
+    imu: {topic: /ouster/imu}
+    lidar: {stamp: start, time_field: t, time_reference: relative, time_unit: ns,
+      topic: /ouster/points}
+    role: test
+    root: data/raw/check_quadruped_test_s43
+  check_quadruped_test_s44:
+    bag: recording
+    dataset: check_quadruped
+    extrinsic:
+      T_imu_lidar: [0.15, 0.0, 0.12, -0.01745224, -0.004362645, 0.999838177, -7.615e-05]
+    ground_truth: {format: tum, frame: imu, path: gt.tum}
+    imu: {topic: /ouster/imu}
+    lidar: {stamp: start, time_field: t, time_reference: relative, time_unit: ns,
+      topic: /ouster/points}
+    role: test
+    root: data/raw/check_quadruped_test_s44
+  check_quadruped_test_s45:
+    bag: recording
+    dataset: check_quadruped
+    extrinsic:
+      T_imu_lidar: [0.15, 0.0, 0.12, -0.01745224, -0.004362645, 0.999838177, -7.615e-05]
+    ground_truth: {format: tum, frame: imu, path: gt.tum}
+    imu: {topic: /ouster/imu}
+    lidar: {stamp: start, time_field: t, time_reference: relative, time_unit: ns,
+      topic: /ouster/points}
+    role: test
+    root: data/raw/check_quadruped_test_s45
 datasets:
   check_wheeled:
     platform: wheeled
