@@ -47,6 +47,26 @@ def rare_rate(params, dataset: str, quantile: float) -> float:
     return float(np.quantile(np.concatenate(rates), quantile))
 
 
+def rare_weight(params, dataset: str, rare: float) -> tuple[int, int, float, float]:
+    """How the gmm stage weighs the training windows whose mean |gyro| is above `rare`: (rare windows,
+    all windows, their mean weight over the others', their share of the summed weight)."""
+    import evaluate as ev
+    import layout
+
+    w = pd.read_parquet(layout.gmm_dir(dataset) / "weights.parquet")
+    is_rare = np.zeros(len(w), bool)
+    for seq in params.sequences_of(dataset, "train"):
+        t, imu = ev.sequence_inputs(params, seq)[:2]
+        c = np.r_[0.0, np.cumsum(np.linalg.norm(imu[:, :3], axis=1))]
+        rows = np.flatnonzero(w["sequence"].to_numpy() == seq)
+        a = np.searchsorted(t, w["t_start_ns"].to_numpy()[rows])
+        b = np.maximum(np.searchsorted(t, w["t_end_ns"].to_numpy()[rows]), a + 1)
+        is_rare[rows] = (c[b] - c[a]) / (b - a) > rare
+    weight = w["weight"].to_numpy(np.float64)
+    return (int(is_rare.sum()), len(w), float(weight[is_rare].mean() / weight[~is_rare].mean()),
+            float(weight[is_rare].sum() / weight.sum()))
+
+
 def unseen_rpe_mm(params, dataset: str, variant: str, rare: float = np.inf) -> dict[str, float]:
     """{seq: mean RPE mm, seq_rare / seq_common: over intervals whose mean |gyro| is above / not above `rare`}."""
     import evaluate as ev
@@ -81,11 +101,14 @@ def main() -> None:
     from kiss_imu.io.artifacts import write_text
 
     base = load_params(ROOT / "params.yaml")
-    rows = []
+    rows, weights_note = [], []
     with tempfile.TemporaryDirectory(prefix="seed_spread.") as tmp:
         layout.MODELS = Path(tmp)  # retrained models stay out of the pipeline's models/
         for dataset in base.dataset_names:
             rare = rare_rate(base, dataset, args.rare_quantile)
+            n_rare, n_all, ratio, share = rare_weight(base, dataset, rare)
+            weights_note.append(f"{dataset}: {n_rare} of {n_all} training windows rare, {ratio:.1f}x the others' "
+                                f"mean weight, {100 * share:.0f} % of the summed weight")
             for seed in args.seeds:
                 params = base.model_copy(update={"train": base.train.model_copy(update={"seed": seed})})
                 row = {"dataset": dataset, "seed": seed, "rare_rate_rad_s": rare}
@@ -112,7 +135,8 @@ def main() -> None:
     md = ("# plain vs gmm across training seeds (mean IMU-only RPE over unseen sequences, mm)\n\n"
           + df[["dataset", "seed", "plain_mean_mm", "gmm_mean_mm", "gmm_minus_plain_pct"]].to_markdown(index=False, floatfmt=".3f")
           + f"\n\nThe same split by motion: rare = intervals whose mean |gyro| is above the training sequences' "
-          f"{args.rare_quantile:g} quantile (rare_rate_rad_s); share of rare intervals per unseen sequence: {shares}.\n\n"
+          f"{args.rare_quantile:g} quantile (rare_rate_rad_s); share of rare intervals per unseen sequence: {shares}. "
+          f"How the gmm stage weighs the training windows above the same rate: {'; '.join(weights_note)}.\n\n"
           + df[["dataset", "seed", "rare_rate_rad_s", "plain_rare_mean_mm", "gmm_rare_mean_mm", "gmm_minus_plain_rare_pct",
                 "plain_common_mean_mm", "gmm_common_mean_mm", "gmm_minus_plain_common_pct"]].to_markdown(index=False, floatfmt=".3f")
           + "\n\nSpread per dataset (gmm_better: seeds where gmm < plain):\n\n" + summary.to_markdown(floatfmt=".3f")
