@@ -48,20 +48,22 @@ def rare_rate(params, dataset: str, quantile: float) -> float:
 
 
 def rare_weight(params, dataset: str, rare: float) -> tuple[int, int, float, float]:
-    """How the gmm stage weighs the training windows whose mean |gyro| is above `rare`: (rare windows,
-    all windows, their mean weight over the others', their share of the summed weight)."""
+    """How the gmm stage weighs the training windows whose mean |gyro| (the descriptor
+    gyro_norm_mean of the same windows) is above `rare`: (rare windows, all windows, their mean
+    weight over the others', their share of the summed weight)."""
     import evaluate as ev
     import layout
+    from kiss_imu.motion.descriptors import window_descriptors
 
     w = pd.read_parquet(layout.gmm_dir(dataset) / "weights.parquet")
     is_rare = np.zeros(len(w), bool)
     for seq in params.sequences_of(dataset, "train"):
         t, imu = ev.sequence_inputs(params, seq)[:2]
-        c = np.r_[0.0, np.cumsum(np.linalg.norm(imu[:, :3], axis=1))]
+        d = window_descriptors(t, imu[:, :3], imu[:, 3:], params.gmm.window_s, ("gyro_norm_mean",),
+                               min_samples=params.gmm.min_samples_per_window, source=seq)
+        rate = dict(zip(d.t_start_ns.tolist(), d.values[:, 0].tolist()))
         rows = np.flatnonzero(w["sequence"].to_numpy() == seq)
-        a = np.searchsorted(t, w["t_start_ns"].to_numpy()[rows])
-        b = np.maximum(np.searchsorted(t, w["t_end_ns"].to_numpy()[rows]), a + 1)
-        is_rare[rows] = (c[b] - c[a]) / (b - a) > rare
+        is_rare[rows] = [rate[k] > rare for k in w["t_start_ns"].to_numpy()[rows].tolist()]
     weight = w["weight"].to_numpy(np.float64)
     return (int(is_rare.sum()), len(w), float(weight[is_rare].mean() / weight[~is_rare].mean()),
             float(weight[is_rare].sum() / weight.sum()))
