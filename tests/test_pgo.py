@@ -103,6 +103,33 @@ def test_gradient_is_zero_at_the_solution():
             assert abs(grad) / curv < 1e-9, (k, a, grad, curv)
 
 
+def test_first_step_is_gauss_newton_along_a_drift_mode():
+    """lambda_initial = 0 (the default) tries the undamped step first. Started from the optimum bent
+    by a slow yaw drift (the low-curvature mode of a chain), one undamped iteration removes nearly
+    all of the excess cost; a first step damped at 1e-5 of diag(H), the former default, leaves 10x
+    more of it."""
+    rng = np.random.default_rng(22)
+    n, h = 300, 0.1
+    t, X = _truth(n, h)
+    pose, imu = _edges(rng, X, h)
+    ref = solve_chain(t, _perturb(rng, X, 0.01), pose, imu, _prior(X), gravity=G, max_iterations=50,
+                      rel_tol=1e-15)
+    Y = ref.states
+    Rz = lie.so3_exp(np.outer(0.01 * np.arange(n) / n, [0.0, 0.0, 1.0]))  # yaw growing to 0.01 rad
+    start = States(Rz @ Y.R, np.einsum("nij,nj->ni", Rz, Y.p - Y.p[0]) + Y.p[0],
+                   np.einsum("nij,nj->ni", Rz, Y.v))
+    excess0 = graph_cost(start, pose, imu, _prior(X), gravity=G)[0] - ref.cost
+    assert excess0 > 0
+    left = {}
+    for lam in (None, 0.0, 1e-5):
+        kw = {} if lam is None else {"lambda_initial": lam}
+        r = solve_chain(t, start, pose, imu, _prior(X), gravity=G, max_iterations=1, **kw)
+        left[lam] = (r.cost - ref.cost) / excess0
+    assert left[None] == left[0.0]  # the default is the undamped start
+    assert 0 <= left[0.0] < 1e-3
+    assert left[1e-5] > 10 * left[0.0]
+
+
 def test_windowed_mode_recovers_too():
     rng = np.random.default_rng(22)
     n, h = 200, 0.1
