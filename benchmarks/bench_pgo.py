@@ -2,8 +2,10 @@
 
     .venv/bin/python benchmarks/bench_pgo.py [--sizes 1000 10000 100000] [--seeds 0 1 2 3]
 
-Each (solver, size) runs in a fresh process so its peak resident memory (ru_maxrss) is
-its own; "peak MB" is the rise of the peak RSS over the RSS after the problem was built.
+Each (solver, size) runs in a fresh process; "peak MB" is the rise of its peak resident memory
+over the RSS after the problem was built (the peak is reset there, so the construction's own
+peak does not count; before, a 1k-node row could read above a 10k-node one for that reason).
+Memory the construction freed but the allocator kept is reused without showing: a lower bound.
 Both solvers get the same factors: BetweenFactorPose3 / our ICP factor with the same
 covariance, ImuFactor / our bias-aware IMU factor with the same preintegration and covariance
 (the gtsam one, mapped to our residuals as in tests/test_pgo_gtsam.py), a bias per node tied by
@@ -33,8 +35,23 @@ def _rss_mb() -> float:
         return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
 
 
+def _reset_peak() -> float:
+    """Reset the process's peak RSS to its current RSS (Linux: clear_refs 5 resets VmHWM), so that
+    the peak read afterwards is the solver's, not the problem construction's; returns that RSS."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+    except OSError:  # not Linux, or not allowed: the peak then includes the construction
+        pass
+    return _rss_mb()
+
+
 def _peak_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    try:
+        with open("/proc/self/status") as fh:
+            return next(int(line.split()[1]) for line in fh if line.startswith("VmHWM")) / 1024
+    except (OSError, StopIteration):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def make_problem(n: int, seed: int = 0):
@@ -103,7 +120,7 @@ def run_ours(n: int, tol: float, seed: int = 0, scan: bool = False):
         M[6:9, 3:6] = pre.dR[e].T
         info[e] = M.T @ np.linalg.inv(pim.preintMeasCov()) @ M
     del pims
-    rss0 = _rss_mb()
+    rss0 = _reset_peak()
     t0 = time.perf_counter()
     i, j = np.arange(n - 1), np.arange(1, n)
     pose = PoseFactors(i, j, Z, np.linalg.inv(icp_cov))
@@ -135,7 +152,7 @@ def run_gtsam(n: int, tol: float, seed: int = 0):
     from gtsam.symbol_shorthand import B, V, X
 
     truth, pims, pre, Z, icp_cov, init = make_problem(n, seed)
-    rss0 = _rss_mb()
+    rss0 = _reset_peak()
     t0 = time.perf_counter()
     graph = gtsam.NonlinearFactorGraph()
     pc = _prior_cov()
