@@ -16,8 +16,8 @@ Needs ground truth; nothing here feeds back into a default. Per sequence with re
   component `s_n` (its variance factors), and `drift_ratio = s_w / (V(L_max) / L_max)`, how far the
   graph's drift per edge is from the truth's at the longest L (> 1: the graph believes the chain
   drifts more than it does).
-- APE (first pose aligned, m) of the LiDAR-only chain and of that graph, same IMU, on four sets of
-  edges or graphs:
+- APE (first pose aligned, m) of the LiDAR-only chain and of that graph, on five sets of edges,
+  graphs or IMUs (the recording's IMU unless said):
   - real: the recording's edges;
   - model: synthetic edges that fit the graph's model exactly, the ground-truth poses with white
     scan errors and random-walk edge errors drawn at the variances the graph ended with (its 6x6
@@ -29,7 +29,11 @@ Needs ground truth; nothing here feeds back into a default. Per sequence with re
     the IMU, let in by the drift the graph believes the chain has, or from local errors the graph
     turns into drift;
   - gyro_off: the real edges, the IMU factors' rotation information times 1e-3, so the attitude
-    follows the ICP edges rather than the gyro.
+    follows the ICP edges rather than the gyro;
+  - ideal_imu: the real edges with an IMU that is exactly its noise model (the simulator's true
+    rate and specific force plus its true biases, white noise at the model's densities), where
+    data/raw/<seq>/truth.parquet has them. Where the graph wins here and loses with the real IMU,
+    the loss is the unit's error beyond its model.
 
 Writes reports/bench_icp_drift.md and .csv (docs/math.md, 'Scan errors').
 """
@@ -97,6 +101,20 @@ def local_error_edges(T_gt: np.ndarray, T_chain: np.ndarray, window: float) -> n
     return invert(P[:-1]) @ P[1:]
 
 
+TRUTH_IMU = ["wx", "wy", "wz", "fx", "fy", "fz", "bgx", "bgy", "bgz", "bax", "bay", "baz"]
+
+
+def ideal_imu(truth: pd.DataFrame, t_imu_ns: np.ndarray, gyro_density: float, accel_density: float,
+              rng) -> np.ndarray:
+    """(N, 6) an IMU that is exactly its noise model: the simulator's true rate and specific force
+    plus its true biases at the recording's sample times, and white noise at the model's densities."""
+    t = truth["t_ns"].to_numpy(np.int64)
+    x = np.stack([np.interp(t_imu_ns, t, truth[c].to_numpy(np.float64)) for c in TRUTH_IMU], axis=1)
+    rate = 1e9 / float(np.median(np.diff(t_imu_ns)))
+    white = rng.standard_normal((len(t_imu_ns), 6)) * np.sqrt(rate) * np.repeat([gyro_density, accel_density], 3)
+    return x[:, :6] + x[:, 6:] + white
+
+
 def _ape(gt, t_ns, R, p, max_diff_s: float) -> float:
     from scipy.spatial.transform import Rotation
 
@@ -125,6 +143,7 @@ def _solve_and_chain(params, seq, t_imu, imu, edges, noise, w_rot: float | None 
 def sequence_rows(params, seq: str, seed: int) -> list[dict]:
     import _stage
     import evaluate as ev
+    import layout
     from dataclasses import replace
 
     from kiss_imu.eval.metrics import ground_truth_states
@@ -175,9 +194,19 @@ def sequence_rows(params, seq: str, seed: int) -> list[dict]:
         (edges.t_j_ns - edges.t_i_ns) * 1e-9)))
     res_l, chain_l = _solve_and_chain(params, seq, t_imu, imu, local, noise)
     res_g, _ = _solve_and_chain(params, seq, t_imu, imu, edges, noise, w_rot=GYRO_OFF)
+    truth_file = layout.raw_dir(seq) / "truth.parquet"  # the simulator's, where the sequence is simulated
+    ape_ideal = float("nan")
+    if truth_file.exists():
+        truth = pd.read_parquet(truth_file)
+        if set(TRUTH_IMU) <= set(truth.columns):
+            imu_i = ideal_imu(truth, t_imu, noise.gyro_noise_density, noise.accel_noise_density,
+                              np.random.default_rng(seed))
+            res_i, _ = _solve_and_chain(params, seq, t_imu, imu_i, edges, noise)
+            ape_ideal = _ape(gt, res_i.t_ns, res_i.R, res_i.p, max_diff)
     apes = {"ape_chain_real_m": _ape(gt, chain.t_ns, chain.R, chain.p, max_diff),
             "ape_graph_real_m": _ape(gt, res.t_ns, res.R, res.p, max_diff),
             "ape_graph_real_gyro_off_m": _ape(gt, res_g.t_ns, res_g.R, res_g.p, max_diff),
+            "ape_graph_real_ideal_imu_m": ape_ideal,
             "ape_chain_model_m": _ape(gt, chain_s.t_ns, chain_s.R, chain_s.p, max_diff),
             "ape_graph_model_m": _ape(gt, res_s.t_ns, res_s.R, res_s.p, max_diff),
             "ape_chain_local_m": _ape(gt, chain_l.t_ns, chain_l.R, chain_l.p, max_diff),
@@ -214,10 +243,11 @@ def main() -> None:
           "L times one edge's (independent edges 1; the model f + (1 - f)/L). s_w / s_n: the graph's edge (drift) "
           "and scan variances at the end of its variance estimation; drift_ratio: s_w over the truth's drift per "
           "edge at the longest L.\n\n" + truth.to_markdown(index=False, floatfmt=".3g")
-          + "\n\nAPE (m, first pose aligned): LiDAR-only chain and baseline graph, same IMU, on the real edges (real), "
+          + "\n\nAPE (m, first pose aligned): LiDAR-only chain and baseline graph on the real edges (real), "
           f"on edges drawn from the graph's own model (model, seed {args.seed}) and on the real errors' local part "
           f"(local: the chain's pose error less its {LOCAL_S:g} s running mean, on the ground truth); gyro_off: the "
-          f"real edges with the IMU rotation information times {GYRO_OFF:g}.\n\n"
+          f"real edges with the IMU rotation information times {GYRO_OFF:g}; ideal_imu: the real edges, the "
+          "simulator's true rate, specific force and biases plus the model's white noise.\n\n"
           + ape.to_markdown(index=False, floatfmt=".3f")
           + "\n\nReproduce: `.venv/bin/python benchmarks/bench_icp_drift.py`\n")
     print(md)
