@@ -56,12 +56,6 @@ GYRO_OFF = 1e-3  # w_rot of the graph whose attitude follows the ICP edges, not 
 AXES = (("rot", slice(0, 3)), ("trans", slice(3, 6)))
 
 
-def whitened(eps: np.ndarray, info: np.ndarray, rows: slice) -> np.ndarray:
-    """(E, 3) L^T eps of one block: unit covariance where the block's information is right."""
-    L = np.linalg.cholesky(info[:, rows, rows])
-    return np.einsum("eba,eb->ea", L, eps[:, rows])
-
-
 def sum_variance_ratios(w: np.ndarray, lags=LAGS) -> dict[int, float]:
     """{L: V(L) / (L s)}: mean squared sum of L consecutive rows over L times the mean squared row."""
     c = np.cumsum(np.vstack([np.zeros((1, w.shape[1])), w]), axis=0)
@@ -148,6 +142,7 @@ def sequence_rows(params, seq: str, seed: int) -> list[dict]:
 
     from kiss_imu.eval.metrics import ground_truth_states
     from kiss_imu.eval.lidar_only import chain_poses
+    from kiss_imu.graph.scan_errors import _whitened
     from kiss_imu.graph.sequence import _block_scaled
 
     t_imu, imu, edges, gt = ev.sequence_inputs(params, seq)
@@ -168,7 +163,7 @@ def sequence_rows(params, seq: str, seed: int) -> list[dict]:
     eps = np.asarray(lie.se3_log(invert(edges.T) @ invert(T_gt[:-1]) @ T_gt[1:]))
     rows = []
     for name, blk in AXES:
-        w = whitened(eps[use], edges.info[use], blk)
+        w = _whitened(eps[use], edges.info[use], blk)  # as the graph whitens its residuals
         ratios = sum_variance_ratios(w)
         s = float((w * w).mean())
         L_max = max(ratios)
