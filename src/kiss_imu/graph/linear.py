@@ -2,9 +2,11 @@
 
 A chain (factors between consecutive nodes only) gives a block-tridiagonal Hessian of
 D x D blocks (D = 9, or 15 with bias states), a symmetric band matrix with half-bandwidth
-at most 2D - 1 (less where the chain blocks' last columns are zero): LAPACK's banded
-Cholesky (``scipy.linalg.solveh_banded``) solves it in O(N). Graphs with other edges
-fall back to a sparse LU (``scipy.sparse.linalg.splu``).
+at most 2D - 1. Each node's columns are first reordered in their groups of three so that the
+chain blocks' nonzero entries stay nearest the diagonal (``_band_order``: 23 instead of 29 with
+bias states, 32 instead of 41 with scan errors); LAPACK's banded Cholesky
+(``scipy.linalg.solveh_banded``) then solves it in O(N U^2). Graphs with other edges fall back
+to a sparse LU (``scipy.sparse.linalg.splu``).
 """
 
 from __future__ import annotations

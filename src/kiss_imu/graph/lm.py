@@ -135,9 +135,13 @@ class _Problem:
                 add("bias_prior", self.L_bprior, k, None, r, None if J is None else J[:, :, bias], None, bias, None)
         return out
 
+    def _kernel(self, name) -> str:
+        """The robust kernel of a factor type: only ICP factors have one."""
+        return self.kernel if name == "icp" else "none"
+
     def _weights(self, name, r):
         """rho and rho' of each factor's squared whitened norm (identity but for ICP factors)."""
-        return _rho((r * r).sum(1), self.kernel if name == "icp" else "none", self.kscale)
+        return _rho((r * r).sum(1), self._kernel(name), self.kscale)
 
     def cost(self, X: States) -> tuple[float, dict]:
         return self._cost(self._terms(X, False))
@@ -161,7 +165,7 @@ class _Problem:
             # IRLS: the kernel's weight rho'(s) scales the whitened residual and Jacobians by
             # sqrt(rho'), so the gradient J^T rho' r is the kernel's exact gradient.
             cj = cj if cj is not None else slice(None)
-            if name != "icp" or self.kernel == "none":  # weight 1: no rescaled copies
+            if self._kernel(name) == "none":  # weight 1: no rescaled copies
                 ne.add(i, j, r, Ji, Jj, ci, cj)
                 continue
             _, w = self._weights(name, r)
