@@ -99,14 +99,15 @@ TRUTH_IMU = ["wx", "wy", "wz", "fx", "fy", "fz", "bgx", "bgy", "bgz", "bax", "ba
 
 
 def ideal_imu(truth: pd.DataFrame, t_imu_ns: np.ndarray, gyro_density: float, accel_density: float,
-              rng) -> np.ndarray:
+              rng, biases: bool = True) -> np.ndarray:
     """(N, 6) an IMU that is exactly its noise model: the simulator's true rate and specific force
-    plus its true biases at the recording's sample times, and white noise at the model's densities."""
+    plus its true biases at the recording's sample times, and white noise at the model's densities
+    (densities 0 and biases False: the true motion alone)."""
     t = truth["t_ns"].to_numpy(np.int64)
     x = np.stack([np.interp(t_imu_ns, t, truth[c].to_numpy(np.float64)) for c in TRUTH_IMU], axis=1)
     rate = 1e9 / float(np.median(np.diff(t_imu_ns)))
     white = rng.standard_normal((len(t_imu_ns), 6)) * np.sqrt(rate) * np.repeat([gyro_density, accel_density], 3)
-    return x[:, :6] + x[:, 6:] + white
+    return x[:, :6] + (x[:, 6:] if biases else 0.0) + white
 
 
 def _ape(gt, t_ns, R, p, max_diff_s: float) -> float:
