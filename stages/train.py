@@ -150,11 +150,18 @@ def make_refresher(params, imus, weight_fns):
 
 def train_params_for(params, dataset: str):
     """The train section with the network's densities starting at the dataset unit's own noise model
-    (not a constant): without evidence in the labels the learned densities stay the datasheet's."""
+    (not a constant): without evidence in the labels the learned densities stay the datasheet's.
+
+    The correction heads' units are at least the unit's turn-on bias spread. Adam moves an output
+    by about lr units per weight and step, so a training run of ~80 steps reaches some 8 units:
+    at 0.1 m/s^2 a consumer unit's 1.5 m/s^2 bias is out of reach, and the loss then bought
+    velocity with a wrong roll rate instead (docs/training.md, "Correction units")."""
     p, noise = params.train, params.datasets[dataset].imu_noise
     net_cfg = p.network.model_copy(update={
         "gyro_eta_init": p.network.gyro_eta_init or noise.gyro_noise_density ** 2,
-        "acc_eta_init": p.network.acc_eta_init or noise.accel_noise_density ** 2})
+        "acc_eta_init": p.network.acc_eta_init or noise.accel_noise_density ** 2,
+        "gyro_scale": max(p.network.gyro_scale, noise.gyro_bias_sigma),
+        "acc_scale": max(p.network.acc_scale, noise.accel_bias_sigma)})
     return p.model_copy(update={"network": net_cfg})
 
 

@@ -78,6 +78,27 @@ def test_learned_corrections_recover_a_constant_bias_and_scale_factor():
     assert best["val_loss"] < first["val_loss"]
 
 
+def test_a_consumer_units_bias_needs_correction_units_at_its_turn_on_spread():
+    """A 1.5 m/s^2 accelerometer bias (a consumer unit's turn-on spread is 0.5 m/s^2), exact labels,
+    the same training twice: with the AirIMU unit of 0.1 m/s^2 the heads cannot get there within
+    the run (Adam moves them by about lr per step) and some axis keeps more than 15 % of its bias
+    (measured: 29 %); with the unit at the spread (what the train stage sets) every axis is within
+    5 % (measured: 0.5 %), at least ten times closer."""
+    err = dict(gyro_bias=(0.01, -0.02, 0.015), acc_bias=(0.9, -1.5, 1.2))
+    seq, true = simulate(duration_s=40.0, **err)
+    mean_err = (seq.imu - true).mean(0)[3:]
+    left = {}
+    for name, units in (("airimu", {}), ("spread", {"gyro_scale": 0.05, "acc_scale": 0.5})):
+        p = TrainParams(epochs=8, batch_size=32, val_fraction=0.2, epsilon=1e-3, device="cpu",
+                        network=NetworkParams(gyro_eta_init=1e-4, acc_eta_init=1e-2, **units))
+        train, val = _split(build_interval_set([seq], p.network.context), p)
+        sigma, _ = infer_stream(fit(train, val, p).net, seq.imu)
+        left[name] = np.abs(sigma.mean(0)[3:] + mean_err) / np.abs(mean_err)
+    assert left["airimu"].max() > 0.15, left
+    assert left["spread"].max() < 0.05, left
+    assert left["airimu"].max() > 10 * left["spread"].max(), left
+
+
 def test_a_nan_batch_is_reported_and_skipped_without_touching_the_weights(caplog):
     ds, seq, _ = _small_set()
     row = int(ds.index[10][0]) + 3  # a sample inside interval 10

@@ -71,6 +71,21 @@ def _outputs(variant):
     return {n: (d / n).read_bytes() for n in ("model.pt", "metrics.json", "curves.csv")}
 
 
+def test_correction_units_are_at_least_the_units_turn_on_spread():
+    """train_params_for: each head's unit is the larger of train.network's and the dataset unit's
+    turn-on bias spread, so a good unit keeps the AirIMU units and a consumer one gets its own."""
+    base = _params()
+    net = base.train.network
+    for gyro_sigma, acc_sigma in ((0.002, 0.02), (0.05, 0.5), (0.002, 0.5)):
+        noise = {"gyro_noise_density": 1e-3, "gyro_random_walk": 1e-4, "accel_noise_density": 1e-2,
+                 "accel_random_walk": 1e-3, "gyro_bias_sigma": gyro_sigma, "accel_bias_sigma": acc_sigma}
+        params = validate_params({**base.model_dump(), "datasets": {"d": {"platform": "wheeled", "imu_noise": noise}}})
+        got = train_stage.train_params_for(params, "d").network
+        assert got.gyro_scale == max(net.gyro_scale, gyro_sigma)
+        assert got.acc_scale == max(net.acc_scale, acc_sigma)
+        assert (got.gyro_eta_init, got.acc_eta_init) == (1e-3 ** 2, 1e-2 ** 2)
+
+
 def test_both_label_anchors_read_the_same_ideal_labels_alike(tree):
     """With exact labels and PGO nodes, chained and PGO-anchored states coincide, so the
     two anchors train the same network (up to float rounding in the states)."""

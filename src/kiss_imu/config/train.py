@@ -26,9 +26,11 @@ class NetworkParams(Section):
     gru_hidden: int = Field(32, ge=4, le=512, description="GRU hidden size")
     gru_layers: int = Field(1, ge=1, le=4, description="stacked GRU layers")
     gyro_scale: float = Field(math.radians(1.0), gt=0, le=1.0,
-                              description="rad/s per unit of the gyro correction head (AirIMU-like: 1 deg/s)")
+                              description="rad/s per unit of the gyro correction head, at least (AirIMU-like: 1 deg/s); "
+                              "the train stage raises it to the dataset unit's gyro_bias_sigma where that is larger")
     acc_scale: float = Field(0.1, gt=0, le=10.0,
-                             description="m/s^2 per unit of the accelerometer correction head (0.1 m/s^2)")
+                             description="m/s^2 per unit of the accelerometer correction head, at least (0.1 m/s^2); "
+                             "the train stage raises it to the dataset unit's accel_bias_sigma where that is larger")
     gyro_eta_init: float | None = Field(None, gt=0, le=1.0,
                                         description="gyro noise density eta at init, (rad/s)^2/Hz; variance = eta/dt; "
                                         "null: the dataset's noise model, gyro_noise_density^2")
