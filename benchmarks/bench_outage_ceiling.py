@@ -129,9 +129,9 @@ def sequence_rows(params, seq: str, seed: int) -> tuple[list[dict], dict | None]
     fused = along_track_ratios(r.t_ns, g.R, g.p, r.R, r.p)
     o = noise_free_fixed
     go = ground_truth_states(gt, o.t_ns)
-    speed = {"sequence": seq, "windows": len(icp),
-             "icp_p5": float(np.percentile(icp, 5)), "icp_p95": float(np.percentile(icp, 95)),
-             "graph_noise_free_p5": float(np.percentile(fused, 5)), "graph_noise_free_p95": float(np.percentile(fused, 95)),
+    pct = lambda x, q: float(np.percentile(x, q)) if len(x) else float("nan")  # noqa: E731  (no window moved)
+    speed = {"sequence": seq, "windows": len(icp), "icp_p5": pct(icp, 5), "icp_p95": pct(icp, 95),
+             "graph_noise_free_p5": pct(fused, 5), "graph_noise_free_p95": pct(fused, 95),
              "entry_speed_error_mps": entry_speed_error(o.t_ns, spans, go.R, go.v, o.R, o.v)}
     return rows, speed
 
@@ -139,7 +139,9 @@ def sequence_rows(params, seq: str, seed: int) -> tuple[list[dict], dict | None]
 def summary(df: pd.DataFrame) -> pd.DataFrame:
     out = []
     for seq, d in df.groupby("sequence", sort=False):
-        pick = lambda imu, graph, col: float(d[(d.imu == imu) & (d.graph == graph)][col].iloc[0])  # noqa: E731
+        def pick(imu, graph, col):  # NaN where the pipeline skipped a variant
+            x = d[(d.imu == imu) & (d.graph == graph)][col]
+            return float(x.iloc[0]) if len(x) else float("nan")
         for col in ("ape_in_outage_m", "drift_in_outage_m"):
             base = pick("pipeline", "baseline", col)
             best = float(d[d.imu != "pipeline"][col].min())
