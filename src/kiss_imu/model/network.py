@@ -10,8 +10,8 @@ every interval is fed with `context` preceding samples (training and inference a
 see `infer_stream`); the GRU starts from a zero state at the window's first sample.
 
 Output scales follow the AirIMU family: the correction heads are multiplied by
-`gyro_scale` (1 deg/s) and `acc_scale` (0.1 m/s^2), so an untrained network corrects by
-that order; eta starts at `*_eta_init` (log-space head, bias 0) and never drops below the
+`gyro_scale` (1 deg/s) and `acc_scale` (0.1 m/s^2), or by the unit's turn-on bias spread where
+the train stage finds that larger, so an untrained network corrects by that order; eta starts at `*_eta_init` (log-space head, bias 0) and never drops below the
 floor. A linear path from the measurement to the correction, zero at init, lets the
 network express scale-factor errors exactly.
 """
