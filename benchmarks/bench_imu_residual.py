@@ -15,7 +15,8 @@ default. Per sequence and IMU (raw, and each trained network's correction, eq. 2
   mean angle (mrad) and the mean of g times the body-frame error of the gravity direction (mm/s^2,
   x and y), the accelerometer error that tilt stands for.
 
-Writes reports/bench_imu_residual.md and .csv (docs/report.md, 'Read against the claims').
+Writes reports/bench_imu_residual.md and .csv (docs/report.md, the RPE item of 'Read against the
+issue-13 and issue-15 claims'; docs/training.md, 'Correction units').
 """
 
 from __future__ import annotations

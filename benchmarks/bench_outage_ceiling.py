@@ -23,7 +23,8 @@ the along-track speed of the ICP edges and of the fixed graph with the noise-fre
 truth over 2 s windows (p5-p95 of the ratio; 1 is exact), and that graph's body-velocity error at
 the spans' entries, which the IMU carries through the span.
 
-Writes reports/bench_outage_ceiling.md and .csv (docs/report.md, 'Outage scenario').
+Writes reports/bench_outage_ceiling.md and .csv (docs/report.md, the outage items of 'Read against the
+issue-13 and issue-15 claims').
 """
 
 from __future__ import annotations
@@ -43,7 +44,6 @@ from bench_icp_drift import TRUTH_IMU, ideal_imu  # noqa: E402  (one definition 
 
 WINDOW_S = 2.0  # windows of the along-track speed ratio
 MIN_WINDOW_M = 0.5  # windows shorter than this (standing, turning on the spot) are left out
-IMUS = ("recording", "ideal", "noise_free")
 GRAPHS = ("fixed", "adaptive")
 TARGET = -0.30
 
