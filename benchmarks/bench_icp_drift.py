@@ -210,19 +210,27 @@ def sequence_rows(params, seq: str, seed: int) -> list[dict]:
     return [{**r, **apes} for r in rows]
 
 
+def params_and_sequences(given: list[str] | None, default=None):
+    """(params of params.yaml, the sequence keys to run: `given` or default(params), else all), with a clear
+    error for a key params.yaml lacks; the ground-truth benchmarks share it."""
+    from kiss_imu.config import load_params
+
+    params = load_params(ROOT / "params.yaml")
+    keys = given or (default(params) if default else list(params.sequences))
+    unknown = [k for k in keys if k not in params.sequences]
+    if unknown:
+        raise SystemExit(f"--sequences {unknown}: not in params.yaml (it has {list(params.sequences)})")
+    return params, keys
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sequences", nargs="*", help="sequence keys of params.yaml (default: all with ground truth)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the synthetic edges' errors")
     args = ap.parse_args()
-    from kiss_imu.config import load_params
     from kiss_imu.io.artifacts import write_text
 
-    params = load_params(ROOT / "params.yaml")
-    keys = args.sequences or list(params.sequences)
-    unknown = [k for k in keys if k not in params.sequences]
-    if unknown:
-        raise SystemExit(f"--sequences {unknown}: not in params.yaml (it has {list(params.sequences)})")
+    params, keys = params_and_sequences(args.sequences)
     rows = []
     for k in keys:
         print(f"{k} ...", file=sys.stderr, flush=True)

@@ -31,7 +31,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "stages"))
 
-from bench_icp_drift import ideal_imu  # noqa: E402
+from bench_icp_drift import ideal_imu, params_and_sequences  # noqa: E402
 
 HORIZON_S = 5.0
 
@@ -99,14 +99,9 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sequences", nargs="*", help="sequence keys of params.yaml (default: all)")
     args = ap.parse_args()
-    from kiss_imu.config import load_params
     from kiss_imu.io.artifacts import write_text
 
-    params = load_params(ROOT / "params.yaml")
-    keys = args.sequences or list(params.sequences)
-    unknown = [k for k in keys if k not in params.sequences]
-    if unknown:
-        raise SystemExit(f"--sequences {unknown}: not in params.yaml (it has {list(params.sequences)})")
+    params, keys = params_and_sequences(args.sequences)
     rows = []
     for k in keys:
         print(f"{k} ...", file=sys.stderr, flush=True)

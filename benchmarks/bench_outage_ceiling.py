@@ -40,7 +40,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "stages"))
 
-from bench_icp_drift import TRUTH_IMU, ideal_imu  # noqa: E402  (one definition of the ideal unit)
+from bench_icp_drift import TRUTH_IMU, ideal_imu, params_and_sequences  # noqa: E402  (one ideal unit)
 
 WINDOW_S = 2.0  # windows of the along-track speed ratio
 MIN_WINDOW_M = 0.5  # windows shorter than this (standing, turning on the spot) are left out
@@ -159,14 +159,10 @@ def main() -> None:
     ap.add_argument("--sequences", nargs="*", help="sequence keys of params.yaml (default: every test sequence)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the ideal IMU's white noise")
     args = ap.parse_args()
-    from kiss_imu.config import load_params
     from kiss_imu.io.artifacts import write_text
 
-    params = load_params(ROOT / "params.yaml")
-    keys = args.sequences or [k for k, s in params.sequences.items() if s.role == "test"]
-    unknown = [k for k in keys if k not in params.sequences]
-    if unknown:
-        raise SystemExit(f"--sequences {unknown}: not in params.yaml (it has {list(params.sequences)})")
+    params, keys = params_and_sequences(args.sequences,
+                                        lambda p: [k for k, s in p.sequences.items() if s.role == "test"])
     rows, speeds = [], []
     for k in keys:
         print(f"{k} ...", file=sys.stderr, flush=True)
