@@ -17,7 +17,9 @@ covariance) and all 9. A consistent model reads near 1 (mean); > 1 is over-confi
 Where the pipeline trained networks for the sequence's dataset (models/<dataset>/<variant>/model.pt),
 each one's corrected IMU is scored under its own learned densities (eq. 2, 5: what the adaptive
 variants' graphs use), with no bias subtracted: the correction is meant to remove it, and what it
-leaves is part of the error its covariance must cover (noise `learned:<variant>`).
+leaves is part of the error its covariance must cover (noise `learned:<variant>`). The graph's bias
+states take a constant from it, so each network is also scored less its mean error against the
+truth over the recording (`learned:<variant> less mean`).
 
 Writes reports/bench_imu_nees.md and .csv.
 """
@@ -46,6 +48,7 @@ def block_nees(e: np.ndarray, cov: np.ndarray) -> dict[str, np.ndarray]:
 def main() -> None:
     import layout
     import _stage
+    from bench_icp_drift import ideal_imu
     from kiss_imu import lie
     from kiss_imu.config import load_params
     from kiss_imu.imu import preintegrate_stream
@@ -83,6 +86,7 @@ def main() -> None:
         g = np.array([0.0, 0.0, -params.pgo.gravity])
         Rit = np.swapaxes(R[:-1], 1, 2)
         streams = {name: (gyro, acc, model.eta, bias[:-1], model) for name, model in models.items()}
+        true = ideal_imu(truth, t_imu, 0.0, 0.0, np.random.default_rng(0), biases=False)  # rate, specific force
         for variant in ("plain", "gmm", "supervised"):
             path = layout.model_dir(info.dataset, variant) / "model.pt"
             if path.exists():
@@ -90,6 +94,9 @@ def main() -> None:
                 sigma, eta = infer_stream(net, np.hstack([gyro, acc]))
                 m = np.hstack([gyro, acc]) + sigma
                 streams[f"learned:{variant}"] = (m[:, :3], m[:, 3:], eta, None, None)
+                # Less its mean error against the truth: what the graph's bias states can take from it.
+                c = m - (m - true).mean(0)
+                streams[f"learned:{variant} less mean"] = (c[:, :3], c[:, 3:], eta, None, None)
         for name, (gyro_s, acc_s, eta_s, bias_s, model) in streams.items():
             pre = preintegrate_stream(t_imu, gyro_s, acc_s, t[:-1], t[1:], eta=eta_s, bias=bias_s,
                                       integration=params.pgo.integration, jacobians=False)
@@ -114,7 +121,8 @@ def main() -> None:
           "noise: `model` = datasets.<name>.imu_noise as it is; `recording` = its white noise raised to the "
           "recording's in-motion densities (what the graph uses, pgo.imu_noise); `learned:<variant>` = that "
           "network's corrected IMU under its own learned densities, no bias subtracted (what the adaptive variants "
-          "use). Consistent: mean 1. Command: `.venv/bin/python benchmarks/bench_imu_nees.py`.\n\n"
+          "use); `... less mean`: that IMU less its mean error against the truth (what a constant bias state can "
+          "take from it). Consistent: mean 1. Command: `.venv/bin/python benchmarks/bench_imu_nees.py`.\n\n"
           + df.to_markdown(index=False, floatfmt=".3g") + "\n")
     (REPORTS / "bench_imu_nees.md").write_text(md)
     print(md)
