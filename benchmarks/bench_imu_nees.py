@@ -110,7 +110,7 @@ def main() -> None:
                          "accel_density": model.accel_noise_density if model else float("nan"), "edges": len(e), "rot_mean": n["rot"].mean(),
                          "vel_mean": n["vel"].mean(), "pos_mean": n["pos"].mean(), "all_mean": n["all"].mean(),
                          "rot_median": np.median(n["rot"]), "vel_median": np.median(n["vel"])})
-            print(f"{seq:24s} {name:18s} NEES/dof rot {n['rot'].mean():8.2f} vel {n['vel'].mean():8.2f} "
+            print(f"{seq:24s} {name:28s} NEES/dof rot {n['rot'].mean():8.2f} vel {n['vel'].mean():8.2f} "
                   f"pos {n['pos'].mean():8.2f} all {n['all'].mean():8.2f}", flush=True)
     if not rows:
         raise SystemExit("no simulated sequence with pgo artifacts and truth.parquet: run `dvc repro pgo` first")
