@@ -53,6 +53,7 @@ def main() -> None:
     from kiss_imu.config import load_params
     from kiss_imu.imu import preintegrate_stream
     from kiss_imu.imu import in_motion_densities
+    from kiss_imu.io.artifacts import write_text
     from kiss_imu.io.scans import read_imu
     from kiss_imu.model.network import infer_stream, load_model
 
@@ -115,8 +116,6 @@ def main() -> None:
     if not rows:
         raise SystemExit("no simulated sequence with pgo artifacts and truth.parquet: run `dvc repro pgo` first")
     df = pd.DataFrame(rows)
-    REPORTS.mkdir(exist_ok=True)
-    df.to_csv(REPORTS / "bench_imu_nees.csv", index=False)
     md = ("# NEES per dof of the IMU factors (deltas at the true bias)\n\n"
           "noise: `model` = datasets.<name>.imu_noise as it is; `recording` = its white noise raised to the "
           "recording's in-motion densities (what the graph uses, pgo.imu_noise); `learned:<variant>` = that "
@@ -124,8 +123,9 @@ def main() -> None:
           "use); `... less mean`: that IMU less its mean error against the truth (what a constant bias state can "
           "take from it). Consistent: mean 1. Command: `.venv/bin/python benchmarks/bench_imu_nees.py`.\n\n"
           + df.to_markdown(index=False, floatfmt=".3g") + "\n")
-    (REPORTS / "bench_imu_nees.md").write_text(md)
     print(md)
+    write_text(md, REPORTS / "bench_imu_nees.md")  # atomic, like every other benchmark's report
+    write_text(df.to_csv(index=False), REPORTS / "bench_imu_nees.csv")
 
 
 if __name__ == "__main__":
