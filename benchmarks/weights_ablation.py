@@ -11,6 +11,9 @@ learned covariance at the ground-truth states: mean NEES per dof of each block (
 < 1 = the network predicts more noise than there is), the residuals' autocorrelation at lags
 of 1, 5 and 20 intervals (0.1, 0.5, 2 s: per-interval information assumes 0), and the
 largest |mean| / standard error over the axes (> 3: a bias left in the corrected IMU).
+Where the evaluate stage has LiDAR outage spans (evaluate.outages / auto_outages), each graph is
+solved again with those spans' ICP edges withheld, and its APE inside the spans is a second table;
+the `baseline` row (raw IMU, fixed information) is the reference of both.
 Writes reports/weights_ablation.md and .csv.
 """
 
@@ -55,6 +58,7 @@ def sequence_rows(params, seq: str, network: str) -> dict | None:
     import layout
     from kiss_imu.eval.fusion import fuse
     from kiss_imu.eval.metrics import Trajectory, ape_errors, ground_truth_states
+    from kiss_imu.eval.outages import in_outage_ape, spans_ns, withheld_edges
     from kiss_imu.imu import covered_span, preintegrate_stream
     from scipy.spatial.transform import Rotation
 
@@ -69,15 +73,30 @@ def sequence_rows(params, seq: str, network: str) -> dict | None:
     noise = _stage.imu_noise(params, seq)
     base = ev.weights_for("adaptive", params)
     fixed = ev.weights_for("fixed", params)
+    # the evaluate stage's outage spans for this sequence (none on most training sequences)
+    spans = spans_ns(ev.outage_plan(params, seq, t_imu, edges).spans_s, int(t_imu[0]))
+    withheld = withheld_edges(edges.t_i_ns, edges.t_j_ns, spans) if len(spans) else None
     row = {"sequence": seq, "role": info.role, "network": network}
+
+    def score(key, g, a, w, **kw):
+        """APE of the whole-sequence graph, and in-outage APE of the graph with the spans withheld."""
+        for mask, col in ((None, f"ape_{key}_m"), (withheld, f"in_outage_{key}_m")):
+            if col.startswith("in_outage") and mask is None:
+                row[col] = float("nan")
+                continue
+            res = fuse(t_imu, g, a, edges, noise, w, withheld=mask, solver=ev.solver_for(params), **kw)
+            est = Trajectory(res.t_ns, res.p, Rotation.from_matrix(res.R).as_quat(), "est")
+            errs = ape_errors(gt, est, "origin", params.evaluate.max_time_diff_s)
+            row[col] = errs.mean if mask is None else in_outage_ape(errs, spans)
+
+    # the raw IMU with fixed information, the `baseline` variant: the reference of both columns
+    score("baseline", imu[:, :3], imu[:, 3:], fixed)
     for icp in ("fixed", "adaptive"):
         for imu_mode in ("fixed", "adaptive"):
             w = type(base)(**{**base.__dict__, "w_icp": fixed.w_icp, "w_rot": fixed.w_rot, "w_vel": fixed.w_vel,
                               "w_pos": fixed.w_pos, "icp": icp, "imu": imu_mode})
-            res = fuse(t_imu, gyro, acc, edges, noise, w, eta=eta, solver=ev.solver_for(params),
-                       bias_prior_scale=params.pgo.learned_bias_prior_scale)
-            est = Trajectory(res.t_ns, res.p, Rotation.from_matrix(res.R).as_quat(), "est")
-            row[f"ape_icp_{icp}_imu_{imu_mode}_m"] = ape_errors(gt, est, "origin", params.evaluate.max_time_diff_s).mean
+            score(f"icp_{icp}_imu_{imu_mode}", gyro, acc, w, eta=eta,
+                  bias_prior_scale=params.pgo.learned_bias_prior_scale)
     # the edges the IMU covers, integrated as the graph does (pgo.integration)
     covered = edges.subset(covered_span(t_imu, edges.t_i_ns, edges.t_j_ns, seq))
     pre = preintegrate_stream(t_imu, gyro, acc, covered.t_i_ns, covered.t_j_ns, eta=eta,
@@ -99,10 +118,15 @@ def main() -> None:
         raise SystemExit("no sequence with ground truth and a trained network: run `dvc repro` first")
     df = pd.DataFrame(rows)
     ape = df[["sequence", "role"] + [c for c in df.columns if c.startswith("ape_")]]
+    outage = df[["sequence", "role"] + [c for c in df.columns if c.startswith("in_outage_")]].dropna(
+        subset=[c for c in df.columns if c.startswith("in_outage_")], how="all")
     cal = df[["sequence"] + [c for c in df.columns if c.startswith(("nees", "autocorr", "bias"))]]
     md = (f"# Weights ablation: fixed vs adaptive ICP / IMU information (network `{args.network}`)\n\n"
           "APE in m, first pose aligned. icp_adaptive_imu_adaptive is the `full` variant; "
-          "icp_fixed_imu_fixed is `gmm` for the gmm network.\n\n" + ape.to_markdown(index=False, floatfmt=".3f")
+          "icp_fixed_imu_fixed is `gmm` for the gmm network; baseline is the raw IMU with fixed information.\n\n"
+          + ape.to_markdown(index=False, floatfmt=".3f")
+          + "\n\nAPE inside the evaluate stage's LiDAR outage spans (the same graphs with the spans' ICP edges "
+          "withheld), m:\n\n" + outage.to_markdown(index=False, floatfmt=".3f")
           + "\n\nCalibration of the learned covariance at the ground-truth states (nees: mean NEES per dof, "
           "1 = calibrated; autocorr at lags of 1/5/20 intervals; bias_max_z: largest |mean|/SE over the axes).\n\n"
           + cal.set_index("sequence").T.to_markdown(floatfmt=".3g") + "\n\nReproduce: `.venv/bin/python benchmarks/weights_ablation.py`\n")
