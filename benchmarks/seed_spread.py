@@ -1,6 +1,6 @@
 """Is `gmm` better than `plain` beyond training noise? Retrain both with several seeds.
 
-    .venv/bin/python benchmarks/seed_spread.py [--seeds 0 1 2 3]   # after `dvc repro`
+    .venv/bin/python benchmarks/seed_spread.py [--seeds 0 1 2 3] [--datasets NAME ...]   # after `dvc repro`
 
 For every dataset: the train stage's own code (stages/train.py) trains `plain` and `gmm` on the
 pipeline's pseudo-labels with train.seed = each seed (models go to a temporary directory; the
@@ -94,6 +94,7 @@ def unseen_rpe_mm(params, dataset: str, variant: str, rare: float = np.inf) -> d
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
+    ap.add_argument("--datasets", nargs="+", default=None, help="datasets to retrain (default: all of params.yaml)")
     ap.add_argument("--rare-quantile", type=float, default=0.95,
                     help="training-set quantile of the per-interval rotation rate above which an unseen interval is rare")
     args = ap.parse_args()
@@ -103,10 +104,14 @@ def main() -> None:
     from kiss_imu.io.artifacts import write_text
 
     base = load_params(ROOT / "params.yaml")
+    datasets = args.datasets or base.dataset_names
+    unknown = sorted(set(datasets) - set(base.dataset_names))
+    if unknown:
+        raise SystemExit(f"--datasets {unknown}: not in params.yaml; expected some of {base.dataset_names}")
     rows, weights_note = [], []
     with tempfile.TemporaryDirectory(prefix="seed_spread.") as tmp:
         layout.MODELS = Path(tmp)  # retrained models stay out of the pipeline's models/
-        for dataset in base.dataset_names:
+        for dataset in datasets:
             rare = rare_rate(base, dataset, args.rare_quantile)
             n_rare, n_all, ratio, share = rare_weight(base, dataset, rare)
             weights_note.append(f"{dataset}: {n_rare} of {n_all} training windows rare, {ratio:.1f}x the others' "
