@@ -78,16 +78,16 @@ def sequence_rows(params, seq: str, network: str) -> dict | None:
     withheld = withheld_edges(edges.t_i_ns, edges.t_j_ns, spans) if len(spans) else None
     row = {"sequence": seq, "role": info.role, "network": network}
 
+    def errors(g, a, w, mask, kw):
+        res = fuse(t_imu, g, a, edges, noise, w, withheld=mask, solver=ev.solver_for(params), **kw)
+        est = Trajectory(res.t_ns, res.p, Rotation.from_matrix(res.R).as_quat(), "est")
+        return ape_errors(gt, est, "origin", params.evaluate.max_time_diff_s)
+
     def score(key, g, a, w, **kw):
         """APE of the whole-sequence graph, and in-outage APE of the graph with the spans withheld."""
-        for mask, col in ((None, f"ape_{key}_m"), (withheld, f"in_outage_{key}_m")):
-            if col.startswith("in_outage") and mask is None:
-                row[col] = float("nan")
-                continue
-            res = fuse(t_imu, g, a, edges, noise, w, withheld=mask, solver=ev.solver_for(params), **kw)
-            est = Trajectory(res.t_ns, res.p, Rotation.from_matrix(res.R).as_quat(), "est")
-            errs = ape_errors(gt, est, "origin", params.evaluate.max_time_diff_s)
-            row[col] = errs.mean if mask is None else in_outage_ape(errs, spans)
+        row[f"ape_{key}_m"] = errors(g, a, w, None, kw).mean
+        row[f"in_outage_{key}_m"] = float("nan") if withheld is None else in_outage_ape(errors(g, a, w, withheld, kw),
+                                                                                        spans)
 
     # the raw IMU with fixed information, the `baseline` variant: the reference of both columns
     score("baseline", imu[:, :3], imu[:, 3:], fixed)
