@@ -145,6 +145,7 @@ def sequence_rows(params, seq: str, seed: int) -> list[dict]:
     from kiss_imu.eval.lidar_only import chain_poses
     from kiss_imu.graph.scan_errors import _whitened
     from kiss_imu.graph.sequence import _block_scaled
+    from kiss_imu.graph.variance import scale_vector
 
     t_imu, imu, edges, gt = ev.sequence_inputs(params, seq)
     if gt is None or edges.info is None:
@@ -152,8 +153,12 @@ def sequence_rows(params, seq: str, seed: int) -> list[dict]:
     noise, max_diff = _stage.imu_noise(params, seq), params.evaluate.max_time_diff_s
     res, chain = _solve_and_chain(params, seq, t_imu, imu, edges, noise)
     sc = res.summary
-    if "variance_scale_scan_rot" not in sc:  # pgo.icp_errors: edge
+    if "scan_split" not in sc:  # pgo.icp_errors: edge
         return []
+    # per-row variance factors (the rotation's groups may split it: pgo.icp_rotation_groups)
+    factors = {k[len("variance_scale_"):]: v for k, v in sc.items() if k.startswith("variance_scale_")}
+    groups = [(a, np.array(rows)) for a, rows in sc["variance_groups"].items()]
+    scale = {pre: scale_vector(factors, pre, groups) for pre in ("icp", "scan")}
     # truth: the errors of the edges the graph uses, whitened with their registration information
     gt_nodes = ground_truth_states(gt, edges.t_nodes)
     T_gt = np.tile(np.eye(4), (len(edges.t_nodes), 1, 1))
@@ -172,16 +177,15 @@ def sequence_rows(params, seq: str, seed: int) -> list[dict]:
         rows.append({"sequence": seq, "block": name, "edges": int(use.sum()), "s_truth": s,
                      "lag1_truth": float((a * b).sum() / (0.5 * ((a * a).sum() + (b * b).sum()))),
                      **{f"V{L}/Ls": r for L, r in ratios.items()},
-                     "s_w_model": sc[f"variance_scale_icp_{name}"], "s_n_model": sc[f"variance_scale_scan_{name}"],
+                     "s_w_model": float(scale["icp"][blk].mean()), "s_n_model": float(scale["scan"][blk].mean()),
                      "lag1_model": sc["scan_split"][name]["lag1"],
-                     "drift_ratio": sc[f"variance_scale_icp_{name}"] / (ratios[L_max] * s)})
+                     "drift_ratio": float(scale["icp"][blk].mean()) / (ratios[L_max] * s)})
     # synthetic edges at the graph's own final variances
-    scale = lambda pre: [sc[f"variance_scale_{pre}_rot"]] * 3 + [sc[f"variance_scale_{pre}_trans"]] * 3  # noqa: E731
     cov = np.linalg.inv(np.where(use[:, None, None], edges.info, np.eye(6)))
     pg = params.pgo  # edges without an information: the graph's fallback sigmas
     cov[~use] = np.diag(np.repeat([pg.icp_fallback_sigma_rot ** 2, pg.icp_fallback_sigma_trans ** 2], 3))
-    cov_edge = _block_scaled(cov, [1.0 / v for v in scale("icp")])
-    cov_scan = _block_scaled(np.concatenate([cov[:1], cov]), [1.0 / v for v in scale("scan")])
+    cov_edge = _block_scaled(cov, 1.0 / scale["icp"])
+    cov_scan = _block_scaled(np.concatenate([cov[:1], cov]), 1.0 / scale["scan"])
     synth = replace(edges, T=model_edges(T_gt, cov_scan, cov_edge, np.random.default_rng(seed)))
     res_s, chain_s = _solve_and_chain(params, seq, t_imu, imu, synth, noise)
     # the real errors without their drift: the chain's own pose errors, less their running mean over

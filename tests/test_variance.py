@@ -45,30 +45,63 @@ def _circle_recording(T=30.0, rate=200, w=0.3, r=5.0):
     return t, gyro, acc, R[k], p[k], t[k]
 
 
-def test_icp_variance_factors_recover_a_known_miscalibration():
-    """Edges 4x (rotation) and 2x (translation) noisier than their information says: the estimated
-    variance factors read about 16 and 4 (no ground truth used), and the IMU keeps its model."""
-    rng = np.random.default_rng(1)
+def _miscalibrated_circle(rng, actual, Q=np.eye(3)):
+    """The circle recording with edges whose errors have per-axis sigmas `actual` [rot(3), trans(3)]
+    while their information claims 1e-3 / 1e-2, all in an IMU frame mounted with rotation Q (IMU
+    axes in the frame of _circle_recording, whose z is vertical)."""
     t, gyro, acc, R, p, t_scan = _circle_recording()
     T = np.tile(np.eye(4), (len(t_scan), 1, 1))
     T[:, :3, :3], T[:, :3, 3] = R, p
     rel = np.linalg.inv(T[:-1]) @ T[1:]
-    claimed = np.r_[[1e-3] * 3, [1e-2] * 3]  # what the information says
-    actual = claimed * np.r_[[4.0] * 3, [2.0] * 3]
+    claimed = np.r_[[1e-3] * 3, [1e-2] * 3]
     Z = rel @ lie.se3_exp(rng.normal(size=(len(rel), 6)) * actual)
-    info = np.broadcast_to(np.diag(claimed ** -2.0), (len(Z), 6, 6)).copy()
+    M = np.eye(4)
+    M[:3, :3] = Q
+    Z = np.linalg.inv(M) @ Z @ M  # the same relative poses between frames mounted with Q
+    info = np.broadcast_to(np.diag(claimed ** -2.0), (len(Z), 6, 6)).copy()  # isotropic per block: frame-free
     edges = Edges(t_scan[:-1], t_scan[1:], Z, np.full(len(Z), 0.8), np.ones(len(Z), bool), info)
-    exact = ImuNoise(1e-5, 1e-6, 1e-4, 1e-5, 1e-3, 1e-2)
-    edge_model = Solver(robust="none", variance_estimation=6, icp_errors="edge")
-    res = solve_sequence(t, gyro, acc, edges, exact, Weights("fixed"), solver=edge_model)
+    return t, gyro @ Q, acc @ Q, edges
+
+
+EXACT = ImuNoise(1e-5, 1e-6, 1e-4, 1e-5, 1e-3, 1e-2)
+
+
+def test_icp_variance_factors_recover_a_known_miscalibration():
+    """Edges 4x (rotation) and 2x (translation) noisier than their information says: the estimated
+    variance factors read about 16 and 4 (no ground truth used), and the IMU keeps its model."""
+    t, gyro, acc, edges = _miscalibrated_circle(np.random.default_rng(1), np.r_[[4e-3] * 3, [2e-2] * 3])
+    edge_model = Solver(robust="none", variance_estimation=6, icp_errors="edge", icp_rotation_groups="one")
+    res = solve_sequence(t, gyro, acc, edges, EXACT, Weights("fixed"), solver=edge_model)
     s = res.summary
     assert 16 / 1.3 < s["variance_scale_icp_rot"] < 16 * 1.3
     assert 4 / 1.3 < s["variance_scale_icp_trans"] < 4 * 1.3
     assert "variance_scale_imu_rot" not in s
     # without the estimation the same graph trusts the edges 16x / 4x too much
-    plain = solve_sequence(t, gyro, acc, edges, exact, Weights("fixed"),
+    plain = solve_sequence(t, gyro, acc, edges, EXACT, Weights("fixed"),
                            solver=replace(edge_model, variance_estimation=0))
     assert plain.summary["variance_scale_icp_rot"] == 1.0
+
+
+@pytest.mark.parametrize("vertical", [2, 1, 0])
+def test_tilt_and_yaw_scales_are_told_apart_about_the_vertical_imu_axis(vertical):
+    """Roll and pitch 4x noisier than claimed, yaw as claimed (a sparse LiDAR's ring locking): the
+    tilt_yaw groups read about 16 and 1, whichever IMU axis is mounted vertical (the y case has
+    non-contiguous tilt rows); one shared rotation scale reads their mean and over-weights the tilt
+    error onto yaw."""
+    base = np.eye(3)
+    Q = base[:, [(vertical + 1) % 3, (vertical + 2) % 3, vertical]].T  # IMU axis `vertical` = the circle's z
+    actual = np.r_[4e-3, 4e-3, 1e-3, [1e-2] * 3]
+    t, gyro, acc, edges = _miscalibrated_circle(np.random.default_rng(2), actual, Q)
+    solver = Solver(robust="none", variance_estimation=8, icp_errors="edge")
+    s = solve_sequence(t, gyro, acc, edges, EXACT, Weights("fixed"), solver=solver).summary
+    assert s["variance_groups"]["yaw"] == [vertical], s["variance_groups"]
+    assert sorted(s["variance_groups"]["tilt"]) == sorted({0, 1, 2} - {vertical})
+    assert 16 / 1.3 < s["variance_scale_icp_tilt"] < 16 * 1.3, s
+    assert 1 / 1.3 < s["variance_scale_icp_yaw"] < 1 * 1.3, s
+    assert 1 / 1.3 < s["variance_scale_icp_trans"] < 1 * 1.3, s
+    one = solve_sequence(t, gyro, acc, edges, EXACT, Weights("fixed"),
+                         solver=replace(solver, icp_rotation_groups="one")).summary
+    assert 33 / 3 / 1.3 < one["variance_scale_icp_rot"] < 33 / 3 * 1.3, one
 
 
 CLAIMED = np.r_[[1e-3] * 3, [1e-2] * 3]  # what each edge's registration information says
@@ -111,7 +144,7 @@ def test_scan_errors_are_told_apart_from_edge_errors_and_the_scan_model_is_more_
     scan = solve_sequence(t, gyro, acc, edges, noise, Weights("fixed"), solver=solver)
     edge = solve_sequence(t, gyro, acc, edges, noise, Weights("fixed"), solver=replace(solver, icp_errors="edge"))
     s = scan.summary
-    for axis in ("rot", "trans"):
+    for axis in ("tilt", "yaw", "trans"):
         assert 9 / 1.5 < s[f"variance_scale_scan_{axis}"] < 9 * 1.5, s
         assert s[f"variance_scale_icp_{axis}"] < 0.1 * s[f"variance_scale_scan_{axis}"], s
         # the edge model's single scale explains the differenced jitter, 2 x 9 + 0.09
@@ -131,7 +164,7 @@ def test_scan_error_graph_does_no_harm_on_independent_edge_errors():
     solver = Solver(robust="none", variance_estimation=10, max_iterations=100)
     scan = solve_sequence(t, gyro, acc, edges, noise, Weights("fixed"), solver=solver)
     edge = solve_sequence(t, gyro, acc, edges, noise, Weights("fixed"), solver=replace(solver, icp_errors="edge"))
-    for axis in ("rot", "trans"):
+    for axis in ("tilt", "yaw", "trans"):
         assert scan.summary[f"variance_scale_scan_{axis}"] < 0.01 * scan.summary[f"variance_scale_icp_{axis}"], scan.summary
         assert 9 / 1.5 < edge.summary[f"variance_scale_icp_{axis}"] < 9 * 1.5, edge.summary
     assert _relative_error(scan, T) < 1.02 * _relative_error(edge, T)

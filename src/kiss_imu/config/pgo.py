@@ -29,6 +29,10 @@ class PgoParams(Section):
         "scan", description="error model of the ICP edges: 'scan' = each scan's registration error is a state (a "
         "scan-error factor per node) that the two edges meeting there share with opposite signs, plus each edge's "
         "own; 'edge' = independent per edge (docs/math.md, 'Scan errors')")
+    icp_rotation_groups: Literal["tilt_yaw", "one"] = Field(
+        "tilt_yaw", description="variance groups of the ICP rotation: 'tilt_yaw' = rotation about the IMU axis "
+        "closest to the vertical (yaw) scaled apart from the other two (tilt: a sparse LiDAR's rings lock roll and "
+        "pitch to the ground); 'one' = one rotation scale (docs/math.md, 'Information from sensor models')")
     imu_noise: Literal["recording", "model"] = Field(
         "recording", description="IMU white-noise densities of fixed-weight graphs: 'recording' = the larger of the "
         "dataset's model and what the recording's IMU measures in motion above one LiDAR interval's band "

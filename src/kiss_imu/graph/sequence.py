@@ -16,8 +16,9 @@ then every edge's t_j); edge e joins nodes e and e+1. Per edge:
 The first node has a prior on its state (its yaw fixes the gauge; its roll and pitch only as well as
 the accelerometer's turn-on bias allows) and on its biases (the gyro's measured over a static start
 where there is one, else zero with the unit's turn-on spread). Then, per recording,
-variance-component estimation (graph/variance.py) rescales the ICP rotation and translation
-information so that each group's residuals match its redundancy, and the graph is solved again.
+variance-component estimation (graph/variance.py) rescales the ICP information per group (tilt,
+yaw about the vertical IMU axis, translation; `pgo.icp_rotation_groups`) so that each group's
+residuals match its redundancy, and the graph is solved again.
 Edges the IMU stream does not cover (a recording whose IMU starts late or stops early) are
 trimmed at the ends, logged and counted.
 """
@@ -37,6 +38,7 @@ from kiss_imu.graph.factors import BiasFactors, ImuFactors, PoseFactors, Prior, 
 from kiss_imu.graph.init import initial_states, static_edges
 from kiss_imu.graph.lm import Repreintegration, solve_chain
 from kiss_imu.graph.scan_errors import scan_error_information, scan_error_rms, split_edge_variance
+from kiss_imu.graph.variance import icp_groups, scale_vector
 from kiss_imu.imu import covered_span, in_motion_densities, preintegrate_stream
 from kiss_imu.information import ImuNoise, Repairs, adaptive_icp_information, icp_information, imu_information
 from kiss_imu.information.table import has_information, information_from_table
@@ -161,6 +163,7 @@ class Solver:
     static_rate: float = 0.02
     imu_noise: str = "recording"
     icp_errors: str = "scan"
+    icp_rotation_groups: str = "tilt_yaw"
 
     @classmethod
     def from_params(cls, p) -> "Solver":
@@ -344,15 +347,14 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
     # rotation and translation err by different factors. The IMU keeps its unit's model: its
     # velocity/position residuals have no redundancy (the free velocities absorb them) and its
     # rotation group absorbs ICP's correlated rotation errors (docs/math.md, measured).
-    groups = {"icp": [("icp_rot", slice(0, 3)), ("icp_trans", slice(3, 6))],
-              "scan": [("scan_rot", slice(0, 3)), ("scan_trans", slice(3, 6))]}
+    parts = icp_groups(solver.icp_rotation_groups, init.R[0])
+    groups = {"icp": [(f"icp_{a}", rows) for a, rows in parts], "scan": [(f"scan_{a}", rows) for a, rows in parts]}
     iterations, rounds = 0, []
 
     def solve(scales, start, with_scan):
         nonlocal iterations
-        pf = replace(pose_f, info=_block_scaled(icp_info[ui], [scales["icp_rot"]] * 3 + [scales["icp_trans"]] * 3))
-        sf = None if not with_scan else replace(scan_f, info=_block_scaled(
-            scan_info, [scales["scan_rot"]] * 3 + [scales["scan_trans"]] * 3))
+        pf = replace(pose_f, info=_block_scaled(icp_info[ui], scale_vector(scales, "icp", parts)))
+        sf = None if not with_scan else replace(scan_f, info=_block_scaled(scan_info, scale_vector(scales, "scan", parts)))
         r = solve_chain(t_nodes, start, pf if len(pf) else None, imu_f, prior,
                         variance=groups if solver.variance_estimation > 0 else False, **{**kw, "scan_factors": sf})
         iterations += r.iterations
@@ -377,26 +379,28 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
     # errors, that scale split between the scans and the edges by how the residuals of
     # consecutive edges correlate (graph/scan_errors.py), and the estimation goes on from there:
     # started from equal shares it crawls towards a component near zero.
-    scales = {"icp_rot": 1.0, "icp_trans": 1.0}
+    scales = {f"icp_{a}": 1.0 for a, _ in parts}
     res, scales = estimate(solve(scales, init, False), scales, False)
     split = None
     if scan_f is not None:
-        split = split_edge_variance(pose_f, res.states, _block_scaled(icp_info[ui], [scales["icp_rot"]] * 3
-                                                                       + [scales["icp_trans"]] * 3))
-        scales = {**{f"icp_{a}": scales[f"icp_{a}"] * split[a][1] for a in ("rot", "trans")},
-                  **{f"scan_{a}": scales[f"icp_{a}"] * split[a][0] for a in ("rot", "trans")}}
+        # the lag-one split is read per family (rotation, translation); tilt and yaw share it
+        split = split_edge_variance(pose_f, res.states, _block_scaled(icp_info[ui], scale_vector(scales, "icp", parts)))
+        family = lambda a: "trans" if a == "trans" else "rot"  # noqa: E731
+        scales = {**{f"icp_{a}": scales[f"icp_{a}"] * split[family(a)][1] for a, _ in parts},
+                  **{f"scan_{a}": scales[f"icp_{a}"] * split[family(a)][0] for a, _ in parts}}
         res, scales = estimate(solve(scales, res.states, True), scales, True)
     X = res.states
     log.info("%s: ICP %s, IMU %s: %d nodes, %d ICP factors (%d withheld, %d without information), "
-             "ICP variance factors rot %.3g trans %.3g, cost %.4g in %d iterations (%s), %d IMU factors integrated "
+             "ICP variance factors %s, cost %.4g in %d iterations (%s), %d IMU factors integrated "
              "again", source, icp_mode, imu_mode, len(t_nodes), len(ui), int(withheld.sum()), missing,
-             scales["icp_rot"], scales["icp_trans"], res.cost, iterations,
+             " ".join(f"{g} {v:.3g}" for g, v in scales.items() if g.startswith("icp_")), res.cost, iterations,
              "converged" if res.converged else "NOT converged", res.repreintegrated)
     repairs = {**Repairs(r_icp.nan_overlap, r_imu.floored_covariances).as_dict(), "icp_without_information": missing,
                "edges_trimmed_start": trimmed[0], "edges_trimmed_end": trimmed[1]}
     summary = {"nodes": int(len(t_nodes)), "icp_factors": int(len(ui)), "icp_failed": int((~edges.ok).sum()),
                "icp_degenerate_used": int((usable & ~edges.ok).sum()), "imu_factors": int(n_edges), "edges_trimmed": int(sum(trimmed)), "static_start_s": T_static,
                **{f"variance_scale_{g}": v for g, v in scales.items()},
+               "variance_groups": {a: [int(r) for r in rows] for a, rows in parts},
                "variance_rounds": rounds,
                **({} if split is None else {"scan_split": {a: {"lag1": v[2], "scan": v[0], "edge": v[1]}
                                                            for a, v in split.items()},

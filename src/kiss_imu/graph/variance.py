@@ -19,7 +19,35 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["chain_covariances", "group_statistics"]
+__all__ = ["chain_covariances", "group_statistics", "icp_groups", "scale_vector", "ROTATION_GROUPS"]
+
+ROTATION_GROUPS = ("tilt_yaw", "one")
+
+
+def icp_groups(rotation_groups: str, R0: np.ndarray) -> list[tuple[str, np.ndarray]]:
+    """[(name, residual rows)] of the ICP variance groups, rows of [rot(3), trans(3)] (IMU frame).
+
+    'one': rotation and translation. 'tilt_yaw': rotation about the IMU axis closest to the vertical
+    at the first node (R0, IMU to world) is a group of its own ('yaw'), the other two axes another
+    ('tilt'). They err for different reasons: a sparse LiDAR's rings lock roll and pitch to the
+    ground (errors far above the registration's claim, correlated over many scans), while yaw comes
+    from the scene's vertical structure; one shared scale would hand yaw the tilt's error and leave
+    the gyro's bias unchecked about the one axis that gravity does not observe (docs/math.md)."""
+    trans = ("trans", np.arange(3, 6))
+    if rotation_groups == "one":
+        return [("rot", np.arange(3)), trans]
+    if rotation_groups != "tilt_yaw":
+        raise ValueError(f"rotation_groups = {rotation_groups!r}: expected one of {ROTATION_GROUPS}")
+    k = int(np.argmax(np.abs(np.asarray(R0)[2, :])))  # the world vertical in IMU coordinates: R0's third row
+    return [("tilt", np.setdiff1d(np.arange(3), [k])), ("yaw", np.array([k])), trans]
+
+
+def scale_vector(scales: dict[str, float], prefix: str, groups) -> np.ndarray:
+    """(6,) per-row variance factors from {prefix_group: factor} over the groups' rows."""
+    v = np.ones(6)
+    for name, rows in groups:
+        v[rows] = scales[f"{prefix}_{name}"]
+    return v
 
 
 def chain_covariances(diag: np.ndarray, upper: np.ndarray):
@@ -63,7 +91,7 @@ def group_statistics(terms, weights, diag, upper, blocks: dict | None = None) ->
             Cij = np.where((i < j)[:, None, None], up, np.swapaxes(up, 1, 2))[:, ci, cj]
             Cjj = C[j][:, cj, cj]
         for group, rows in blocks.get(name, [(name, slice(None))]):
-            O = info[:, rows, rows]
+            O = info[:, rows][:, :, rows]  # rows may be an index array: two fancy indices would pair up
             rb, Jib = r[:, rows], Ji[:, rows]
             chi2 = float((w * np.einsum("ea,eab,eb->e", rb, O, rb)).sum())
             # tr(O J C J^T) with J C J^T = Ji C_ii Ji^T + Ji C_ij Jj^T + (.)^T + Jj C_jj Jj^T
