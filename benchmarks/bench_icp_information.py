@@ -10,7 +10,9 @@ For every sequence of params.yaml with an icp artifact (data/icp/...) and ground
 (flagged edges with an information are listed apart, for reference) and its normalised
 estimation error squared under that information, per degree of freedom:
 all six (eps^T I eps / 6), rotation and translation (each under its MARGINAL covariance, the 3x3
-block of I^-1: eps_r^T (I^-1)_rr^-1 eps_r / 3). A consistent information reads near 1 (mean 1; the
+block of I^-1: eps_r^T (I^-1)_rr^-1 eps_r / 3), and the rotation split as the pose graph's variance
+groups split it (pgo.icp_rotation_groups): yaw about the IMU axis closest to the vertical of the
+ground truth's first pose, tilt about the other two. A consistent information reads near 1 (mean 1; the
 median of chi2_k / k is 0.79 for k = 3 and 0.89 for k = 6); > 1 is over-confident. It reads the
 model as the icp stage wrote it: nothing here is tuned. Also per sequence: the median residual
 std (p2p_sigma) and inlier count, the median translation error and the median 1-sigma radius the
@@ -32,14 +34,18 @@ sys.path.insert(0, str(ROOT / "stages"))
 REPORTS = ROOT / "reports"
 
 
+def marginal_nees(eps: np.ndarray, cov: np.ndarray, rows) -> np.ndarray:
+    """Per-edge NEES / dof of the rows `rows` of errors (E, 6) under their marginal covariance."""
+    rows = np.asarray(rows)
+    e, C = eps[:, rows], cov[:, rows][:, :, rows]
+    return np.einsum("ei,ei->e", e, np.linalg.solve(C, e[..., None])[..., 0]) / len(rows)
+
+
 def nees(eps: np.ndarray, info: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-edge NEES / dof (rotation 3, translation 3, all 6) of errors (E, 6) under informations (E, 6, 6)."""
     cov = np.linalg.inv(info)
-    er, et = eps[:, :3], eps[:, 3:]
-    n_rot = np.einsum("ei,ei->e", er, np.linalg.solve(cov[:, :3, :3], er[..., None])[..., 0]) / 3
-    n_trans = np.einsum("ei,ei->e", et, np.linalg.solve(cov[:, 3:, 3:], et[..., None])[..., 0]) / 3
     n_all = np.einsum("ei,eij,ej->e", eps, info, eps) / 6
-    return n_rot, n_trans, n_all
+    return marginal_nees(eps, cov, range(3)), marginal_nees(eps, cov, range(3, 6)), n_all
 
 
 def edge_eps(edges: pd.DataFrame, gt: pd.DataFrame) -> np.ndarray:
@@ -59,7 +65,9 @@ def edge_eps(edges: pd.DataFrame, gt: pd.DataFrame) -> np.ndarray:
 def main() -> None:
     import layout
     from kiss_imu.config import load_params
+    from kiss_imu.graph.variance import icp_groups
     from kiss_imu.io.artifacts import read_frame_checked, write_text
+    from kiss_imu.lie import quat_to_matrix
     from kiss_imu.lidar.accuracy import POSE
     from kiss_imu.lidar.information import INFO_COLUMNS, INLIERS_COLUMN, SIGMA_COLUMN, information_from_table
 
@@ -81,9 +89,13 @@ def main() -> None:
                 continue
             eps = edge_eps(edges[use], gt)
             n_rot, n_trans, n_all = nees(eps, info[use])
+            groups = dict(icp_groups("tilt_yaw", quat_to_matrix(gt[POSE[3:]].to_numpy(np.float64)[0])))
+            cov = np.linalg.inv(info[use])
+            n_tilt, n_yaw = (marginal_nees(eps, cov, groups[g]) for g in ("tilt", "yaw"))
             rows.append({"sequence": key, "edges": subset, "n": int(use.sum()),
                          "no_info": int(((ok if subset == "ok" else ~ok) & ~finite).sum()),
                          "rot_median": np.median(n_rot), "rot_mean": np.mean(n_rot),
+                         "tilt_mean": np.mean(n_tilt), "yaw_mean": np.mean(n_yaw),
                          "trans_median": np.median(n_trans), "trans_mean": np.mean(n_trans),
                          "all_median": np.median(n_all), "all_mean": np.mean(n_all),
                          "p2p_sigma_median_cm": 100 * np.median(edges[SIGMA_COLUMN][use]),
