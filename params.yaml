@@ -258,7 +258,7 @@ pgo:
   imu_noise: recording
   repreintegrate_gyro: 0.001
   repreintegrate_acc: 0.01
-  learned_bias_prior_scale: 0.5
+  learned_bias_prior_scale: 1.0
   static_speed: 0.05
   static_rate: 0.02
   prior_rot: 10000.0

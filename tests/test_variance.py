@@ -86,8 +86,7 @@ def test_icp_variance_factors_recover_a_known_miscalibration():
 def test_tilt_and_yaw_scales_are_told_apart_about_the_vertical_imu_axis(vertical):
     """Roll and pitch 4x noisier than claimed, yaw as claimed (a sparse LiDAR's ring locking): the
     tilt_yaw groups read about 16 and 1, whichever IMU axis is mounted vertical (the y case has
-    non-contiguous tilt rows); one shared rotation scale reads their mean and over-weights the tilt
-    error onto yaw."""
+    non-contiguous tilt rows); one shared rotation scale reads their mean, (16 + 16 + 1) / 3."""
     base = np.eye(3)
     Q = base[:, [(vertical + 1) % 3, (vertical + 2) % 3, vertical]].T  # IMU axis `vertical` = the circle's z
     actual = np.r_[4e-3, 4e-3, 1e-3, [1e-2] * 3]

@@ -15,7 +15,7 @@ icp_rotation_groups: tilt_yaw  # ICP rotation variance groups: tilt_yaw (yaw abo
 imu_noise: recording # IMU white noise: max(model, the recording's in-motion densities) | model (docs/math.md)
 repreintegrate_gyro: 0.001  # rad/s: integrate an IMU factor again once its gyro bias moved this far
 repreintegrate_acc: 0.01    # m/s^2: the same for the accelerometer bias
-learned_bias_prior_scale: 0.5  # a learned IMU correction leaves a residual bias: its prior = turn-on spread x this
+learned_bias_prior_scale: 1.0  # residual-bias prior of graphs on a learned correction = turn-on spread x this (docs/math.md)
 static_speed: 0.05   # m/s: leading edges slower than this (and static_rate) are the static start
 static_rate: 0.02    # rad/s
 prior_rot: 10000.0   # first node's attitude [1/rad^2]

@@ -40,7 +40,7 @@ class PgoParams(Section):
     repreintegrate_gyro: float = Field(1e-3, gt=0, le=1.0, description="integrate an IMU factor again when its gyro "
                                        "bias estimate moved this far [rad/s] from the one it was integrated with")
     repreintegrate_acc: float = Field(1e-2, gt=0, le=10.0, description="the same for the accelerometer bias [m/s^2]")
-    learned_bias_prior_scale: float = Field(0.5, gt=0, le=10.0, description="graphs with a learned IMU correction "
+    learned_bias_prior_scale: float = Field(1.0, gt=0, le=10.0, description="graphs with a learned IMU correction "
                                             "(training-time refresh, learned variants): the residual bias's prior is the "
                                             "unit's turn-on spread times this")
     static_speed: float = Field(0.05, gt=0, le=1.0, description="a leading edge with ICP motion below this [m/s] and "

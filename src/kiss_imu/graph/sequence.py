@@ -344,7 +344,7 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
               window_prior_info=np.eye(15) * solver.window_prior, scan_factors=scan_f)
     # Variance components per recording, for the ICP factors: their registration information is a
     # white-noise model of errors that are mostly systematic, so its scale is what is unknown;
-    # rotation and translation err by different factors. The IMU keeps its unit's model: its
+    # tilt, yaw and translation err by different factors (graph/variance.py). The IMU keeps its unit's model: its
     # velocity/position residuals have no redundancy (the free velocities absorb them) and its
     # rotation group absorbs ICP's correlated rotation errors (docs/math.md, measured).
     parts = icp_groups(solver.icp_rotation_groups, init.R[0])
