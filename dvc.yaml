@@ -103,8 +103,7 @@ stages:
         - data/refine/pgo/${item.dataset}/${item.role}/${key}.parquet
       params:
         - overlap
-        - pgo
-        - labels
+        - labels  # the source and the overlap rule
       outs:
         - data/labels/${item.dataset}/${item.role}/${key}.parquet
 
@@ -190,6 +189,7 @@ stages:
         - variants
         - trained_variants
         - train.device  # where the networks run
+        - train.learned_bias_prior_scale  # the learned variants' residual-bias prior
       outs:
         - data/eval/${item.dataset}/${item.role}/${key}
 

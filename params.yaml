@@ -258,7 +258,6 @@ pgo:
   imu_noise: recording
   repreintegrate_gyro: 0.001
   repreintegrate_acc: 0.01
-  learned_bias_prior_scale: 1.0
   static_speed: 0.05
   static_rate: 0.02
   prior_rot: 10000.0
@@ -272,10 +271,10 @@ pgo:
   window_prior: 100000000.0
   gravity: 9.81
   init_duration: 1.0
-  deskew_overlap: true
-  selection_z: 2.0
 labels:
   source: pgo
+  deskew_overlap: true
+  selection_z: 2.0
 gmm:
   window_s: 0.2
   features: [gyro_mean_z, gyro_norm_mean, gyro_norm_std, acc_lin_norm_mean, acc_lin_norm_std]
@@ -308,6 +307,7 @@ train:
   min_intervals: 8
   refresh_every: 0
   gravity: 9.81
+  learned_bias_prior_scale: 1.0
   seed: 0
   threads: 1
   device: auto

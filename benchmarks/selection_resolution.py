@@ -15,7 +15,7 @@ spaced edges where both candidates exist are scored with the select stage's own 
 - corr: correlation of the score lead (s_pgo - s_icp) with the error lead (err_icp - err_pgo).
 
 Several `--z` give one err_label / pgo_share column pair each; `--role train` keeps the training
-sequences only: a self-supervised default (pgo.selection_z) may be chosen on their ground truth, never
+sequences only: a self-supervised default (labels.selection_z) may be chosen on their ground truth, never
 on a test sequence's (docs/math.md, "Stage select").
 
 A second table covers every valid label, no scoring: mean errors of ICP, PGO and the label,
@@ -56,7 +56,7 @@ def sequence_row(params, seq: str, n_edges: int, voxel: float, distance: float, 
         return {"sequence": seq, "role": params.sequences[seq].role, "edges": 0}
     pick = both[np.unique(np.linspace(0, len(both) - 1, min(n_edges, len(both))).round().astype(int))]
     df = score_candidates(ScanReader(ext), labels, gt, read_extrinsic(ext), pick, voxel, distance,
-                          params.overlap.max_range, params.pgo.deskew_overlap)
+                          params.overlap.max_range, params.labels.deskew_overlap)
     s = summarize_resolution(df, zs[0])
     cm = {k: 100 * v for k, v in s.items() if k.startswith("mean_err")}
     row = {"sequence": seq, "role": params.sequences[seq].role, "edges": s["edges"],
@@ -105,7 +105,7 @@ def main() -> None:
     ap.add_argument("--edges", type=int, default=80, help="edges scored per sequence")
     ap.add_argument("--voxel", type=float, default=params.overlap.voxel_size, help="overlap voxel size [m]")
     ap.add_argument("--distance", type=float, default=params.overlap.distance, help="overlap distance [m]")
-    ap.add_argument("--z", type=float, nargs="+", default=[params.pgo.selection_z],
+    ap.add_argument("--z", type=float, nargs="+", default=[params.labels.selection_z],
                     help="selection margins in standard errors (one column pair each)")
     ap.add_argument("--role", choices=["all", "train", "test"], default="all", help="sequences of this role only")
     args = ap.parse_args()

@@ -96,7 +96,7 @@ def sequence_rows(params, seq: str, network: str) -> dict | None:
             w = type(base)(**{**base.__dict__, "w_icp": fixed.w_icp, "w_rot": fixed.w_rot, "w_vel": fixed.w_vel,
                               "w_pos": fixed.w_pos, "icp": icp, "imu": imu_mode})
             score(f"icp_{icp}_imu_{imu_mode}", gyro, acc, w, eta=eta,
-                  bias_prior_scale=params.pgo.learned_bias_prior_scale)
+                  bias_prior_scale=params.train.learned_bias_prior_scale)
     # the edges the IMU covers, integrated as the graph does (pgo.integration)
     covered = edges.subset(covered_span(t_imu, edges.t_i_ns, edges.t_j_ns, seq))
     pre = preintegrate_stream(t_imu, gyro, acc, covered.t_i_ns, covered.t_j_ns, eta=eta,

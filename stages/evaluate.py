@@ -222,7 +222,7 @@ def main(params, argv):
             runs = [("", None)] + ([("outage", withheld)] if len(spans) else [])
             for name, mask in runs:
                 fused = fuse(t_imu, gyro, acc, edges, noise, w, eta=eta, withheld=mask, solver=solver,
-                             bias_prior_scale=1.0 if network is None else params.pgo.learned_bias_prior_scale,
+                             bias_prior_scale=1.0 if network is None else params.train.learned_bias_prior_scale,
                              source=f"{seq} {variant}{' ' + name if name else ''}")
                 path = (out / name if name else out) / f"{variant}.tum"
                 write_tum(path, fused.t_ns, fused.p, Rotation.from_matrix(fused.R).as_quat())

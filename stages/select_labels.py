@@ -26,7 +26,7 @@ def main(params: Params, argv: list[str]) -> None:
     ov = params.overlap
     labels, summary = select_sequence(
         reader, edges, nodes, read_extrinsic(extract_dir), ov.voxel_size, ov.distance, ov.max_range,
-        params.pgo.deskew_overlap, params.pgo.selection_z,
+        params.labels.deskew_overlap, params.labels.selection_z,
         progress=lambda it, **kw: tqdm(it, mininterval=2.0, **{**kw, "desc": f"select {key}"}),
         source=params.labels.source)
     write_table(labels, layout.labels_path(params, key))

@@ -111,7 +111,7 @@ def refresh_inputs(params, seq: str, imu) -> label_refresh.RefreshInputs:
     o = params.overlap
     # the select stage's scorer (same scans, deskewing, voxels); it names a node without a scan
     score = EdgeScorer(ScanReader(ext), t[:-1], t[1:], read_extrinsic(ext), o.voxel_size, o.distance, o.max_range,
-                       params.pgo.deskew_overlap)
+                       params.labels.deskew_overlap)
     s_icp, n_icp = np.full(len(T), np.nan), np.zeros(len(T), np.int64)
     if params.labels.source == "select":
         s_icp, n_icp = score.score_all({"icp": (T, ok)})["icp"]
@@ -126,8 +126,8 @@ def make_refresher(params, imus, weight_fns):
     """fit()'s refresh callback: new labels for every training sequence from the network."""
     p, g = params.train, params.pgo
     settings = label_refresh.RefreshSettings(w_icp=g.w_icp,
-                                             solver=Solver.from_params(g), selection_z=g.selection_z,
-                                             bias_prior_scale=g.learned_bias_prior_scale,
+                                             solver=Solver.from_params(g), selection_z=params.labels.selection_z,
+                                             bias_prior_scale=p.learned_bias_prior_scale,
                                              label_anchor=p.label_anchor, label_source=params.labels.source)
     inputs = {seq: refresh_inputs(params, seq, imus[seq]) for seq in imus}
 

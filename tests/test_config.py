@@ -74,3 +74,17 @@ def test_labels_source_defaults_to_pgo_and_rejects_unknown_sources():
     msg = str(err.value)
     assert "labels.source = 'truth'" in msg
     assert all(f"'{s}'" in msg for s in ("select", "pgo", "icp")), msg
+
+
+@pytest.mark.parametrize("key, value, new_place", [
+    ("selection_z", 2.0, "labels.selection_z"), ("deskew_overlap", True, "labels.deskew_overlap"),
+    ("learned_bias_prior_scale", 1.0, "train.learned_bias_prior_scale")])
+def test_keys_moved_out_of_pgo_are_named_with_their_new_place(key, value, new_place):
+    """A params.yaml written before these keys left `pgo` (so that the pgo and refine stages no longer
+    rerun for them) fails naming where each one went, not with a bare unknown-key error."""
+    with pytest.raises(ParamsError) as err:
+        validate_params(dict(_minimal(), pgo={key: value}), source="p.yaml")
+    assert f"pgo.{key} has moved to {new_place}" in str(err.value)
+    section, name = new_place.split(".")
+    p = validate_params(dict(_minimal(), **{section: {name: value}}))
+    assert getattr(getattr(p, section), name) == value

@@ -78,3 +78,26 @@ def test_gitignore_covers_what_make_run_writes(graph):
     res = subprocess.run(["git", "check-ignore", "--no-index", *paths], cwd=ROOT, capture_output=True, text=True)
     ignored = set(res.stdout.split())
     assert ignored == set(paths), sorted(set(paths) - ignored)
+
+
+def _covers(declared, key: str) -> bool:
+    """DVC's rule: a stage that declares `a.b` depends on `a.b` and everything below it."""
+    return any(key == d or key.startswith(d + ".") for d in declared)
+
+
+@pytest.mark.parametrize("key, readers", [
+    # the overlap rule: the select stage and the training-time refresh (and the report's caption)
+    ("labels.selection_z", {"select", "train", "report"}),
+    ("labels.deskew_overlap", {"select", "train", "report"}),
+    # the learned graphs' residual-bias prior: the refresh and evaluate's learned variants
+    ("train.learned_bias_prior_scale", {"train", "evaluate"}),
+    ("train.epochs", {"train"}),
+    # a setting of the graph itself: every stage that solves one
+    ("pgo.w_icp", {"pgo", "refine", "train", "evaluate"}),
+])
+def test_a_param_reruns_only_the_stages_that_read_it(graph, key, readers):
+    """Editing one key marks only its readers as changed (everything else reruns only if their
+    inputs' hashes change): a training-only or select-only key must not rerun pgo and refine."""
+    _, stages = graph
+    direct = {name.split("@")[0] for name, st in stages.items() if _covers(st["params"], key)}
+    assert direct == readers, key

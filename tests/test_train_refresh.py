@@ -155,8 +155,7 @@ def test_train_stage_refreshes_labels_and_records_the_switch_share(tree):
     params = _params(refresh_every=1)
     # The plain comparison (z = 0): these ICP edges are exact off the corrupted ones, so with a
     # margin every tie would go to PGO and the count below would not tell the corrupted edges apart.
-    params = params.model_copy(update={"pgo": params.pgo.model_copy(update={"selection_z": 0.0}),
-                                       "labels": params.labels.model_copy(update={"source": "select"})})
+    params = params.model_copy(update={"labels": params.labels.model_copy(update={"source": "select", "selection_z": 0.0})})
     seq, _ = simulate(duration_s=6.0, acc_bias=(0.05, 0, 0), name="s1")
     st = seq.states
     t = np.r_[st.t_i_ns, st.t_j_ns[-1]]
@@ -207,8 +206,8 @@ def test_train_stage_refreshes_labels_and_records_the_switch_share(tree):
     edges = pd.read_parquet(layout.refined_icp_path(params, "s1")).iloc[2:].reset_index(drop=True)
     o = params.overlap
     sel, _ = select_sequence(ScanReader(ext), edges, nodes, np.eye(4), o.voxel_size, o.distance, o.max_range,
-                             params.pgo.deskew_overlap, 0.0, source="select")
-    assert params.pgo.deskew_overlap and np.isfinite(inp.s_icp).all()
+                             params.labels.deskew_overlap, 0.0, source="select")
+    assert params.labels.deskew_overlap and np.isfinite(inp.s_icp).all()
     np.testing.assert_array_equal(inp.s_icp, sel["s_icp"].to_numpy())
     rel = np.linalg.inv(inp.pgo.poses()[:-1]) @ inp.pgo.poses()[1:]
     np.testing.assert_allclose([inp.score(k, rel[k])[0] for k in range(len(rel))], sel["s_pgo"], atol=1e-12)

@@ -1,4 +1,4 @@
-# Fixed-weight pose graph (paper eq. 6) and pseudo-label selection (docs/math.md).
+# The pose graph (paper eq. 6) of the pgo, refine and evaluate stages (docs/math.md); the overlap rule is in labels/.
 # Information from sensor models (docs/math.md): each ICP edge's registration information, the
 # IMU noise model's propagated covariance (datasets.<name>.imu_noise). w1..w4 are dimensionless
 # multipliers on them (the paper's fixed-weight ablations); 1 = trust the models.
@@ -15,7 +15,6 @@ icp_rotation_groups: tilt_yaw  # ICP rotation variance groups: tilt_yaw (yaw abo
 imu_noise: recording # IMU white noise: max(model, the recording's in-motion densities) | model (docs/math.md)
 repreintegrate_gyro: 0.001  # rad/s: integrate an IMU factor again once its gyro bias moved this far
 repreintegrate_acc: 0.01    # m/s^2: the same for the accelerometer bias
-learned_bias_prior_scale: 1.0  # residual-bias prior of graphs on a learned correction = turn-on spread x this (docs/math.md)
 static_speed: 0.05   # m/s: leading edges slower than this (and static_rate) are the static start
 static_rate: 0.02    # rad/s
 prior_rot: 10000.0   # first node's attitude [1/rad^2]
@@ -29,5 +28,3 @@ window: 0            # N_node; 0 = the whole sequence in one solve
 window_prior: 100000000.0  # ties each window to the previous one
 gravity: 9.81        # m/s^2, world z up
 init_duration: 1.0   # s of the start used for gravity alignment
-deskew_overlap: true # select: deskew scans with each candidate's motion before scoring
-selection_z: 2.0     # select: ICP must lead PGO's overlap by this many standard errors (0 = plain comparison)

@@ -1,4 +1,8 @@
-"""`pgo` section: the fixed-weight pose graph (paper eq. 6) and pseudo-label selection (docs/math.md)."""
+"""`pgo` section: the pose graph (paper eq. 6) of the pgo, refine and evaluate stages (docs/math.md).
+
+Only settings of the graph itself live here: every pgo and refine stage depends on the whole
+section, so a setting that only the select stage or the learned variants read belongs to
+`labels` or `train`, where changing it reruns only the stages it affects."""
 
 from __future__ import annotations
 
@@ -7,6 +11,12 @@ from typing import Literal
 from pydantic import Field, field_validator, model_validator
 
 from kiss_imu.config.base import Section
+
+
+# Keys that left this section, and where they went: a params.yaml written before gets an error naming
+# the new place, not a generic unknown-key error.
+MOVED = {"selection_z": "labels.selection_z", "deskew_overlap": "labels.deskew_overlap",
+         "learned_bias_prior_scale": "train.learned_bias_prior_scale"}
 
 
 class PgoParams(Section):
@@ -40,9 +50,6 @@ class PgoParams(Section):
     repreintegrate_gyro: float = Field(1e-3, gt=0, le=1.0, description="integrate an IMU factor again when its gyro "
                                        "bias estimate moved this far [rad/s] from the one it was integrated with")
     repreintegrate_acc: float = Field(1e-2, gt=0, le=10.0, description="the same for the accelerometer bias [m/s^2]")
-    learned_bias_prior_scale: float = Field(1.0, gt=0, le=10.0, description="graphs with a learned IMU correction "
-                                            "(training-time refresh, learned variants): the residual bias's prior is the "
-                                            "unit's turn-on spread times this")
     static_speed: float = Field(0.05, gt=0, le=1.0, description="a leading edge with ICP motion below this [m/s] and "
                                 "static_rate counts as the static start (gravity and the gyro bias prior)")
     static_rate: float = Field(0.02, gt=0, le=1.0, description="rotation rate bound of the static start [rad/s]")
@@ -63,10 +70,15 @@ class PgoParams(Section):
                                 description="information of the prior tying a window's first node to the previous window")
     gravity: float = Field(9.81, gt=0, le=20, description="gravity magnitude [m/s^2]; world z up")
     init_duration: float = Field(1.0, gt=0, le=60, description="seconds at the start used to align the attitude with gravity")
-    # select stage
-    deskew_overlap: bool = Field(True, description="select: deskew both scans with each candidate's motion before scoring overlap")
-    selection_z: float = Field(2.0, ge=0, le=10, description="select: ICP's overlap must beat PGO's by this many standard "
-                               "errors, else PGO is chosen (0 = the paper's plain comparison)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved(cls, data):
+        moved = sorted(k for k in MOVED if isinstance(data, dict) and k in data)
+        if moved:
+            raise ValueError("; ".join(f"pgo.{k} has moved to {MOVED[k]}" for k in moved)
+                             + ": move it there (it is not a setting of the pose graph; conf/ shows the layout)")
+        return data
 
     @field_validator("window")
     @classmethod

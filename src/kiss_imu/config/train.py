@@ -63,6 +63,9 @@ class TrainParams(Section):
     refresh_every: int = Field(0, ge=0, le=1000,
                                description="re-run PGO + overlap selection with the network every N epochs (0 = never)")
     gravity: float = Field(9.81, gt=0, le=30.0, description="gravity magnitude, m/s^2; world z is up")
+    learned_bias_prior_scale: float = Field(1.0, gt=0, le=10.0, description="graphs with a learned IMU correction "
+                                            "(training-time refresh, learned variants in evaluate): the residual bias's "
+                                            "prior is the unit's turn-on spread times this")
     seed: int = Field(0, ge=0, le=2**31 - 1, description="seed of weight init and batch order")
     threads: int = Field(1, ge=1, le=256, description="torch CPU threads (the pipeline shares few cores)")
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto = cuda when available")

@@ -99,7 +99,7 @@ def labels_section(sequences: list[SequenceInputs], labels_source: str = "") -> 
     tbl = table(["sequence", "role", "labels", "ICP share", "ICP label error [m]", "PGO label error [m]",
                  "rotation error [deg]", "note"], rows, table_id="labels-table")
     rule = {"pgo": "PGO on every edge (labels.source: pgo)", "icp": "ICP on every edge (labels.source: icp)"}.get(
-        labels_source, "ICP where its overlap leads PGO's by pgo.selection_z standard errors, else PGO")
+        labels_source, "ICP where its overlap leads PGO's by labels.selection_z standard errors, else PGO")
     fig = (svg.bar_chart(names, [("ICP", np.array(shares_icp)), ("PGO", np.array(shares_pgo))],
                          f"Pseudo-label source ({rule})", "share of edges", "label-shares")
            if names else missing("The label-source figure", "no pseudo-labels were loaded"))

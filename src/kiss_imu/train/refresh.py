@@ -65,8 +65,8 @@ class RefreshInputs:
 class RefreshSettings:
     w_icp: float = 1.0  # the paper's w1: multiplier on each edge's ICP information
     solver: Solver = Solver()  # the pgo section's solver settings
-    selection_z: float = 2.0  # as pgo.selection_z
-    bias_prior_scale: float = 1.0  # as pgo.learned_bias_prior_scale
+    selection_z: float = 2.0  # as labels.selection_z
+    bias_prior_scale: float = 1.0  # as train.learned_bias_prior_scale
     label_anchor: str = "chain"  # as train.label_anchor: how training states are formed
     label_source: str = "pgo"  # as labels.source: the refresh labels edges as the select stage does
 
