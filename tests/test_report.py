@@ -9,6 +9,7 @@ from scipy import stats
 from scipy.spatial.transform import Rotation
 
 from kiss_imu.config.evaluate import ReportParams
+from kiss_imu.errors import KissImuError
 from kiss_imu.eval.metrics import Trajectory, ape
 from kiss_imu.io.artifacts import write_json, write_table, write_text
 from kiss_imu.io.tum import write_tum
@@ -112,11 +113,24 @@ OFFSET = np.array([2e-4, 0.0, 0.0, 0.0, 0.01, 0.0])  # estimate - truth at the e
 BIAS_COLS = ["bgx", "bgy", "bgz", "bax", "bay", "baz"]
 
 
+def write_truth(folder, t_ns, biases, w=None, f=None, gyro_T=np.eye(3), accel_T=np.eye(3), G=np.zeros((3, 3)),
+                enabled=True):
+    """truth.parquet (biases, true rate and specific force) and the sim.json the simulator writes beside it."""
+    w = np.zeros((len(t_ns), 3)) if w is None else w
+    f = np.tile([0.0, 0.0, 9.81], (len(t_ns), 1)) if f is None else f
+    cols = {"t_ns": t_ns, **dict(zip(BIAS_COLS, biases.T)), **dict(zip(["wx", "wy", "wz"], w.T)),
+            **dict(zip(["fx", "fy", "fz"], f.T))}
+    write_table(pd.DataFrame(cols), folder / "truth.parquet")
+    write_json({"gyro_T": np.asarray(gyro_T).tolist(), "accel_T": np.asarray(accel_T).tolist(),
+                "imu_errors": {"g_sensitivity": np.asarray(G).tolist()}, "imu_errors_enabled": enabled},
+               folder / "sim.json")
+
+
 def write_biases(folder, t_ns, with_truth, offset=OFFSET):
     s = (t_ns - t_ns[0]) * 1e-9
     truth = B0 + DRIFT_B * s[:, None]
     if with_truth:
-        write_table(pd.DataFrame({"t_ns": t_ns, **dict(zip(BIAS_COLS, truth.T))}), folder / "truth.parquet")
+        write_truth(folder, t_ns, truth)
     k = np.arange(5, len(t_ns), 10)  # nodes start after the truth's first sample
     est = truth[k] + offset + np.exp(-s[k])[:, None] * np.array([1e-3, 1e-3, 1e-3, 0.05, 0.05, 0.05])
     write_table(pd.DataFrame({"node": np.arange(len(k), dtype=np.int32), "t_ns": t_ns[k],
@@ -488,6 +502,48 @@ def test_bias_plots_draw_estimate_and_dashed_truth_per_axis(synthetic):
     # the y range spans the estimate's early transient (about 1e-3 rad/s = 1 mrad/s above the truth)
     ticks = [float(v) for v in re.findall(r'text-anchor="end" font-size="11">([-\d.e]+)</text>', fig)]
     assert min(ticks) >= -3 and max(ticks) <= 3 and max(ticks) >= 1
+
+
+def test_true_bias_is_what_a_bias_state_sees_scale_misalignment_and_g_sensitivity_added(tmp_path):
+    """The unit measures w_m = T_g w + G f + b_g, f_m = T_a f + b_a: the recording's mean of
+    (T_g - I) w + G f and (T_a - I) f is indistinguishable from the bias, so it joins the reference."""
+    from kiss_imu.report.build import bias_check
+    from kiss_imu.report.inputs import SequenceInputs, read_biases, read_effective_biases
+
+    rng = np.random.default_rng(3)
+    t = _gt().t_ns
+    b = np.tile(B0, (len(t), 1))
+    w = rng.normal(0, 0.3, (len(t), 3))
+    f = np.array([0.2, -0.1, 9.8]) + rng.normal(0, 1.0, (len(t), 3))
+    Tg = np.eye(3) + rng.normal(0, 5e-3, (3, 3))
+    Ta = np.eye(3) + rng.normal(0, 5e-3, (3, 3))
+    G = rng.normal(0, 3e-4, (3, 3))
+    write_truth(tmp_path, t, b, w, f, Tg, Ta, G)
+    eff = read_effective_biases(tmp_path / "truth.parquet", tmp_path / "sim.json")
+    # sample by sample: the measured minus the scaled truth, averaged, is the effective offset
+    meas_g = w @ Tg.T + f @ G.T + b[:, :3]
+    meas_a = f @ Ta.T + b[:, 3:]
+    np.testing.assert_allclose(eff[BIAS_COLS[:3]].to_numpy()[0], (meas_g - w).mean(0), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(eff[BIAS_COLS[3:]].to_numpy()[0], (meas_a - f).mean(0), rtol=0, atol=1e-12)
+    assert np.linalg.norm(eff[BIAS_COLS[:3]].to_numpy()[0] - B0[:3]) > 1e-3  # far from the additive bias alone
+    # an estimate at the effective bias has no error; the additive truth would have called it one
+    k = np.arange(5, len(t), 10)
+    est = eff[BIAS_COLS].to_numpy()[k]
+    write_table(pd.DataFrame({"node": np.arange(len(k), dtype=np.int32), "t_ns": t[k], **dict(zip(BIAS_COLS, est.T))}),
+                tmp_path / "pgo.parquet")
+    s = SequenceInputs("g", "sim", "test", pgo_biases=read_biases(tmp_path / "pgo.parquet", "pgo"), bias_truth=eff)
+    assert bias_check(s).gyro[0] < 1e-12 and bias_check(s).accel[0] < 1e-12
+    s.bias_truth = read_biases(tmp_path / "truth.parquet", "additive")
+    assert bias_check(s).gyro[2] > 0.2
+    # the error model off: the additive bias, whatever sim.json's matrices say
+    write_truth(tmp_path, t, b, w, f, Tg, Ta, G, enabled=False)
+    off = read_effective_biases(tmp_path / "truth.parquet", tmp_path / "sim.json")
+    np.testing.assert_array_equal(off[BIAS_COLS].to_numpy(), b)
+    # a record without the matrices is named
+    write_json({"gyro_T": [[1.0]], "accel_T": Ta.tolist(), "imu_errors": {}, "imu_errors_enabled": True},
+               tmp_path / "sim.json")
+    with pytest.raises(KissImuError, match=r"sim\.json: expected 3x3 gyro_T"):
+        read_effective_biases(tmp_path / "truth.parquet", tmp_path / "sim.json")
 
 
 def test_bias_claim_fails_and_degenerate_cases(tmp_path):

@@ -20,7 +20,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from kiss_imu.config.train import NetworkParams
-from kiss_imu.io.artifacts import write_table
+from kiss_imu.io.artifacts import write_json, write_table
 from kiss_imu.model.network import build_network, save_model
 
 STAGES = Path(__file__).resolve().parent.parent / "stages"
@@ -75,8 +75,16 @@ def project(tmp_path_factory):
     # IMU biases for the report: the simulator's truth under the sequence's root (params `root: x`) and a pgo
     # node table whose gyro estimate ends 1e-4 rad/s off a 1e-3 rad/s true bias (10 %)
     b0 = {"bgx": 1e-3, "bgy": 0.0, "bgz": 0.0, "bax": 0.02, "bay": 0.0, "baz": -0.01}
-    write_table(pd.DataFrame({"t_ns": imu.t_ns, **{c: np.full(len(imu), v) for c, v in b0.items()}}),
+    # and sim.json beside it: the unit's g-sensitivity adds G f = 1e-5 x 9.81 rad/s to the additive x bias,
+    # so the bias a bias state sees (the reference) is b0
+    motion = {"wx": 0.0, "wy": 0.0, "wz": 0.0, "fx": 0.0, "fy": 0.0, "fz": 9.81}
+    additive = {**b0, "bgx": b0["bgx"] - 9.81e-5}
+    write_table(pd.DataFrame({"t_ns": imu.t_ns, **{c: np.full(len(imu), v) for c, v in {**additive, **motion}.items()}}),
                 root / "x" / "truth.parquet")
+    G = np.zeros((3, 3))
+    G[0, 2] = 1e-5
+    write_json({"gyro_T": np.eye(3).tolist(), "accel_T": np.eye(3).tolist(), "imu_errors": {"g_sensitivity": G.tolist()},
+                "imu_errors_enabled": True}, root / "x" / "sim.json")
     nodes = np.r_[icp.t_i_ns.to_numpy()[:1], icp.t_j_ns.to_numpy()]
     write_table(pd.DataFrame({"node": np.arange(len(nodes), dtype=np.int32), "t_ns": nodes,
                               **{c: np.full(len(nodes), v + (1e-4 if c == "bgx" else 0.0)) for c, v in b0.items()}}),
@@ -163,7 +171,7 @@ def test_evaluate_and_report_stages(project):
     # the pgo stage's bias estimates against the truth found under the sequence's root
     pgo = df[df.variant == "pgo"].set_index("metric").value
     assert pgo["gyro_bias_err_pct"] == pytest.approx(10.0, rel=1e-9)
-    assert pgo["bgx_end_rad_s"] == pytest.approx(1.1e-3, rel=1e-12) and pgo["true_bgx_end_rad_s"] == 1e-3
+    assert pgo["bgx_end_rad_s"] == pytest.approx(1.1e-3, rel=1e-12) and pgo["true_bgx_end_rad_s"] == pytest.approx(1e-3, rel=1e-12)
     assert 'data-figure="bias-gyro-circ"' in html and 'data-figure="bias-accel-circ"' in html
     assert "mrad/s: <b>10.0 %</b>, <span class=\"claim-holds\">holds</span>" in html
     timings = pd.read_csv(root / "reports" / "timings.csv")

@@ -46,7 +46,7 @@ class SequenceInputs:
     outage_trajectories: dict[str, Trajectory] = field(default_factory=dict)
     labels: pd.DataFrame | None = None
     pgo_biases: pd.DataFrame | None = None  # t_ns, bgx..baz per pgo node, sorted by t_ns
-    bias_truth: pd.DataFrame | None = None  # t_ns, bgx..baz per IMU sample (simulator's truth.parquet)
+    bias_truth: pd.DataFrame | None = None  # t_ns, bgx..baz per IMU sample: the simulator's effective bias
     problems: dict[str, str] = field(default_factory=dict)
 
     @property
@@ -103,6 +103,39 @@ def read_biases(path: str | os.PathLike, what: str) -> pd.DataFrame:
     return df.sort_values("t_ns", kind="stable").reset_index(drop=True)
 
 
+TRUE_MOTION_COLUMNS = ["wx", "wy", "wz", "fx", "fy", "fz"]  # truth.parquet: true rate, specific force (IMU frame)
+
+
+def read_effective_biases(truth_path: str | os.PathLike, sim_path: str | os.PathLike) -> pd.DataFrame:
+    """The simulator's true biases as a bias state sees them (same columns as read_biases).
+
+    The unit measures w_m = T_g w + G f + b_g and f_m = T_a f + b_a (sim/imu_model.py). Over a
+    recording on a platform that keeps its attitude, (T_g - I) w + G f and (T_a - I) f have a mean
+    that no estimator can tell from the additive bias (on the check preset's quadruped the gyro's
+    g-sensitivity alone adds 3.8 mrad/s about y); only what varies about that mean is error beyond
+    a bias. So the reference is b(t) plus the recording's mean of those terms. sim.json records
+    T_g, T_a and G; with the error model off they are I, I and 0 and this is the additive bias."""
+    truth = read_frame_checked(truth_path, BIAS_COLUMNS + TRUE_MOTION_COLUMNS, what="simulated truth")
+    sim = read_json_checked(sim_path, ["gyro_T", "accel_T", "imu_errors", "imu_errors_enabled"], what="simulation record")
+    w, f = truth[TRUE_MOTION_COLUMNS[:3]].to_numpy(np.float64), truth[TRUE_MOTION_COLUMNS[3:]].to_numpy(np.float64)
+    try:
+        Tg, Ta = np.asarray(sim["gyro_T"], np.float64), np.asarray(sim["accel_T"], np.float64)
+        G = np.asarray(sim["imu_errors"]["g_sensitivity"], np.float64)
+        if not (Tg.shape == Ta.shape == G.shape == (3, 3)):
+            raise ValueError(f"shapes {Tg.shape}, {Ta.shape}, {G.shape}")
+    except (KeyError, TypeError, ValueError) as exc:
+        raise KissImuError(f"simulation record {sim_path}: expected 3x3 gyro_T, accel_T and imu_errors.g_sensitivity "
+                           f"({exc})") from exc
+    if not sim["imu_errors_enabled"]:
+        Tg, Ta, G = np.eye(3), np.eye(3), np.zeros((3, 3))
+    gyro = (w @ (Tg - np.eye(3)).T + f @ G.T).mean(0)
+    accel = (f @ (Ta - np.eye(3)).T).mean(0)
+    out = truth[BIAS_COLUMNS].copy()
+    out[GYRO_BIAS_COLUMNS] += gyro
+    out[ACCEL_BIAS_COLUMNS] += accel
+    return out.sort_values("t_ns", kind="stable").reset_index(drop=True)
+
+
 def load_sequence(key: str, dataset: str, role: str, paper_name: str, eval_dir: Path, gt_path: Path | None,
                   labels_path: Path | None, variants: list[str], pgo_path: Path | None = None,
                   truth_path: Path | None = None) -> SequenceInputs:
@@ -132,7 +165,9 @@ def load_sequence(key: str, dataset: str, role: str, paper_name: str, eval_dir: 
     if pgo_path is not None:
         s.pgo_biases = _try(s.problems, "pgo biases", lambda: read_biases(pgo_path, "pgo node biases"))
     if truth_path is not None and Path(truth_path).exists():
-        s.bias_truth = _try(s.problems, "true biases", lambda: read_biases(truth_path, "simulated truth"))
+        # the simulator writes sim.json beside truth.parquet: the unit's scale, misalignment, g-sensitivity
+        sim_path = Path(truth_path).with_name("sim.json")
+        s.bias_truth = _try(s.problems, "true biases", lambda: read_effective_biases(truth_path, sim_path))
     return s
 
 
