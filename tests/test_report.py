@@ -57,8 +57,13 @@ def write_synthetic(root, with_outage=True):
                 scale=0.002, size=(len(idx), 3))
             write_tum(ev / f"{v}.tum", gt.t_ns[idx], xyz, gt.quat[idx])
             est = Trajectory(gt.t_ns[idx], xyz, gt.quat[idx], v)
-            m = {"ape_m": ape(gt, est), "rpe_m": 0.1 + DRIFT[v] + (0.001 if v in ("plain", "adaptive") else 0.0)}
+            m = {"ape_m": ape(gt, est), "ape_se3_m": ape(gt, est, "se3"),
+                 "rpe_m": 0.1 + DRIFT[v] + (0.001 if v in ("plain", "adaptive") else 0.0)}
             entry = {"metrics": m, "status": "ok"}
+            if v == "baseline":  # as the graph summary in metrics.json: variance factors per group
+                entry["graph"] = {"variance_scale_icp_tilt": 14.5 + k, "variance_scale_icp_yaw": 4.7,
+                                  "variance_scale_icp_trans": 2.3, "variance_scale_scan_trans": 7.1,
+                                  "static_start_s": 0.5, "icp_degenerate_used": 0}
             if v == "lidar_only":  # as evaluate writes it: no IMU, so no RPE
                 m["rpe_m"] = None
                 entry["null_reasons"] = {"rpe_m": "not applicable: lidar_only uses no IMU"}
@@ -263,6 +268,15 @@ def test_reference_table_and_lidar_only_first(synthetic):
             cls, text = rows[v][k]
             assert text == f"{a - r:+.3f} m ({(a - r) / r * 100:+.1f} %)"
             assert cls == ("worse" if v == "baseline" else "better")
+    # the same after SE(3) alignment, from ape_se3_m
+    se3 = re.search(r'<table id="reference-se3-table">(.*?)</table>', report.html, re.S).group(1)
+    cells = [re.findall(r"<td(?: class=\"[^\"]*\")?>(.*?)</td>", r, re.S) for r in re.findall(r"<tr>(.*?)</tr>", se3, re.S)]
+    cells = {re.sub("<.*?>", "", r[0]): r[1:] for r in cells if r}
+    for k, s in enumerate(sequences):
+        r = s.metrics["variants"]["lidar_only"]["metrics"]["ape_se3_m"]
+        a = s.metrics["variants"]["full"]["metrics"]["ape_se3_m"]
+        assert cells["full"][k] == f"{a - r:+.3f} m ({(a - r) / r * 100:+.1f} %)"
+        assert a != s.metrics["variants"]["full"]["metrics"]["ape_m"]
     # the table puts lidar_only first whatever the params order
     seqs, datasets, run = load_all(root, list(SEQS.items()))
     html = build_report(seqs, datasets, run, VARIANTS[1:] + VARIANTS[:1], ReportParams()).html
@@ -346,13 +360,17 @@ def test_long_csv_has_every_metric(synthetic):
     write_text(text, root / "metrics.csv")
     df = pd.read_csv(root / "metrics.csv")
     assert list(df.columns) == list(METRICS_COLUMNS)
-    # 2 sequences x 7 variants x 2 metrics + 7 variants x 2 outage metrics on seq_b
+    # 2 sequences x 7 variants x 3 metrics + 7 variants x 2 outage metrics on seq_b
     # + per sequence the selected labels' edge errors (4) and PGO share (the synthetic labels
     # carry no ICP/PGO candidate columns, so only the selected label is scored)
     # + the pgo bias rows: 6 end estimates each, seq_a (with truth) 6 true values and 5 errors more
-    assert len(df) == 2 * 7 * 2 + 7 * 2 + 2 * 5 + 2 * 6 + 11
+    # + the baseline graph's 4 variance factors per sequence
+    assert len(df) == 2 * 7 * 3 + 7 * 2 + 2 * 5 + 2 * 6 + 11 + 2 * 4
+    vf = df[df.metric.str.startswith("variance_scale_")]
+    assert set(vf.variant) == {"baseline"} and set(vf[vf.sequence == "seq_a"].metric) == {
+        "variance_scale_icp_tilt", "variance_scale_icp_yaw", "variance_scale_icp_trans", "variance_scale_scan_trans"}
     lo = df[df.variant == "lidar_only"]
-    assert set(lo.metric) == {"ape_m", "rpe_m", "outage_ape_m", "outage_ape_in_outage_m"}
+    assert set(lo.metric) == {"ape_m", "ape_se3_m", "rpe_m", "outage_ape_m", "outage_ape_in_outage_m"}
     assert lo[lo.metric == "rpe_m"].value.isna().all() and lo[lo.metric == "ape_m"].value.notna().all()
     labels = df[df.variant == "pseudo_labels"]
     assert set(labels.metric) == {"edge_trans_median_m", "edge_trans_p95_m", "edge_rot_median_rad",
@@ -715,3 +733,16 @@ def test_outage_span_source_says_explicit_auto_or_shrunk():
                           "outage_spans_s": [[1.5, 0.575], [2.6, 0.575]]})
     assert "too short for 5.0 s spans: shrunk to 0.575 s" in shrunk
     assert span_source({"outage_source": "explicit"}) == "Spans given explicitly in evaluate.outages."
+
+
+def test_information_section_lists_each_recordings_variance_factors(synthetic):
+    _, sequences, report = synthetic
+    tbl = re.search(r'<table id="information-table">(.*?)</table>', report.html, re.S).group(1)
+    head = re.findall(r"<th[^>]*>(.*?)</th>", tbl)
+    assert head == ["sequence", "role", "icp tilt", "icp yaw", "icp trans", "scan trans"]  # reading order, only these
+    rows = {r[0]: r[1:] for r in (re.findall(r"<td[^>]*>(.*?)</td>", x) for x in re.findall(r"<tr>(.*?)</tr>", tbl)) if r}
+    for k, s in enumerate(sequences):
+        assert rows[s.key] == [s.role, f"{14.5 + k:.2f}", "4.70", "2.30", "7.10"]
+    from kiss_imu.report.information import information_section
+    from kiss_imu.report.inputs import SequenceInputs
+    assert "cannot be drawn" in information_section([SequenceInputs("x", "d", "test", metrics={"variants": {}})])

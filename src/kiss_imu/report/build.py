@@ -19,6 +19,7 @@ from kiss_imu.report import svg
 from kiss_imu.report.analysis import (MIN_BLOCKS, PAPER_NAMES, REFERENCE, check_claims, metric, outage_metric,
                                       paired_ttest, per_pose_ape)
 from kiss_imu.report.html import Raw, missing, page, section, table
+from kiss_imu.report.information import information_section, variance_factors
 from kiss_imu.report.inputs import (ACCEL_BIAS_COLUMNS, GYRO_BIAS_COLUMNS, LOAD_ERRORS, DatasetInputs, RunInputs,
                                     SequenceInputs)
 from kiss_imu.report.labels import (edge_error_rows, label_error_rows, label_error_table, labels_section,  # noqa: F401
@@ -132,15 +133,22 @@ def _has_gt(s: SequenceInputs) -> bool:
     return s.gt is not None or bool((s.metrics or {}).get("ground_truth"))
 
 
-def reference_table(sequences: list[SequenceInputs], variants: list[str]) -> str:
-    """APE of every variant against lidar_only's, per sequence with ground truth (difference and ratio)."""
+REFERENCE_TABLES = (("ape_m", "reference-table", "APE against lidar_only (variant minus lidar_only; negative: the IMU helps)"),
+                    ("ape_se3_m", "reference-se3-table", "The same after SE(3) alignment (Umeyama): the trajectory's "
+                     "shape, without a rotation about its start; where the first table says worse and this one does "
+                     "not, the difference is the start attitude's error times the distance travelled"))
+
+
+def reference_table(sequences: list[SequenceInputs], variants: list[str], name: str = "ape_m",
+                    table_id: str = "reference-table", title: str = REFERENCE_TABLES[0][2]) -> str:
+    """The APE `name` of every variant against lidar_only's, per sequence with ground truth (difference and ratio)."""
     seqs = [s for s in sequences if _has_gt(s)]
     others = [v for v in variants if v != REFERENCE]
     rows, classes = [], []
     for v in others:
         row, cls = [Raw(f'<span class="variant">{escape(v)}</span>')], [""]
         for s in seqs:
-            a, ref = metric(s.metrics, v, "ape_m"), metric(s.metrics, REFERENCE, "ape_m")
+            a, ref = metric(s.metrics, v, name), metric(s.metrics, REFERENCE, name)
             if np.isfinite(a) and np.isfinite(ref):
                 row.append(f"{a - ref:+.3f} m" + (f" ({(a - ref) / ref * 100:+.1f} %)" if ref > 0 else ""))
                 cls.append("better" if a <= ref else "worse")
@@ -152,9 +160,8 @@ def reference_table(sequences: list[SequenceInputs], variants: list[str]) -> str
     if not seqs or not rows:
         return ""
     head = ["variant"] + [f"{s.key} ({REFERENCE} " + (f"{r:.3f} m)" if np.isfinite(r) else "n/a)")
-                          for s in seqs for r in [metric(s.metrics, REFERENCE, "ape_m")]]
-    return ("<h4>APE against lidar_only (variant minus lidar_only; negative: the IMU helps)</h4>"
-            + table(head, rows, classes, table_id="reference-table"))
+                          for s in seqs for r in [metric(s.metrics, REFERENCE, name)]]
+    return f"<h4>{escape(title)}</h4>" + table(head, rows, classes, table_id=table_id)
 
 
 def claims_section(sequences: list[SequenceInputs], variants: list[str], rpe_tolerance: float = 0.0) -> str:
@@ -170,7 +177,7 @@ def claims_section(sequences: list[SequenceInputs], variants: list[str], rpe_tol
     note = ("All expected results hold on this data." if not fails else
             "Where an expected result does not hold (or cannot be checked) the numbers above say by how much; "
             "see docs/report.md for what was found about why.")
-    ref = reference_table(sequences, variants) if REFERENCE in variants else ""
+    ref = "".join(reference_table(sequences, variants, *t) for t in REFERENCE_TABLES) if REFERENCE in variants else ""
     return f'<ul id="claims">{"".join(items)}</ul><p class="note">{escape(note)}</p>{ref}'
 
 
@@ -530,6 +537,9 @@ def long_rows(sequences: list[SequenceInputs]) -> list[dict]:
                 rows.append({"sequence": s.key, "role": s.role, "variant": v, "metric": m, "value": val})
             for m, val in sorted(((entry.get("outage") or {}).get("metrics") or {}).items()):
                 rows.append({"sequence": s.key, "role": s.role, "variant": v, "metric": f"outage_{m}", "value": val})
+            for g, val in sorted(variance_factors(s, v).items()):  # the graph's ICP information scale per group
+                rows.append({"sequence": s.key, "role": s.role, "variant": v, "metric": f"variance_scale_{g}",
+                             "value": val})
         rows.extend(edge_error_rows(s))
         rows.extend(bias_rows(s))
     return rows
@@ -565,6 +575,8 @@ def build_report(sequences: list[SequenceInputs], datasets: list[DatasetInputs],
     body.append(section("Pseudo-labels", _guard("The pseudo-label section", labels_part), "labels"))
     body.append(section("IMU bias estimates (pgo stage)",
                         _guard("The IMU bias section", lambda: bias_section(sequences, params)), "biases"))
+    body.append(section("ICP information per recording",
+                        _guard("The information section", lambda: information_section(sequences)), "information"))
     body.append(section("Run metadata", metadata_section(run), "metadata"))
     if problems:
         body.append(section("Missing inputs", table(["piece", "why"], sorted(problems.items())), "missing"))
