@@ -522,9 +522,10 @@ def test_bias_plots_draw_estimate_and_dashed_truth_per_axis(synthetic):
     assert min(ticks) >= -3 and max(ticks) <= 3 and max(ticks) >= 1
 
 
-def test_true_bias_is_what_a_bias_state_sees_scale_misalignment_and_g_sensitivity_added(tmp_path):
-    """The unit measures w_m = T_g w + G f + b_g, f_m = T_a f + b_a: the recording's mean of
-    (T_g - I) w + G f and (T_a - I) f is indistinguishable from the bias, so it joins the reference."""
+def test_true_bias_is_what_the_unit_reads_at_rest_g_sensitivity_and_accel_scale_added(tmp_path):
+    """The unit measures w_m = T_g w + G f + b_g, f_m = T_a f + b_a: at rest in the recording's mean
+    attitude it reads G f + b_g and (T_a - I) f + b_a; that offset joins the reference, the gyro scale
+    acting on the rate (zero at rest) does not."""
     from kiss_imu.report.build import bias_check
     from kiss_imu.report.inputs import SequenceInputs, read_biases, read_effective_biases
 
@@ -538,11 +539,12 @@ def test_true_bias_is_what_a_bias_state_sees_scale_misalignment_and_g_sensitivit
     G = rng.normal(0, 3e-4, (3, 3))
     write_truth(tmp_path, t, b, w, f, Tg, Ta, G)
     eff = read_effective_biases(tmp_path / "truth.parquet", tmp_path / "sim.json")
-    # sample by sample: the measured minus the scaled truth, averaged, is the effective offset
-    meas_g = w @ Tg.T + f @ G.T + b[:, :3]
-    meas_a = f @ Ta.T + b[:, 3:]
-    np.testing.assert_allclose(eff[BIAS_COLS[:3]].to_numpy()[0], (meas_g - w).mean(0), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(eff[BIAS_COLS[3:]].to_numpy()[0], (meas_a - f).mean(0), rtol=0, atol=1e-12)
+    # the measurement model at rest (w = 0) under the mean specific force, minus that force
+    f_rest = np.tile(f.mean(0), (len(t), 1))
+    meas_g = f_rest @ G.T + b[:, :3]  # w = 0 at rest: T_g w vanishes
+    meas_a = f_rest @ Ta.T + b[:, 3:]
+    np.testing.assert_allclose(eff[BIAS_COLS[:3]].to_numpy(), meas_g, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(eff[BIAS_COLS[3:]].to_numpy(), meas_a - f_rest, rtol=0, atol=1e-12)
     assert np.linalg.norm(eff[BIAS_COLS[:3]].to_numpy()[0] - B0[:3]) > 1e-3  # far from the additive bias alone
     # an estimate at the effective bias has no error; the additive truth would have called it one
     k = np.arange(5, len(t), 10)
@@ -558,9 +560,9 @@ def test_true_bias_is_what_a_bias_state_sees_scale_misalignment_and_g_sensitivit
     off = read_effective_biases(tmp_path / "truth.parquet", tmp_path / "sim.json")
     np.testing.assert_array_equal(off[BIAS_COLS].to_numpy(), b)
     # a record without the matrices is named
-    write_json({"gyro_T": [[1.0]], "accel_T": Ta.tolist(), "imu_errors": {}, "imu_errors_enabled": True},
+    write_json({"gyro_T": Tg.tolist(), "accel_T": [[1.0]], "imu_errors": {}, "imu_errors_enabled": True},
                tmp_path / "sim.json")
-    with pytest.raises(KissImuError, match=r"sim\.json: expected 3x3 gyro_T"):
+    with pytest.raises(KissImuError, match=r"sim\.json: expected 3x3 accel_T"):
         read_effective_biases(tmp_path / "truth.parquet", tmp_path / "sim.json")
 
 

@@ -103,36 +103,36 @@ def read_biases(path: str | os.PathLike, what: str) -> pd.DataFrame:
     return df.sort_values("t_ns", kind="stable").reset_index(drop=True)
 
 
-TRUE_MOTION_COLUMNS = ["wx", "wy", "wz", "fx", "fy", "fz"]  # truth.parquet: true rate, specific force (IMU frame)
+TRUE_SPECIFIC_FORCE = ["fx", "fy", "fz"]  # truth.parquet: the true specific force (IMU frame)
 
 
 def read_effective_biases(truth_path: str | os.PathLike, sim_path: str | os.PathLike) -> pd.DataFrame:
     """The simulator's true biases as a bias state sees them (same columns as read_biases).
 
-    The unit measures w_m = T_g w + G f + b_g and f_m = T_a f + b_a (sim/imu_model.py). Over a
-    recording on a platform that keeps its attitude, (T_g - I) w + G f and (T_a - I) f have a mean
-    that no estimator can tell from the additive bias (on the check preset's quadruped the gyro's
-    g-sensitivity alone adds 3.8 mrad/s about y); only what varies about that mean is error beyond
-    a bias. So the reference is b(t) plus the recording's mean of those terms. sim.json records
-    T_g, T_a and G; with the error model off they are I, I and 0 and this is the additive bias."""
-    truth = read_frame_checked(truth_path, BIAS_COLUMNS + TRUE_MOTION_COLUMNS, what="simulated truth")
-    sim = read_json_checked(sim_path, ["gyro_T", "accel_T", "imu_errors", "imu_errors_enabled"], what="simulation record")
-    w, f = truth[TRUE_MOTION_COLUMNS[:3]].to_numpy(np.float64), truth[TRUE_MOTION_COLUMNS[3:]].to_numpy(np.float64)
+    The unit measures w_m = T_g w + G f + b_g and f_m = T_a f + b_a (sim/imu_model.py). At rest, in
+    the recording's mean attitude, it reads G f + b_g and (T_a - I) f + b_a: the g-sensitivity and
+    the accelerometer's scale and misalignment acting on gravity are an offset no estimator can tell
+    from the additive bias while the platform keeps its attitude (on the check preset's quadruped
+    the gyro's g-sensitivity alone is 3.8 mrad/s about y). So the reference is b(t) plus those terms
+    at the recording's mean true specific force. The gyro's scale acting on the rate is left out:
+    it is zero at rest and comes and goes with the turns, not a bias. sim.json records T_a and G;
+    with the error model off they are I and 0 and this is the additive bias."""
+    truth = read_frame_checked(truth_path, BIAS_COLUMNS + TRUE_SPECIFIC_FORCE, what="simulated truth")
+    sim = read_json_checked(sim_path, ["accel_T", "imu_errors", "imu_errors_enabled"], what="simulation record")
     try:
-        Tg, Ta = np.asarray(sim["gyro_T"], np.float64), np.asarray(sim["accel_T"], np.float64)
+        Ta = np.asarray(sim["accel_T"], np.float64)
         G = np.asarray(sim["imu_errors"]["g_sensitivity"], np.float64)
-        if not (Tg.shape == Ta.shape == G.shape == (3, 3)):
-            raise ValueError(f"shapes {Tg.shape}, {Ta.shape}, {G.shape}")
+        if not (Ta.shape == G.shape == (3, 3)):
+            raise ValueError(f"shapes {Ta.shape}, {G.shape}")
     except (KeyError, TypeError, ValueError) as exc:
-        raise KissImuError(f"simulation record {sim_path}: expected 3x3 gyro_T, accel_T and imu_errors.g_sensitivity "
+        raise KissImuError(f"simulation record {sim_path}: expected 3x3 accel_T and imu_errors.g_sensitivity "
                            f"({exc})") from exc
     if not sim["imu_errors_enabled"]:
-        Tg, Ta, G = np.eye(3), np.eye(3), np.zeros((3, 3))
-    gyro = (w @ (Tg - np.eye(3)).T + f @ G.T).mean(0)
-    accel = (f @ (Ta - np.eye(3)).T).mean(0)
+        Ta, G = np.eye(3), np.zeros((3, 3))
+    f = truth[TRUE_SPECIFIC_FORCE].to_numpy(np.float64).mean(0)
     out = truth[BIAS_COLUMNS].copy()
-    out[GYRO_BIAS_COLUMNS] += gyro
-    out[ACCEL_BIAS_COLUMNS] += accel
+    out[GYRO_BIAS_COLUMNS] += G @ f
+    out[ACCEL_BIAS_COLUMNS] += (Ta - np.eye(3)) @ f
     return out.sort_values("t_ns", kind="stable").reset_index(drop=True)
 
 
