@@ -88,3 +88,18 @@ def test_keys_moved_out_of_pgo_are_named_with_their_new_place(key, value, new_pl
     section, name = new_place.split(".")
     p = validate_params(dict(_minimal(), **{section: {name: value}}))
     assert getattr(getattr(p, section), name) == value
+
+
+def test_choices_spelled_in_the_config_match_the_layers_that_act_on_them():
+    """The config layer imports no solver code, so a choice list lives twice: the `Literal` that
+    validates params.yaml and the tuple the graph or IMU code checks. A name added to one alone would
+    pass validation and fail inside a stage (or the reverse)."""
+    from typing import get_args
+
+    from kiss_imu.config.pgo import PgoParams
+    from kiss_imu.graph.variance import ROTATION_GROUPS
+    from kiss_imu.imu import INTEGRATIONS
+
+    fields = PgoParams.model_fields
+    assert get_args(fields["icp_rotation_groups"].annotation) == ROTATION_GROUPS
+    assert get_args(fields["integration"].annotation) == INTEGRATIONS
