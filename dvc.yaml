@@ -200,6 +200,7 @@ stages:
       - src/kiss_imu/report
       - src/kiss_imu/eval
       - data/eval
+      - data/extract  # the simulator's true biases (bias_truth.parquet)
       - data/gmm
       - data/motion
       - data/labels

@@ -16,6 +16,7 @@ import layout
 from kiss_imu.config.evaluate import ReportParams
 from kiss_imu.config.params import TRAINED_VARIANTS
 from kiss_imu.io.artifacts import write_text
+from kiss_imu.io.bias_truth import BIAS_TRUTH_FILE
 from kiss_imu.report.build import build_report
 from kiss_imu.report.csvs import METRICS_COLUMNS, TIMING_COLUMNS, TTEST_COLUMNS, csv_text
 from kiss_imu.report.inputs import load_dataset, load_run, load_sequence
@@ -32,8 +33,8 @@ def main(params, argv):
                                layout.eval_dir(params, key) / "gt.tum",
                                layout.labels_path(params, key), params.variants,
                                pgo_path=layout.refined_pgo_path(params, key),
-                               # the simulator writes truth.parquet next to the recording; real data has none
-                               truth_path=(layout.ROOT / s.root) / "truth.parquet")
+                               # extract copies the simulator's true biases; real recordings have none
+                               bias_truth_path=layout.extract_dir(params, key) / BIAS_TRUTH_FILE)
                  for key, s in params.sequences.items()]
     datasets = [load_dataset(name, d.paper_name, layout.gmm_dir(name), layout.motion_path(name),
                              {v: layout.model_dir(name, v) for v in params.trained_variants if v in TRAINED_VARIANTS})

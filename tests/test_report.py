@@ -144,9 +144,13 @@ def write_biases(folder, t_ns, with_truth, offset=OFFSET):
 
 
 def load_all(root, seqs):
+    from kiss_imu.io.bias_truth import write_bias_truth
+
+    for seq, _ in seqs:  # what extract does with the simulator's files
+        write_bias_truth(root / seq, root / seq)
     sequences = [load_sequence(seq, "sim", role, "", root / seq / "eval", root / seq / "gt.parquet",
                                root / seq / "labels.parquet", VARIANTS, pgo_path=root / seq / "pgo.parquet",
-                               truth_path=root / seq / "truth.parquet") for seq, role in seqs]
+                               bias_truth_path=root / seq / "bias_truth.parquet") for seq, role in seqs]
     datasets = [load_dataset("sim", "DiTer++-like", root / "gmm", root / "motion.json",
                              {v: root / "models" / v for v in ("plain", "gmm", "supervised")})]
     run = load_run(root, root / "params.yaml", root / "timings", ["numpy", "scipy", "no-such-package-xyz"])
@@ -407,7 +411,7 @@ def test_every_figure_present(synthetic):
 def test_report_builds_with_every_piece_missing(tmp_path):
     sequences = [load_sequence("lonely", "sim", "test", "", tmp_path / "nope", tmp_path / "gt.parquet",
                                tmp_path / "labels.parquet", VARIANTS, pgo_path=tmp_path / "pgo.parquet",
-                               truth_path=tmp_path / "truth.parquet")]
+                               bias_truth_path=tmp_path / "bias_truth.parquet")]
     datasets = [load_dataset("sim", "", tmp_path / "gmm", tmp_path / "motion.json", {"plain": tmp_path / "m"})]
     run = load_run(tmp_path, tmp_path / "params.yaml", tmp_path / "timings", ["numpy"])
     html = build_report(sequences, datasets, run, VARIANTS, ReportParams()).html
@@ -418,7 +422,7 @@ def test_report_builds_with_every_piece_missing(tmp_path):
     assert "evaluation metrics" in html and "does not exist" in html  # the reason names the file
     assert html.count('class="missing"') >= 9
     assert "pgo node biases" in html  # the reason names what is missing
-    assert "true biases" not in html  # no truth.parquet is not a missing piece (real recordings have none)
+    assert "true biases" not in html  # no bias truth is not a missing piece (real recordings have none)
     assert "lonely" in html and "cannot be checked" in html
 
 
@@ -527,7 +531,8 @@ def test_true_bias_is_what_the_unit_reads_at_rest_g_sensitivity_and_accel_scale_
     attitude it reads G f + b_g and (T_a - I) f + b_a; that offset joins the reference, the gyro scale
     acting on the rate (zero at rest) does not."""
     from kiss_imu.report.build import bias_check
-    from kiss_imu.report.inputs import SequenceInputs, read_biases, read_effective_biases
+    from kiss_imu.io.bias_truth import read_effective_biases
+    from kiss_imu.report.inputs import SequenceInputs, read_biases
 
     rng = np.random.default_rng(3)
     t = _gt().t_ns
@@ -564,6 +569,32 @@ def test_true_bias_is_what_the_unit_reads_at_rest_g_sensitivity_and_accel_scale_
                tmp_path / "sim.json")
     with pytest.raises(KissImuError, match=r"sim\.json: expected 3x3 accel_T"):
         read_effective_biases(tmp_path / "truth.parquet", tmp_path / "sim.json")
+
+
+def test_extract_copies_the_effective_biases_only_from_a_complete_simulator_directory(tmp_path):
+    """write_bias_truth (called by extract): the simulator's two files -> bias_truth.parquet equal to
+    read_effective_biases; neither (a real recording) -> nothing; one alone -> an error naming the other."""
+    from kiss_imu.io.bias_truth import BIAS_TRUTH_FILE, read_effective_biases, write_bias_truth
+    from kiss_imu.report.inputs import read_biases
+
+    rng = np.random.default_rng(5)
+    t = _gt().t_ns
+    f = np.array([0.1, 0.0, 9.8]) + rng.normal(0, 0.5, (len(t), 3))
+    G = rng.normal(0, 3e-4, (3, 3))
+    sim, out = tmp_path / "raw", tmp_path / "extract"
+    sim.mkdir(), out.mkdir()
+    write_truth(sim, t, np.tile(B0, (len(t), 1)), rng.normal(0, 0.3, (len(t), 3)), f, np.eye(3), np.eye(3), G)
+    (sim / "rec.bag").write_bytes(b"")
+    assert write_bias_truth(sim / "rec.bag", out) == len(t)  # a root naming the bag file: its directory
+    got = read_biases(out / BIAS_TRUTH_FILE, "copy")
+    pd.testing.assert_frame_equal(got, read_effective_biases(sim / "truth.parquet", sim / "sim.json"))
+    assert np.abs(got[BIAS_COLS[:3]].to_numpy() - B0[:3]).max() > 1e-3  # the g-sensitivity term is in it
+    real = tmp_path / "real"
+    real.mkdir()
+    assert write_bias_truth(real, tmp_path / "none") == 0 and not (tmp_path / "none").exists()
+    (sim / "sim.json").unlink()
+    with pytest.raises(KissImuError, match=r"has \['truth.parquet'\] but not \['sim.json'\]"):
+        write_bias_truth(sim, out)
 
 
 def test_bias_claim_fails_and_degenerate_cases(tmp_path):

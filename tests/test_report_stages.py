@@ -21,6 +21,7 @@ from scipy.spatial.transform import Rotation
 
 from kiss_imu.config.train import NetworkParams
 from kiss_imu.io.artifacts import write_json, write_table
+from kiss_imu.io.bias_truth import write_bias_truth
 from kiss_imu.model.network import build_network, save_model
 
 STAGES = Path(__file__).resolve().parent.parent / "stages"
@@ -72,7 +73,8 @@ def project(tmp_path_factory):
     write_table(imu, ext / "imu.parquet")
     write_table(gt, ext / "gt.parquet")
     write_table(icp, root / "data" / "refine" / "icp" / "sim" / "train" / "circ.parquet")
-    # IMU biases for the report: the simulator's truth under the sequence's root (params `root: x`) and a pgo
+    # IMU biases for the report: the simulator's truth under the sequence's root (params `root: x`), copied into
+    # the extract directory as extract does, and a pgo
     # node table whose gyro estimate ends 1e-4 rad/s off a 1e-3 rad/s true bias (10 %)
     b0 = {"bgx": 1e-3, "bgy": 0.0, "bgz": 0.0, "bax": 0.02, "bay": 0.0, "baz": -0.01}
     # and sim.json beside it: the unit's g-sensitivity adds G f = 1e-5 x 9.81 rad/s to the additive x bias,
@@ -85,6 +87,7 @@ def project(tmp_path_factory):
     G[0, 2] = 1e-5
     write_json({"gyro_T": np.eye(3).tolist(), "accel_T": np.eye(3).tolist(), "imu_errors": {"g_sensitivity": G.tolist()},
                 "imu_errors_enabled": True}, root / "x" / "sim.json")
+    write_bias_truth(root / "x", ext)  # extract's copy, which the report reads
     nodes = np.r_[icp.t_i_ns.to_numpy()[:1], icp.t_j_ns.to_numpy()]
     write_table(pd.DataFrame({"node": np.arange(len(nodes), dtype=np.int32), "t_ns": nodes,
                               **{c: np.full(len(nodes), v + (1e-4 if c == "bgx" else 0.0)) for c, v in b0.items()}}),

@@ -12,6 +12,7 @@ which also shows DVC skipping everything else, is in test_pipeline_e2e.py (it ne
 import json
 
 import numpy as np
+import pandas as pd
 import pytest
 import yaml
 
@@ -132,6 +133,10 @@ def test_inspect_add_extract(tmp_path, fmt):
     assert summary["extrinsic_source"] == "tf_static"
     np.testing.assert_allclose(np.reshape(summary["T_imu_lidar"], (4, 4))[:3, 3], T[:3], atol=1e-9)
     assert summary["ground_truth"]["poses"] == 701 and summary["warnings"] == []
+    # the simulator wrote truth.parquet and sim.json into the root: extract copies the biases a bias state
+    # sees, one row per true IMU sample (real recordings have neither file; test_report covers that)
+    copied = pd.read_parquet(tmp_path / "extract" / "bias_truth.parquet")
+    assert summary["bias_truth"] == {"samples": len(copied)} == {"samples": len(pd.read_parquet(rec_dir / "truth.parquet"))}
 
 
 def test_add_refuses_an_ambiguous_bag_naming_the_flag(tmp_path):

@@ -23,6 +23,7 @@ from kiss_imu.config.sequence import SequenceParams
 from kiss_imu.errors import InputError, ParamsError
 from kiss_imu.io.artifacts import atomic_dir, write_json, write_table
 from kiss_imu.io.bag import connections_for, iter_messages, open_bag
+from kiss_imu.io.bias_truth import write_bias_truth
 from kiss_imu.io.groundtruth import (POSE_MSGTYPES, clean_poses, pose_from_msg, read_groundtruth_file,
                                      to_imu_frame)
 from kiss_imu.io.pointcloud2 import TimeLayout, decode_cloud, resolve_time_layout
@@ -303,6 +304,7 @@ def extract_sequence(bag: str | Path, seq: SequenceParams, out_dir: str | Path, 
             n_gt = 0
             if gt is not None:
                 n_gt = _write_gt(gt, gt_rows, root, T, tmp, repairs, bag)
+            n_bias = write_bias_truth(root, tmp)  # simulator recordings only
             scans = _scan_index_summary(writer)
             summary = {
                 "recording": bag.name,
@@ -316,6 +318,7 @@ def extract_sequence(bag: str | Path, seq: SequenceParams, out_dir: str | Path, 
                         "static_accel_norm": round(g_mag, 6)},
                 "ground_truth": {"poses": n_gt, "format": gt.format if gt else None,
                                  "frame": gt.frame if gt else None},
+                "bias_truth": {"samples": n_bias},
                 "time_span": _span(t_imu, writer),
                 "T_imu_lidar": [float(x) for x in T.reshape(-1)],
                 "extrinsic_source": source,

@@ -21,6 +21,8 @@ import pandas as pd
 from kiss_imu.errors import KissImuError
 from kiss_imu.eval.metrics import Trajectory
 from kiss_imu.io.artifacts import read_frame_checked, read_json_checked
+# bias columns of data/pgo/...parquet (per node) and of extract's bias_truth.parquet (per IMU sample)
+from kiss_imu.io.bias_truth import ACCEL_BIAS_COLUMNS, BIAS_COLUMNS, GYRO_BIAS_COLUMNS  # noqa: F401
 from kiss_imu.io.tum import read_tum
 
 log = logging.getLogger(__name__)
@@ -28,10 +30,6 @@ log = logging.getLogger(__name__)
 # What a loader may meet when a stage has not run or wrote something unexpected.
 LOAD_ERRORS = (KissImuError, OSError, ValueError, KeyError, TypeError, json.JSONDecodeError)
 POSE_COLUMNS = ["t_ns", "x", "y", "z", "qx", "qy", "qz", "qw"]
-# IMU bias columns of data/pgo/...parquet (per node) and data/raw/<seq>/truth.parquet (per IMU sample).
-GYRO_BIAS_COLUMNS = ["bgx", "bgy", "bgz"]  # rad/s
-ACCEL_BIAS_COLUMNS = ["bax", "bay", "baz"]  # m/s^2
-BIAS_COLUMNS = ["t_ns"] + GYRO_BIAS_COLUMNS + ACCEL_BIAS_COLUMNS
 
 
 @dataclass
@@ -103,44 +101,12 @@ def read_biases(path: str | os.PathLike, what: str) -> pd.DataFrame:
     return df.sort_values("t_ns", kind="stable").reset_index(drop=True)
 
 
-TRUE_SPECIFIC_FORCE = ["fx", "fy", "fz"]  # truth.parquet: the true specific force (IMU frame)
-
-
-def read_effective_biases(truth_path: str | os.PathLike, sim_path: str | os.PathLike) -> pd.DataFrame:
-    """The simulator's true biases as a bias state sees them (same columns as read_biases).
-
-    The unit measures w_m = T_g w + G f + b_g and f_m = T_a f + b_a (sim/imu_model.py). At rest, in
-    the recording's mean attitude, it reads G f + b_g and (T_a - I) f + b_a: the g-sensitivity and
-    the accelerometer's scale and misalignment acting on gravity are an offset no estimator can tell
-    from the additive bias while the platform keeps its attitude (on the check preset's quadruped
-    the gyro's g-sensitivity alone is 3.8 mrad/s about y). So the reference is b(t) plus those terms
-    at the recording's mean true specific force. The gyro's scale acting on the rate is left out:
-    it is zero at rest and comes and goes with the turns, not a bias. sim.json records T_a and G;
-    with the error model off they are I and 0 and this is the additive bias."""
-    truth = read_frame_checked(truth_path, BIAS_COLUMNS + TRUE_SPECIFIC_FORCE, what="simulated truth")
-    sim = read_json_checked(sim_path, ["accel_T", "imu_errors", "imu_errors_enabled"], what="simulation record")
-    try:
-        Ta = np.asarray(sim["accel_T"], np.float64)
-        G = np.asarray(sim["imu_errors"]["g_sensitivity"], np.float64)
-        if not (Ta.shape == G.shape == (3, 3)):
-            raise ValueError(f"shapes {Ta.shape}, {G.shape}")
-    except (KeyError, TypeError, ValueError) as exc:
-        raise KissImuError(f"simulation record {sim_path}: expected 3x3 accel_T and imu_errors.g_sensitivity "
-                           f"({exc})") from exc
-    if not sim["imu_errors_enabled"]:
-        Ta, G = np.eye(3), np.zeros((3, 3))
-    f = truth[TRUE_SPECIFIC_FORCE].to_numpy(np.float64).mean(0)
-    out = truth[BIAS_COLUMNS].copy()
-    out[GYRO_BIAS_COLUMNS] += G @ f
-    out[ACCEL_BIAS_COLUMNS] += (Ta - np.eye(3)) @ f
-    return out.sort_values("t_ns", kind="stable").reset_index(drop=True)
-
-
 def load_sequence(key: str, dataset: str, role: str, paper_name: str, eval_dir: Path, gt_path: Path | None,
                   labels_path: Path | None, variants: list[str], pgo_path: Path | None = None,
-                  truth_path: Path | None = None) -> SequenceInputs:
-    """pgo_path: the pgo stage's node table (bias estimates); truth_path: the simulator's truth.parquet,
-    absent for real recordings (then the bias section says "no ground truth", and nothing is missing)."""
+                  bias_truth_path: Path | None = None) -> SequenceInputs:
+    """pgo_path: the pgo stage's node table (bias estimates); bias_truth_path: extract's copy of the
+    simulator's effective biases (io/bias_truth.py), absent for real recordings (then the bias section
+    says "no ground truth", and nothing is missing)."""
     s = SequenceInputs(key, dataset, role, paper_name)
     s.metrics = _try(s.problems, "metrics", lambda: read_json_checked(eval_dir / "metrics.json", ["variants"],
                                                                       what="evaluation metrics"))
@@ -164,10 +130,8 @@ def load_sequence(key: str, dataset: str, role: str, paper_name: str, eval_dir: 
             what="pseudo-labels", all_columns=True))
     if pgo_path is not None:
         s.pgo_biases = _try(s.problems, "pgo biases", lambda: read_biases(pgo_path, "pgo node biases"))
-    if truth_path is not None and Path(truth_path).exists():
-        # the simulator writes sim.json beside truth.parquet: the unit's scale, misalignment, g-sensitivity
-        sim_path = Path(truth_path).with_name("sim.json")
-        s.bias_truth = _try(s.problems, "true biases", lambda: read_effective_biases(truth_path, sim_path))
+    if bias_truth_path is not None and Path(bias_truth_path).exists():
+        s.bias_truth = _try(s.problems, "true biases", lambda: read_biases(bias_truth_path, "true biases"))
     return s
 
 
