@@ -337,7 +337,6 @@ evaluate:
   tau_p: 1.0
   imu_information: block
   min_variance: 1.0e-12
-  outages: {}
   auto_outages:
     spans: 2
     duration_s: 5.0

@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_outage_ceiling.py [--sequences A B ...] [--seed 0]   # after `dvc repro`
 
 Needs the simulator's truth (data/raw/<seq>/truth.parquet); nothing here feeds back into a
-default. For every test sequence with outage spans (evaluate.outages or evaluate.auto_outages) it
+default. For every test sequence with outage spans (sequences.<seq>.outages or evaluate.auto_outages) it
 solves the evaluate stage's outage run (the same spans, edges withheld, solver and noise model)
 with three IMUs and two graphs:
 

@@ -11,7 +11,7 @@ learned covariance at the ground-truth states: mean NEES per dof of each block (
 < 1 = the network predicts more noise than there is), the residuals' autocorrelation at lags
 of 1, 5 and 20 intervals (0.1, 0.5, 2 s: per-interval information assumes 0), and the
 largest |mean| / standard error over the axes (> 3: a bias left in the corrected IMU).
-Where the evaluate stage has LiDAR outage spans (evaluate.outages / auto_outages), each graph is
+Where the evaluate stage has LiDAR outage spans (sequences.<seq>.outages / evaluate.auto_outages), each graph is
 solved again with those spans' ICP edges withheld, and its APE inside the spans is a second table;
 the `baseline` row (raw IMU, fixed information) is the reference of both.
 Writes reports/weights_ablation.md and .csv.

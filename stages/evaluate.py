@@ -6,7 +6,7 @@ variant's network (none for baseline), solve the sequence's bias-aware graph
 (kiss_imu.graph.sequence.solve_sequence) with fixed (baseline, plain, gmm) or adaptive eq. 11
 weights (adaptive, full, supervised), write <variant>.tum; where ground truth exists,
 measure APE (first pose aligned), APE after SE3 alignment with evo as cross-check, RPE
-(0.2 s protocol) and IMU-only drift. With outage spans for the sequence (evaluate.outages, or
+(0.2 s protocol) and IMU-only drift. With outage spans for the sequence (sequences.<seq>.outages, or
 evaluate.auto_outages' rule on a test sequence not listed there), the PGO is solved again with
 the ICP edges in those spans withheld (outage/<variant>.tum).
 
@@ -167,7 +167,8 @@ def outage_plan(params, seq: str, t_imu: np.ndarray, edges: Edges) -> OutagePlan
     over the time both the IMU and the ICP edges cover."""
     t0 = int(t_imu[0])
     lo, hi = max(t0, int(edges.t_i_ns.min())), min(int(t_imu[-1]), int(edges.t_j_ns.max()))
-    plan = plan_outages(params.evaluate, seq, params.sequences[seq].role, t0, lo, hi, params.pgo.init_duration)
+    info = params.sequences[seq]
+    plan = plan_outages(params.evaluate, seq, info.role, info.outages, t0, lo, hi, params.pgo.init_duration)
     if plan.shrunk:
         log.warning("%s: %.3f s of IMU and ICP edges is too short for %d outage spans of %g s: shrunk to %.3f s",
                     seq, (hi - lo) * 1e-9, len(plan.spans_s), params.evaluate.auto_outages.duration_s,
@@ -180,15 +181,12 @@ def outage_plan(params, seq: str, t_imu: np.ndarray, edges: Edges) -> OutagePlan
 def main(params, argv):
     seq = _stage.one_key(argv, params.sequences, "sequences")
     e = params.evaluate
-    for key, spans in e.outages.items():
-        if key not in params.sequences:
-            raise ParamsError(f"evaluate.outages.{key}: not a sequence; expected one of {sorted(params.sequences)}")
-        for span in spans:
-            # The initial attitude comes from the first pgo.init_duration seconds of ICP + IMU.
-            if span.start_s < params.pgo.init_duration:
-                raise ParamsError(f"evaluate.outages.{key}: span start_s = {span.start_s}; expected >= "
-                                  f"pgo.init_duration = {params.pgo.init_duration} s (the gravity window needs ICP)")
     info = params.sequences[seq]
+    for span in info.outages or []:
+        # The initial attitude comes from the first pgo.init_duration seconds of ICP + IMU.
+        if span.start_s < params.pgo.init_duration:
+            raise ParamsError(f"sequences.{seq}.outages: span start_s = {span.start_s}; expected >= "
+                              f"pgo.init_duration = {params.pgo.init_duration} s (the gravity window needs ICP)")
     t_imu, imu, edges, gt = sequence_inputs(params, seq)
     plan = outage_plan(params, seq, t_imu, edges)
     spans = spans_ns(plan.spans_s, int(t_imu[0]))

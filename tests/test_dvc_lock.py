@@ -101,3 +101,20 @@ def test_a_param_reruns_only_the_stages_that_read_it(graph, key, readers):
     _, stages = graph
     direct = {name.split("@")[0] for name, st in stages.items() if _covers(st["params"], key)}
     assert direct == readers, key
+
+
+def test_a_sequences_outage_spans_rerun_only_that_sequences_evaluation(graph):
+    """Explicit outage spans live in sequences.<key>: editing one sequence's marks its extract (whose
+    outputs do not change, so nothing between reruns), its evaluate and the report, not the other
+    sequences' evaluations, which the outage rule in `evaluate` would all rerun."""
+    _, stages = graph
+    params = _load(ROOT / "params.yaml")
+    keys = [k for k, s in params["sequences"].items() if s["role"] == "test"]
+    assert len(keys) >= 2
+    for key in keys:
+        direct = {name for name, st in stages.items() if _covers(st["params"], f"sequences.{key}.outages")}
+        assert direct == {f"extract@{key}", f"evaluate@{key}", "report"}, key
+    # and none are left in the section every evaluation declares
+    assert "outages" not in params["evaluate"]
+    rule = {name for name, st in stages.items() if _covers(st["params"], "evaluate.auto_outages")}
+    assert rule == {f"evaluate@{k}" for k in params["sequences"]} | {"report"}

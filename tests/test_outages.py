@@ -6,6 +6,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from kiss_imu.config.evaluate import EvaluateParams
+from kiss_imu.config.sequence import OutageSpan
 from kiss_imu.errors import ParamsError
 from kiss_imu.eval.metrics import Trajectory, ape_errors
 from kiss_imu.eval.outages import OutagePlan, auto_spans, in_outage_ape, plan_outages, spans_ns
@@ -42,11 +43,11 @@ def test_too_short_sequence_shrinks_the_spans_to_half_a_slot_and_says_so():
     # 10 s window after the gravity window: slots of 4.5 s cannot hold 5 s; spans of 2.25 s centred in them
     spans = auto_spans("wheeled_open", T0, T0, T0 + 10 * S, 1.0, 2, 5.0)
     assert spans == [(2.125, 2.25), (6.625, 2.25)]
-    plan = plan_outages(EvaluateParams(), "wheeled_open", "test", T0, T0, T0 + 10 * S, 1.0)
+    plan = plan_outages(EvaluateParams(), "wheeled_open", "test", None, T0, T0, T0 + 10 * S, 1.0)
     assert plan.shrunk and plan.spans_s == spans
     # exactly n * d: the spans would touch, so they shrink too
     assert auto_spans("s", T0, T0, T0 + 11 * S, 1.0, 2, 5.0) == [(2.25, 2.5), (7.25, 2.5)]
-    assert not plan_outages(EvaluateParams(), "s", "test", T0, T0, T0 + 12 * S, 1.0).shrunk
+    assert not plan_outages(EvaluateParams(), "s", "test", None, T0, T0, T0 + 12 * S, 1.0).shrunk
 
 
 def test_sequence_without_time_after_the_gravity_window_names_itself_its_duration_and_the_need():
@@ -55,25 +56,26 @@ def test_sequence_without_time_after_the_gravity_window_names_itself_its_duratio
     msg = str(exc.value)
     assert msg.startswith("evaluate.auto_outages: sequence own_bag has 0.900 s of IMU and ICP edges, "
                           "0.000 s after pgo.init_duration = 1 s; 2 spans of 5 s need more than 10 s there")
-    assert "evaluate.outages.own_bag explicitly ([] for none)" in msg
+    assert "sequences.own_bag.outages explicitly ([] for none)" in msg
 
 
 def test_plan_explicit_spans_override_the_rule_and_only_test_sequences_get_it():
-    e = EvaluateParams(outages={"a": [{"start_s": 3.0, "duration_s": 1.5}], "b": []})
+    e = EvaluateParams()
+    a = [OutageSpan(start_s=3.0, duration_s=1.5)]  # sequences.a.outages; b has [], c none
     args = (T0, T0, T0 + 40 * S, 1.0)
-    assert plan_outages(e, "a", "test", *args) == OutagePlan([(3.0, 1.5)], "explicit")
-    assert plan_outages(e, "b", "test", *args) == OutagePlan([], "explicit")
-    assert plan_outages(e, "a", "train", *args) == OutagePlan([(3.0, 1.5)], "explicit")
-    assert plan_outages(e, "c", "train", *args) == OutagePlan([], "none")
-    plan = plan_outages(e, "c", "test", *args)
+    assert plan_outages(e, "a", "test", a, *args) == OutagePlan([(3.0, 1.5)], "explicit")
+    assert plan_outages(e, "b", "test", [], *args) == OutagePlan([], "explicit")
+    assert plan_outages(e, "a", "train", a, *args) == OutagePlan([(3.0, 1.5)], "explicit")
+    assert plan_outages(e, "c", "train", None, *args) == OutagePlan([], "none")
+    plan = plan_outages(e, "c", "test", None, *args)
     assert plan == OutagePlan(auto_spans("c", *args, 2, 5.0), "auto") and len(plan.spans_s) == 2
     off = EvaluateParams(auto_outages={"spans": 0})
-    assert plan_outages(off, "c", "test", *args) == OutagePlan([], "none")
+    assert plan_outages(off, "c", "test", None, *args) == OutagePlan([], "none")
     # a sequence with no time for the rule only fails where the rule applies
     short = (T0, T0, T0 + S // 2, 1.0)
-    assert plan_outages(e, "b", "test", *short) == OutagePlan([], "explicit")
+    assert plan_outages(e, "b", "test", [], *short) == OutagePlan([], "explicit")
     with pytest.raises(ParamsError, match="sequence c has 0.500 s"):
-        plan_outages(e, "c", "test", *short)
+        plan_outages(e, "c", "test", None, *short)
 
 
 def _helix(n=300):

@@ -765,7 +765,7 @@ def test_outage_span_source_says_explicit_auto_or_shrunk():
     shrunk = span_source({"outage_source": "auto", "outage_rule": {**rule, "shrunk": True},
                           "outage_spans_s": [[1.5, 0.575], [2.6, 0.575]]})
     assert "too short for 5.0 s spans: shrunk to 0.575 s" in shrunk
-    assert span_source({"outage_source": "explicit"}) == "Spans given explicitly in evaluate.outages."
+    assert span_source({"outage_source": "explicit"}) == "Spans given explicitly in sequences.<key>.outages."
 
 
 def test_information_section_lists_each_recordings_variance_factors(synthetic):

@@ -61,11 +61,11 @@ def project(tmp_path_factory):
         shutil.copy(STAGES / name, root / "stages" / name)
     params = {
         "sequences": {"circ": {"dataset": "sim", "role": "train", "root": "x", "bag": "y",
-                               "lidar": {"topic": "/l"}, "imu": {"topic": "/i"}}},
+                               "lidar": {"topic": "/l"}, "imu": {"topic": "/i"},
+                               "outages": [{"start_s": 4.0, "duration_s": 2.0}]}},
         "datasets": {"sim": {"paper_name": "toy"}}, "dataset_names": ["sim"],
         "trained_variants": ["plain", "gmm"],
         "variants": ["lidar_only", "baseline", "plain", "gmm", "adaptive", "full", "supervised"],
-        "evaluate": {"outages": {"circ": [{"start_s": 4.0, "duration_s": 2.0}]}},
     }
     (root / "params.yaml").write_text(yaml.safe_dump(params))
     imu, gt, icp = _simulate()
@@ -187,25 +187,32 @@ def test_evaluate_rejects_unknown_sequence(project):
     assert "KEY, one of sequences ['circ']; got ['nope']" in r.stderr
 
 
-def _bare_project(tmp_path, evaluate):
+def _bare_project(tmp_path, evaluate, **sequence):
     (tmp_path / "stages").mkdir(parents=True)
     for name in ("_stage.py", "layout.py", "evaluate.py"):
         shutil.copy(STAGES / name, tmp_path / "stages" / name)
     params = {"sequences": {"circ": {"dataset": "sim", "role": "train", "root": "x", "bag": "y",
-                                     "lidar": {"topic": "/l"}, "imu": {"topic": "/i"}}},
+                                     "lidar": {"topic": "/l"}, "imu": {"topic": "/i"}, **sequence}},
               "datasets": {"sim": {}}, "dataset_names": ["sim"], "evaluate": evaluate}
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     return tmp_path
 
 
 def test_outage_params_are_checked_before_any_work(tmp_path):
-    root = _bare_project(tmp_path / "a", {"outages": {"circ": [{"start_s": 0.5, "duration_s": 1.0}]}})
+    root = _bare_project(tmp_path / "a", {}, outages=[{"start_s": 0.5, "duration_s": 1.0}])
     r = _run(root, "stages/evaluate.py", "circ")
     assert r.returncode == 2
-    assert "evaluate.outages.circ: span start_s = 0.5; expected >= pgo.init_duration = 1.0 s" in r.stderr
-    root = _bare_project(tmp_path / "b", {"outages": {"cric": [{"start_s": 2.0, "duration_s": 1.0}]}})
+    assert "sequences.circ.outages: span start_s = 0.5; expected >= pgo.init_duration = 1.0 s" in r.stderr
+    root = _bare_project(tmp_path / "b", {}, outages=[{"start_s": 2.0, "duration_s": 1.0},
+                                                      {"start_s": 2.5, "duration_s": 1.0}])
     r = _run(root, "stages/evaluate.py", "circ")
-    assert r.returncode == 2 and "evaluate.outages.cric: not a sequence; expected one of ['circ']" in r.stderr
+    assert r.returncode == 2 and "spans starting at 2.0 s and 2.5 s overlap" in r.stderr
+    assert "sequences.circ.outages" in r.stderr
+    # the former place of explicit spans is named with the new one, per sequence it listed
+    root = _bare_project(tmp_path / "c", {"outages": {"circ": [{"start_s": 2.0, "duration_s": 1.0}]}})
+    r = _run(root, "stages/evaluate.py", "circ")
+    assert r.returncode == 2
+    assert "evaluate.outages has moved to sequences.<key>.outages" in r.stderr and "(sequences.circ.outages)" in r.stderr
 
 
 def test_test_sequence_without_time_for_the_outage_rule_fails_naming_it(tmp_path):
@@ -259,8 +266,14 @@ def test_evaluate_and_report_params_validation():
     from kiss_imu.config.evaluate import EvaluateParams, ReportParams
     with pytest.raises(ValidationError, match=r"expected strictly increasing horizons, got \[5.0, 1.0\]"):
         EvaluateParams(drift_horizons_s=[5.0, 1.0])
+    from kiss_imu.config.sequence import SequenceParams
+    seq = {"dataset": "d", "role": "test", "root": "r", "bag": "b", "lidar": {"topic": "/l"}, "imu": {"topic": "/i"}}
     with pytest.raises(ValidationError, match="spans starting at 1.0 s and 2.0 s overlap"):
-        EvaluateParams(outages={"s": [{"start_s": 1.0, "duration_s": 2.0}, {"start_s": 2.0, "duration_s": 1.0}]})
+        SequenceParams(**seq, outages=[{"start_s": 1.0, "duration_s": 2.0}, {"start_s": 2.0, "duration_s": 1.0}])
+    # touching spans do not overlap; [] and absent are different (none / the rule)
+    touching = SequenceParams(**seq, outages=[{"start_s": 1.0, "duration_s": 1.0}, {"start_s": 2.0, "duration_s": 1.0}])
+    assert len(touching.outages) == 2
+    assert SequenceParams(**seq, outages=[]).outages == [] and SequenceParams(**seq).outages is None
     with pytest.raises(ValidationError, match="greater than 0"):
         EvaluateParams(kappa_r=0.0)
     with pytest.raises(ValidationError, match="'fulll' is not one of"):

@@ -76,3 +76,4 @@ sequences:
       format: tum
       path: 1006_01_gt.txt
       frame: imu
+    # outages: [{start_s: 20.0, duration_s: 5.0}]  # optional LiDAR outages ([] for none); absent: evaluate.auto_outages

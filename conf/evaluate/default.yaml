@@ -10,7 +10,8 @@ tau_v: 1.0                 # eq. 11: scale of the IMU velocity information
 tau_p: 1.0                 # eq. 11: scale of the IMU position information
 imu_information: block     # block: inverse of each 3x3 block of Sigma (eq. 11's three terms); full: tau-scaled Sigma^-1
 min_variance: 1.0e-12      # eigenvalue floor of propagated covariances before inversion (counted repair)
-outages: {}                # sequence key -> [{start_s, duration_s}] (s after the first IMU sample); wins over auto_outages, [] for none
-auto_outages:              # every test (unseen) sequence not in outages: one span per equal slot (docs/report.md)
+# Explicit spans belong to their sequence: sequences.<key>.outages: [{start_s, duration_s}] (s after its
+# first IMU sample; [] for none) wins over this rule and reruns only that sequence's evaluation.
+auto_outages:              # every test (unseen) sequence without explicit spans: one span per equal slot (docs/report.md)
   spans: 2                 # spans per sequence; 0 turns the rule off
   duration_s: 5.0          # length of each span

@@ -9,13 +9,6 @@ from pydantic import Field, field_validator, model_validator
 from kiss_imu.config.base import Section
 
 
-class OutageSpan(Section):
-    """A LiDAR outage: ICP edges overlapping [start_s, start_s + duration_s) are withheld."""
-
-    start_s: float = Field(ge=0, description="seconds after the sequence's first IMU sample")
-    duration_s: float = Field(gt=0, le=3600, description="length of the outage in seconds")
-
-
 class AutoOutages(Section):
     """Outages placed by rule on every `test` sequence without explicit spans (kiss_imu.eval.outages.auto_spans)."""
 
@@ -43,11 +36,21 @@ class EvaluateParams(Section):
         "block", description="block: inverse of each 3x3 block of Sigma (eq. 11's separate terms); full: tau-scaled Sigma^-1")
     min_variance: float = Field(1e-12, gt=0, le=1e-2,
                                 description="eigenvalue floor of propagated covariances before inversion (counted repair)")
-    outages: dict[str, list[OutageSpan]] = Field(
-        default_factory=dict, description="sequence key -> LiDAR outage spans for the outage scenario; "
-                                          "overrides auto_outages for that sequence ([] for none)")
     auto_outages: AutoOutages = Field(default_factory=AutoOutages,
-                                      description="outages placed by rule on test sequences not in outages")
+                                      description="outages placed by rule on test sequences without "
+                                                  "sequences.<key>.outages")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved(cls, data):
+        # Explicit spans are a property of one sequence: under sequences.<key>, editing them reruns that
+        # sequence's evaluation only (this section is a dependency of every one).
+        if isinstance(data, dict) and "outages" in data:
+            keys = sorted(data["outages"] or {}) if isinstance(data["outages"], dict) else []
+            raise ValueError("evaluate.outages has moved to sequences.<key>.outages: move each sequence's spans "
+                             "there" + (f" ({', '.join(f'sequences.{k}.outages' for k in keys)})" if keys else "")
+                             + " and delete evaluate.outages")
+        return data
 
     @field_validator("drift_horizons_s")
     @classmethod
@@ -57,15 +60,6 @@ class EvaluateParams(Section):
         if sorted(set(v)) != list(v):
             raise ValueError(f"expected strictly increasing horizons, got {v}")
         return v
-
-    @model_validator(mode="after")
-    def _outages_do_not_overlap(self) -> "EvaluateParams":
-        for seq, spans in self.outages.items():
-            ordered = sorted(spans, key=lambda s: s.start_s)
-            for a, b in zip(ordered, ordered[1:]):
-                if a.start_s + a.duration_s > b.start_s:
-                    raise ValueError(f"outages.{seq}: spans starting at {a.start_s} s and {b.start_s} s overlap")
-        return self
 
 
 REPORT_VARIANTS = ("lidar_only", "baseline", "plain", "gmm", "adaptive", "full", "supervised")

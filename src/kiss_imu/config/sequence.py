@@ -76,6 +76,13 @@ class GroundTruth(Section):
         return self
 
 
+class OutageSpan(Section):
+    """A LiDAR outage: ICP edges overlapping [start_s, start_s + duration_s) are withheld."""
+
+    start_s: float = Field(ge=0, description="seconds after the sequence's first IMU sample")
+    duration_s: float = Field(gt=0, le=3600, description="length of the outage in seconds")
+
+
 class SequenceParams(Section):
     dataset: str
     role: Literal["train", "test"]
@@ -87,3 +94,15 @@ class SequenceParams(Section):
     extrinsic: Extrinsic = Field(default_factory=Extrinsic)
     ground_truth: GroundTruth | None = None
     paper_name: str = ""
+    outages: list[OutageSpan] | None = Field(
+        None, description="LiDAR outage spans of the evaluation's outage scenario; [] for none; absent: "
+                          "evaluate.auto_outages' rule on a test sequence, none on a training one")
+
+    @field_validator("outages")
+    @classmethod
+    def _outages_do_not_overlap(cls, v: list[OutageSpan] | None) -> list[OutageSpan] | None:
+        ordered = sorted(v or [], key=lambda s: s.start_s)
+        for a, b in zip(ordered, ordered[1:]):
+            if a.start_s + a.duration_s > b.start_s:
+                raise ValueError(f"spans starting at {a.start_s} s and {b.start_s} s overlap")
+        return v

@@ -62,7 +62,7 @@ def auto_spans(key: str, t0_ns: int, lo_ns: int, hi_ns: int, init_s: float, n: i
             f"evaluate.auto_outages: sequence {key} has {(hi_ns - lo_ns) * 1e-9:.3f} s of IMU and ICP edges, "
             f"{max(hi_ns - a, 0) * 1e-9:.3f} s after pgo.init_duration = {init_s:g} s; {n} spans of "
             f"{duration_s:g} s need more than {n * duration_s:g} s there, and spans shrunk to half a slot "
-            f"still need some. Give evaluate.outages.{key} explicitly ([] for none) or set "
+            f"still need some. Give sequences.{key}.outages explicitly ([] for none) or set "
             f"evaluate.auto_outages.spans: 0")
     starts = [a + k * slot + (slot - d) // 2 for k in range(n)]
     # ns / 1e9 is correctly rounded: 7250000000 ns gives 7.25, not 7.250000000000001
@@ -76,15 +76,16 @@ AUTO_RULE = ("equal slots of [first IMU-and-ICP time + pgo.init_duration, last I
 @dataclass(frozen=True)
 class OutagePlan:
     spans_s: list[tuple[float, float]]  # (start_s, duration_s) after the first IMU sample
-    source: str  # explicit (evaluate.outages), auto (evaluate.auto_outages' rule) or none
+    source: str  # explicit (sequences.<key>.outages), auto (evaluate.auto_outages' rule) or none
     shrunk: bool = False  # auto: the sequence was too short for auto_outages.duration_s
 
 
-def plan_outages(e, key: str, role: str, t0_ns: int, lo_ns: int, hi_ns: int, init_s: float) -> OutagePlan:
-    """One sequence's outages from the evaluate params e: explicit evaluate.outages.<key> win
-    (also [] for none); a test (unseen) sequence without them gets auto_outages' rule."""
-    if key in e.outages:
-        return OutagePlan([(s.start_s, s.duration_s) for s in e.outages[key]], "explicit")
+def plan_outages(e, key: str, role: str, explicit, t0_ns: int, lo_ns: int, hi_ns: int,
+                 init_s: float) -> OutagePlan:
+    """One sequence's outages: its explicit spans (sequences.<key>.outages, [] for none) win; a test
+    (unseen) sequence without them (explicit None) gets the evaluate params e's auto_outages rule."""
+    if explicit is not None:
+        return OutagePlan([(s.start_s, s.duration_s) for s in explicit], "explicit")
     if role != "test" or e.auto_outages.spans == 0:
         return OutagePlan([], "none")
     spans = auto_spans(key, t0_ns, lo_ns, hi_ns, init_s, e.auto_outages.spans, e.auto_outages.duration_s)

@@ -281,7 +281,7 @@ def outage_section(sequences: list[SequenceInputs], variants: list[str], params:
         out.append(_guard(f"outage trajectories of {s.key}",
                           lambda s=s: _trajectory_figure(s, params, max_diff_s, outage=True)))
     if not out:
-        return missing("The outage scenario", "no sequence has outage spans (none in evaluate.outages, and "
+        return missing("The outage scenario", "no sequence has outage spans (none in sequences.<key>.outages, and "
                        "evaluate.auto_outages places none: no test sequence, or spans: 0) or no evaluation has run yet")
     return "\n".join(out) + ('<p class="note">Seconds after the sequence\'s first IMU sample. Shaded in the '
                             "trajectory figures. Mean error inside outage: Table I's APE in outage.</p>")
@@ -299,7 +299,7 @@ def span_source(m: dict) -> str:
                 f"{rule.get('duration_s')} s on every test sequence without explicit spans): "
                 f"{rule.get('placement', '')}; pgo.init_duration = {rule.get('init_duration_s')} s.{shrunk}")
     if src == "explicit":
-        return "Spans given explicitly in evaluate.outages."
+        return "Spans given explicitly in sequences.<key>.outages."
     return "Spans of unknown origin (metrics.json from an older evaluate: no outage_source)."
 
 
