@@ -7,7 +7,7 @@ variant's network (none for baseline), solve the sequence's bias-aware graph
 weights (adaptive, full, supervised), write <variant>.tum; where ground truth exists,
 measure APE (first pose aligned), APE after SE3 alignment with evo as cross-check, RPE
 (0.2 s protocol) and IMU-only drift. With outage spans for the sequence (sequences.<seq>.outages, or
-evaluate.auto_outages' rule on a test sequence not listed there), the PGO is solved again with
+evaluate.auto_outages' rule on a test sequence without them), the PGO is solved again with
 the ICP edges in those spans withheld (outage/<variant>.tum).
 
 Writes layout.eval_dir(params, seq)/: <variant>.tum, outage/<variant>.tum, gt.tum, metrics.json.
