@@ -8,6 +8,7 @@ stages:
       cmd: python stages/simulate.py ${key}
       deps:
         - stages/simulate.py
+        - src/kiss_imu/config/sim.py  # the defaults of the params it reads
         - src/kiss_imu/sim
       params:
         - simulation.sequences.${key}
@@ -24,6 +25,7 @@ stages:
       cmd: python stages/extract.py ${key}
       deps:
         - stages/extract.py
+        - src/kiss_imu/config/sequence.py  # the defaults of the params it reads
         - src/kiss_imu/io
         - ${item.root}
       params:
@@ -37,6 +39,7 @@ stages:
       cmd: python stages/icp.py ${key}
       deps:
         - stages/icp.py
+        - src/kiss_imu/config/icp.py  # the defaults of the params it reads
         - src/kiss_imu/lidar
         - src/kiss_imu/information
         - data/extract/${item.dataset}/${item.role}/${key}
@@ -52,6 +55,8 @@ stages:
       cmd: python stages/pgo.py ${key}
       deps:
         - stages/pgo.py
+        - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
+        - src/kiss_imu/config/pgo.py
         - src/kiss_imu/lie.py
         - src/kiss_imu/imu
         - src/kiss_imu/graph
@@ -70,6 +75,9 @@ stages:
       cmd: python stages/refine.py ${key}
       deps:
         - stages/refine.py
+        - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
+        - src/kiss_imu/config/icp.py
+        - src/kiss_imu/config/pgo.py
         - src/kiss_imu/lie.py
         - src/kiss_imu/lidar
         - src/kiss_imu/imu
@@ -94,6 +102,8 @@ stages:
       cmd: python stages/select_labels.py ${key}
       deps:
         - stages/select_labels.py
+        - src/kiss_imu/config/icp.py  # the defaults of the params it reads
+        - src/kiss_imu/config/labels.py
         - src/kiss_imu/labels
         - src/kiss_imu/lidar
         - src/kiss_imu/graph
@@ -113,6 +123,7 @@ stages:
       cmd: python stages/gmm.py ${key}
       deps:
         - stages/gmm.py
+        - src/kiss_imu/config/gmm.py  # the defaults of the params it reads
         - src/kiss_imu/motion
         - data/extract/${key}/train
       params:
@@ -126,6 +137,7 @@ stages:
       cmd: python stages/motion.py ${key}
       deps:
         - stages/motion.py
+        - src/kiss_imu/config/gmm.py  # the defaults of the params it reads
         - src/kiss_imu/motion
         - data/extract/${key}
         - data/gmm/${key}
@@ -141,6 +153,11 @@ stages:
     cmd: python stages/train.py ${item.dataset} ${item.variant}
     deps:
       - stages/train.py
+      - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
+      - src/kiss_imu/config/icp.py
+      - src/kiss_imu/config/labels.py
+      - src/kiss_imu/config/pgo.py
+      - src/kiss_imu/config/train.py
       - src/kiss_imu/lie.py
       - src/kiss_imu/imu
       - src/kiss_imu/graph
@@ -173,6 +190,12 @@ stages:
       cmd: python stages/evaluate.py ${key}
       deps:
         - stages/evaluate.py
+        - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
+        - src/kiss_imu/config/evaluate.py
+        - src/kiss_imu/config/params.py
+        - src/kiss_imu/config/pgo.py
+        - src/kiss_imu/config/sequence.py
+        - src/kiss_imu/config/train.py
         - src/kiss_imu/eval
         - src/kiss_imu/graph
         - src/kiss_imu/imu
@@ -197,6 +220,11 @@ stages:
     cmd: python stages/report.py
     deps:
       - stages/report.py
+      - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
+      - src/kiss_imu/config/evaluate.py
+      - src/kiss_imu/config/labels.py
+      - src/kiss_imu/config/params.py
+      - src/kiss_imu/config/sequence.py
       - src/kiss_imu/report
       - src/kiss_imu/eval
       - data/eval

@@ -118,3 +118,31 @@ def test_a_sequences_outage_spans_rerun_only_that_sequences_evaluation(graph):
     assert "outages" not in params["evaluate"]
     rule = {name for name, st in stages.items() if _covers(st["params"], "evaluate.auto_outages")}
     assert rule == {f"evaluate@{k}" for k in params["sequences"]} | {"report"}
+
+
+def _section_modules():
+    """{top-level params key: the source file of the model that validates it (and holds its defaults)}."""
+    import inspect
+    import typing
+
+    from kiss_imu.config.params import Params
+
+    out = {}
+    for name, field in Params.model_fields.items():
+        models = [t for t in (field.annotation, *typing.get_args(field.annotation)) if inspect.isclass(t)
+                  and issubclass(t, __import__("pydantic").BaseModel)]
+        module = inspect.getmodule(models[0] if models else Params)  # plain lists: their defaults live in Params
+        out[name] = str(Path(module.__file__).resolve().relative_to(ROOT))
+    return out
+
+
+def test_a_stage_depends_on_the_code_that_gives_its_params_their_defaults(graph):
+    """params.yaml need not spell out every key (a sequence's optional ones, a simulated sequence's
+    motion): the models' defaults fill them in. A stage therefore depends on the config module of
+    every section it declares, or a changed default would leave its cached outputs stale."""
+    _, stages = graph
+    modules = _section_modules()
+    assert modules["pgo"] == "src/kiss_imu/config/pgo.py" and modules["sequences"] == "src/kiss_imu/config/sequence.py"
+    for name, st in stages.items():
+        need = {modules[p.split(".")[0]] for p in st["params"] if p.split(".")[0] in modules}
+        assert need <= set(st["deps"]), (name, sorted(need - set(st["deps"])))
