@@ -55,6 +55,7 @@ stages:
       cmd: python stages/pgo.py ${key}
       deps:
         - stages/pgo.py
+        - stages/_stage.py  # its imu_noise: the dataset's noise model
         - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
         - src/kiss_imu/config/pgo.py
         - src/kiss_imu/lie.py
@@ -75,6 +76,7 @@ stages:
       cmd: python stages/refine.py ${key}
       deps:
         - stages/refine.py
+        - stages/_stage.py  # its imu_noise: the dataset's noise model
         - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
         - src/kiss_imu/config/icp.py
         - src/kiss_imu/config/pgo.py
@@ -153,6 +155,7 @@ stages:
     cmd: python stages/train.py ${item.dataset} ${item.variant}
     deps:
       - stages/train.py
+      - stages/_stage.py  # its imu_noise: the dataset's noise model
       - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
       - src/kiss_imu/config/icp.py
       - src/kiss_imu/config/labels.py
@@ -190,6 +193,7 @@ stages:
       cmd: python stages/evaluate.py ${key}
       deps:
         - stages/evaluate.py
+        - stages/_stage.py  # its imu_noise: the dataset's noise model
         - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
         - src/kiss_imu/config/evaluate.py
         - src/kiss_imu/config/params.py
