@@ -125,12 +125,15 @@ def _section_modules():
     import inspect
     import typing
 
+    from pydantic import BaseModel
+
     from kiss_imu.config.params import Params
 
     out = {}
     for name, field in Params.model_fields.items():
-        models = [t for t in (field.annotation, *typing.get_args(field.annotation)) if inspect.isclass(t)
-                  and issubclass(t, __import__("pydantic").BaseModel)]
+        # the section's model, or the value model of a dict of them (sequences, datasets)
+        models = [t for t in (field.annotation, *typing.get_args(field.annotation))
+                  if inspect.isclass(t) and issubclass(t, BaseModel)]
         module = inspect.getmodule(models[0] if models else Params)  # plain lists: their defaults live in Params
         out[name] = str(Path(module.__file__).resolve().relative_to(ROOT))
     return out
