@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from kiss_imu.config.base import Section
+from kiss_imu.config.base import Section, reject_moved
 
 
 class AutoOutages(Section):
@@ -45,12 +45,10 @@ class EvaluateParams(Section):
     def _moved(cls, data):
         # Explicit spans are a property of one sequence: under sequences.<key>, editing them reruns that
         # sequence's evaluation only (this section is a dependency of every one).
-        if isinstance(data, dict) and "outages" in data:
-            keys = sorted(data["outages"] or {}) if isinstance(data["outages"], dict) else []
-            raise ValueError("evaluate.outages has moved to sequences.<key>.outages: move each sequence's spans "
-                             "there" + (f" ({', '.join(f'sequences.{k}.outages' for k in keys)})" if keys else "")
-                             + " and delete evaluate.outages")
-        return data
+        listed = lambda _, v: (f" ({', '.join(f'sequences.{k}.outages' for k in sorted(v))})"  # noqa: E731
+                               if isinstance(v, dict) and v else "")
+        return reject_moved("evaluate", data, {"outages": "sequences.<key>.outages"},
+                            "move each sequence's spans there and delete evaluate.outages", listed)
 
     @field_validator("drift_horizons_s")
     @classmethod

@@ -10,7 +10,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from kiss_imu.config.base import Section
+from kiss_imu.config.base import Section, reject_moved
 
 
 # Keys that left this section, and where they went: a params.yaml written before gets an error naming
@@ -74,11 +74,8 @@ class PgoParams(Section):
     @model_validator(mode="before")
     @classmethod
     def _moved(cls, data):
-        moved = sorted(k for k in MOVED if isinstance(data, dict) and k in data)
-        if moved:
-            raise ValueError("; ".join(f"pgo.{k} has moved to {MOVED[k]}" for k in moved)
-                             + ": move it there (it is not a setting of the pose graph; conf/ shows the layout)")
-        return data
+        return reject_moved("pgo", data, MOVED, "move it there (it is not a setting of the pose graph; conf/ shows "
+                            "the layout)")
 
     @field_validator("window")
     @classmethod

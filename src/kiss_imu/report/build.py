@@ -475,9 +475,10 @@ def bias_section(sequences: list[SequenceInputs], params: ReportParams) -> str:
         return missing("The IMU bias section", "no sequences in params")
     return ("\n".join(out) + '<p class="note">Solid: the pgo stage\'s bias estimate per node (raw IMU, fixed '
             "weights); dashed, same colour: the simulator's true bias as a bias state sees it, the additive bias "
-            "(data/raw/&lt;seq&gt;/truth.parquet) plus what the unit reads at rest in the recording's mean attitude: "
-            "the gyro's g-sensitivity and the accelerometer's scale and misalignment acting on gravity (sim.json), "
-            "which no estimator can tell from a bias while the attitude holds. "
+            "(its truth.parquet) plus what the unit reads at rest in the recording's mean attitude: "
+            "the gyro's g-sensitivity and the accelerometer's scale and misalignment acting on gravity (its sim.json), "
+            "which no estimator can tell from a bias while the attitude holds; extract copies it into "
+            "bias_truth.parquet. "
             "Gyro bias in mrad/s (1 mrad/s = 0.0573 deg/s). The end-of-sequence error is the vector norm over the "
             "three axes at the last node, against the norm of the true bias at the first IMU sample.</p>")
 
