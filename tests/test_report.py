@@ -530,7 +530,7 @@ def test_true_bias_is_what_the_unit_reads_at_rest_g_sensitivity_and_accel_scale_
     """The unit measures w_m = T_g w + G f + b_g, f_m = T_a f + b_a: at rest in the recording's mean
     attitude it reads G f + b_g and (T_a - I) f + b_a; that offset joins the reference, the gyro scale
     acting on the rate (zero at rest) does not."""
-    from kiss_imu.report.build import bias_check
+    from kiss_imu.report.biases import bias_check
     from kiss_imu.io.bias_truth import read_effective_biases
     from kiss_imu.report.inputs import SequenceInputs, read_biases
 
@@ -598,7 +598,7 @@ def test_extract_copies_the_effective_biases_only_from_a_complete_simulator_dire
 
 
 def test_bias_claim_fails_and_degenerate_cases(tmp_path):
-    from kiss_imu.report.build import bias_check, bias_check_line
+    from kiss_imu.report.biases import bias_check, bias_check_line
     from kiss_imu.report.inputs import SequenceInputs, read_biases
 
     t = _gt().t_ns  # 20 s: the estimate's early transient has died out by the end

@@ -51,6 +51,11 @@ class SequenceInputs:
     def seen(self) -> bool:
         return self.role == "train"
 
+    @property
+    def role_mark(self) -> str:
+        """How headings name the role: a training sequence is "seen", the others "unseen"."""
+        return "seen" if self.seen else "unseen"
+
 
 @dataclass
 class DatasetInputs:
