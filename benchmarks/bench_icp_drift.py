@@ -122,14 +122,14 @@ def _solve_and_chain(params, seq, t_imu, imu, edges, noise, w_rot: float | None 
     w_rot: another multiplier on the IMU factors' rotation information."""
     from dataclasses import replace
 
-    import evaluate as ev
     from kiss_imu.eval.lidar_only import lidar_only, start_attitude
+    from kiss_imu.eval.variants import solver_for, weights_for
     from kiss_imu.graph.sequence import solve_sequence
 
     g = params.pgo
-    w = ev.weights_for("fixed", params)
+    w = weights_for("fixed", params)
     res = solve_sequence(t_imu, imu[:, :3], imu[:, 3:], edges, noise, w if w_rot is None else replace(w, w_rot=w_rot),
-                         solver=ev.solver_for(params), source=seq)
+                         solver=solver_for(params), source=seq)
     R0 = start_attitude(t_imu, imu[:, :3], imu[:, 3:], edges.t_i_ns, edges.t_j_ns, edges.T, edges.in_graph,
                         g.gravity, g.init_duration, g.static_speed, g.static_rate, g.integration)
     return res, lidar_only(edges.t_i_ns, edges.t_j_ns, edges.T, edges.ok, R0, None)

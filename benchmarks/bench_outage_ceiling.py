@@ -80,9 +80,10 @@ def sequence_rows(params, seq: str, seed: int) -> tuple[list[dict], dict | None]
     from scipy.spatial.transform import Rotation
 
     from kiss_imu.eval.fusion import fuse
-    from kiss_imu.eval.metrics import Trajectory, ape_errors, ground_truth_states
     from kiss_imu.eval.lidar_only import chain_poses
+    from kiss_imu.eval.metrics import Trajectory, ape_errors, ground_truth_states
     from kiss_imu.eval.outages import in_outage_ape, outage_drift, spans_ns, withheld_edges
+    from kiss_imu.eval.variants import solver_for, weights_for
 
     truth_file = layout.raw_dir(seq) / "truth.parquet"
     metrics_file = layout.eval_dir(params, seq) / "metrics.json"
@@ -96,7 +97,7 @@ def sequence_rows(params, seq: str, seed: int) -> tuple[list[dict], dict | None]
     if not len(spans):
         return [], None
     withheld = withheld_edges(edges.t_i_ns, edges.t_j_ns, spans)
-    noise, e, solver = _stage.imu_noise(params, seq), params.evaluate, ev.solver_for(params)
+    noise, e, solver = _stage.imu_noise(params, seq), params.evaluate, solver_for(params)
     imus = {"recording": imu,
             "ideal": ideal_imu(truth, t_imu, noise.gyro_noise_density, noise.accel_noise_density,
                                np.random.default_rng(seed)),
@@ -105,7 +106,7 @@ def sequence_rows(params, seq: str, seed: int) -> tuple[list[dict], dict | None]
     rows, noise_free_fixed = [], None
     for name, m in imus.items():
         for graph in GRAPHS:
-            r = fuse(t_imu, m[:, :3], m[:, 3:], edges, noise, ev.weights_for(graph, params), eta=eta,
+            r = fuse(t_imu, m[:, :3], m[:, 3:], edges, noise, weights_for(graph, params), eta=eta,
                      withheld=withheld, solver=solver, source=f"{seq} {name} {graph} outage")
             est = Trajectory(r.t_ns, r.p, Rotation.from_matrix(r.R).as_quat(), "est")
             errs = ape_errors(gt, est, "origin", e.max_time_diff_s)
@@ -122,7 +123,7 @@ def sequence_rows(params, seq: str, seed: int) -> tuple[list[dict], dict | None]
                          "drift_in_outage_m": o["drift_in_outage_m"]})
     # the LiDAR side: speed along the track of the ICP chain and of the noise-free graph without outage
     r = fuse(t_imu, imus["noise_free"][:, :3], imus["noise_free"][:, 3:], edges, noise,
-             ev.weights_for("fixed", params), solver=solver, source=f"{seq} noise_free fixed")
+             weights_for("fixed", params), solver=solver, source=f"{seq} noise_free fixed")
     chain, gc = chain_poses(edges.T), ground_truth_states(gt, edges.t_nodes)
     icp = along_track_ratios(edges.t_nodes, gc.R, gc.p, chain[:, :3, :3], chain[:, :3, 3])
     g = ground_truth_states(gt, r.t_ns)

@@ -59,6 +59,7 @@ def sequence_rows(params, seq: str, network: str) -> dict | None:
     from kiss_imu.eval.fusion import fuse
     from kiss_imu.eval.metrics import Trajectory, ape_errors, ground_truth_states
     from kiss_imu.eval.outages import in_outage_ape, spans_ns, withheld_edges
+    from kiss_imu.eval.variants import solver_for, weights_for
     from kiss_imu.imu import covered_span, preintegrate_stream
     from scipy.spatial.transform import Rotation
 
@@ -71,15 +72,15 @@ def sequence_rows(params, seq: str, network: str) -> dict | None:
     gyro, acc, eta = ev.corrected_imu(info.dataset, network, imu, {})
     import _stage
     noise = _stage.imu_noise(params, seq)
-    base = ev.weights_for("adaptive", params)
-    fixed = ev.weights_for("fixed", params)
+    base = weights_for("adaptive", params)
+    fixed = weights_for("fixed", params)
     # the evaluate stage's outage spans for this sequence (none on most training sequences)
     spans = spans_ns(ev.outage_plan(params, seq, t_imu, edges).spans_s, int(t_imu[0]))
     withheld = withheld_edges(edges.t_i_ns, edges.t_j_ns, spans) if len(spans) else None
     row = {"sequence": seq, "role": info.role, "network": network}
 
     def errors(g, a, w, mask, kw):
-        res = fuse(t_imu, g, a, edges, noise, w, withheld=mask, solver=ev.solver_for(params), **kw)
+        res = fuse(t_imu, g, a, edges, noise, w, withheld=mask, solver=solver_for(params), **kw)
         est = Trajectory(res.t_ns, res.p, Rotation.from_matrix(res.R).as_quat(), "est")
         return ape_errors(gt, est, "origin", params.evaluate.max_time_diff_s)
 

@@ -1,14 +1,10 @@
 """evaluate@<seq>: fused trajectories of every variant and the paper's metrics (Section III-D, IV).
 
-lidar_only, the reference every row is read against: the ICP edges chained, no IMU
-(kiss_imu.eval.lidar_only). For every other variant in params.variants: correct the IMU with the
-variant's network (none for baseline), solve the sequence's bias-aware graph
-(kiss_imu.graph.sequence.solve_sequence) with fixed (baseline, plain, gmm) or adaptive eq. 11
-weights (adaptive, full, supervised), write <variant>.tum; where ground truth exists,
-measure APE (first pose aligned), APE after SE3 alignment with evo as cross-check, RPE
-(0.2 s protocol) and IMU-only drift. With outage spans for the sequence (sequences.<seq>.outages, or
-evaluate.auto_outages' rule on a test sequence without them), the PGO is solved again with
-the ICP edges in those spans withheld (outage/<variant>.tum).
+For every variant in params.variants (kiss_imu.eval.variants): lidar_only, the ICP edges chained with
+no IMU, the reference every row is read against; the others correct the IMU with the variant's
+network and solve the sequence's bias-aware graph with fixed or adaptive eq. 11 weights. With
+outage spans for the sequence (sequences.<seq>.outages, or evaluate.auto_outages' rule on a test
+sequence without them), each is solved again with the ICP edges in those spans withheld.
 
 Writes layout.eval_dir(params, seq)/: <variant>.tum, outage/<variant>.tum, gt.tum, metrics.json.
 """
@@ -18,45 +14,24 @@ from __future__ import annotations
 import logging
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 import _stage
 import layout
 from kiss_imu.errors import ParamsError
-from kiss_imu.eval.evo_check import evo_ape
-from kiss_imu.eval.fusion import Edges, Solver, Weights, fuse
-from kiss_imu.eval.lidar_only import lidar_only, start_attitude
-from kiss_imu.eval.metrics import Trajectory, ape_errors, interval_errors
-from kiss_imu.eval.outages import (AUTO_RULE, OutagePlan, in_outage_ape, outage_drift, plan_outages, spans_ns,
-                                   withheld_edges)
+from kiss_imu.eval.fusion import Edges
+from kiss_imu.eval.metrics import Trajectory
+from kiss_imu.eval.outages import AUTO_RULE, OutagePlan, plan_outages, spans_ns, withheld_edges
+from kiss_imu.eval.variants import VARIANTS, fused_entry, imu_only_metrics, json_safe, lidar_only_entry
 from kiss_imu.io.artifacts import atomic_dir, read_frame_checked, write_json
-from kiss_imu.io.tum import read_tum, write_tum
+from kiss_imu.io.tum import write_tum
 from kiss_imu.model.device import pick_device
 from kiss_imu.model.network import infer_stream, load_model
 
 log = logging.getLogger("kiss_imu.stage.evaluate")
 
-# variant -> (network it uses, weights)
-VARIANTS = {"lidar_only": (None, "none"),  # the ICP edges chained, no IMU (kiss_imu.eval.lidar_only)
-            "baseline": (None, "fixed"), "plain": ("plain", "fixed"), "gmm": ("gmm", "fixed"),
-            "adaptive": ("plain", "adaptive"), "full": ("gmm", "adaptive"), "supervised": ("supervised", "adaptive")}
 IMU_COLUMNS = ["t_ns", "gx", "gy", "gz", "ax", "ay", "az"]
 EDGE_COLUMNS = ["t_i_ns", "t_j_ns", "x", "y", "z", "qx", "qy", "qz", "qw", "overlap", "ok"]
 POSE_COLUMNS = ["t_ns", "x", "y", "z", "qx", "qy", "qz", "qw"]
-
-
-def solver_for(params) -> Solver:
-    """The training-time PGO's solver settings (pgo section), so fixed-weight variants match it."""
-    return Solver.from_params(params.pgo)
-
-
-def weights_for(mode: str, params) -> Weights:
-    e = params.evaluate
-    if mode == "fixed":  # the paper's w1..w4 of the training-time graph
-        return Weights("fixed", w_icp=params.pgo.w_icp, w_rot=params.pgo.w_rot, w_vel=params.pgo.w_vel,
-                       w_pos=params.pgo.w_pos)
-    return Weights("adaptive", kappa_r=e.kappa_r, kappa_p=e.kappa_p, tau_R=e.tau_R, tau_v=e.tau_v, tau_p=e.tau_p,
-                   imu_information=e.imu_information, min_variance=e.min_variance)
 
 
 def corrected_imu(dataset: str, network: str | None, imu: np.ndarray, cache: dict, device: str = "cpu"):
@@ -70,37 +45,6 @@ def corrected_imu(dataset: str, network: str | None, imu: np.ndarray, cache: dic
         m = imu + sigma
         cache[network] = (m[:, :3], m[:, 3:], eta)
     return cache[network]
-
-
-def trajectory_metrics(gt_tum, est_tum, gt: Trajectory, e, imu_metrics: dict[str, float]) -> dict[str, float]:
-    est = Trajectory(*read_tum(est_tum), name=str(est_tum))
-    out = {"ape_m": ape_errors(gt, est, "origin", e.max_time_diff_s).mean,
-           "ape_se3_m": ape_errors(gt, est, "se3", e.max_time_diff_s).mean}
-    # evo on the same files, both alignments: the reported APE and the SE3-aligned one.
-    out["ape_evo_m"] = evo_ape(gt_tum, est_tum, "origin", e.max_time_diff_s)
-    out["ape_se3_evo_m"] = evo_ape(gt_tum, est_tum, "se3", e.max_time_diff_s)
-    out["evo_abs_diff_m"] = max(abs(out["ape_m"] - out["ape_evo_m"]), abs(out["ape_se3_m"] - out["ape_se3_evo_m"]))
-    out.update(imu_metrics)
-    return out
-
-
-def imu_only_metrics(gt: Trajectory, gyro, acc, t_imu, e, gravity: float) -> dict[str, float]:
-    """RPE (paper protocol) and drift: they depend on the network only, not on the PGO weights."""
-    out = {"rpe_m": interval_errors(t_imu, gyro, acc, gt, e.rpe_interval_s, gravity, e.max_imu_gap_s).mean}
-    for h in e.drift_horizons_s:
-        out[f"drift_{h:g}s_m"] = interval_errors(t_imu, gyro, acc, gt, h, gravity, e.max_imu_gap_s).mean
-    return out
-
-
-def _json_safe(obj):
-    """NaN/inf -> None: metrics.json stays strict JSON (a metric that cannot be computed is null)."""
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj
 
 
 def sequence_inputs(params, seq: str):
@@ -117,49 +61,6 @@ def sequence_inputs(params, seq: str):
         gt = Trajectory(g["t_ns"].to_numpy(np.int64), g[["x", "y", "z"]].to_numpy(), g[["qx", "qy", "qz", "qw"]].to_numpy(),
                         str(gt_file))
     return imu_df["t_ns"].to_numpy(np.int64), imu_df[IMU_COLUMNS[1:]].to_numpy(np.float64), edges, gt
-
-
-IMU_ONLY_NOT_APPLICABLE = ("not applicable: lidar_only uses no IMU (beyond its start attitude); "
-                           "RPE and drift dead-reckon the variant's IMU")
-
-
-def lidar_only_entry(out, t_imu, imu, edges: Edges, withheld, spans, gt, params) -> dict:
-    """lidar_only: every ICP edge chained from the graph's initial pose; the outage run bridges the
-    withheld edges at constant velocity (kiss_imu.eval.lidar_only)."""
-    e = params.evaluate
-    entry = {"status": "ok", "network": "none", "weights": "none",
-             "imu": "start attitude only (kiss_imu.graph.initial_states); APE aligns the first pose"}
-    runs = [("", None)] + ([("outage", withheld)] if len(spans) else [])
-    for name, mask in runs:
-        usable = edges.in_graph if mask is None else edges.in_graph & ~mask
-        g = params.pgo
-        R0 = start_attitude(t_imu, imu[:, :3], imu[:, 3:], edges.t_i_ns, edges.t_j_ns, edges.T, usable,
-                            g.gravity, g.init_duration, g.static_speed, g.static_rate, g.integration)
-        lo = lidar_only(edges.t_i_ns, edges.t_j_ns, edges.T, edges.ok, R0, mask)
-        path = (out / name if name else out) / "lidar_only.tum"
-        write_tum(path, lo.t_ns, lo.p, Rotation.from_matrix(lo.R).as_quat())
-        counts = {"nodes": len(lo.t_ns), "icp_edges_used": lo.edges_chained,
-                  "icp_edges_failed_used": lo.failed_edges_chained,
-                  "icp_edges_withheld": int(len(edges.ok) - lo.edges_chained)}
-        if not name:
-            entry["counts"] = counts
-            if gt is not None:
-                nulls = {"rpe_m": float("nan"), **{f"drift_{h:g}s_m": float("nan") for h in e.drift_horizons_s}}
-                entry["metrics"] = trajectory_metrics(out / "gt.tum", path, gt, e, nulls)
-                entry["null_reasons"] = {k: IMU_ONLY_NOT_APPLICABLE for k in nulls}
-        else:
-            o = {"icp_edges_withheld": counts["icp_edges_withheld"], "counts": counts,
-                 "bridge": {"method": "constant_velocity", "edges_bridged": lo.edges_bridged,
-                            "edges_held_still": lo.edges_held_still,
-                            "note": "no LiDAR in the span: each withheld edge repeats the twist of the last edge "
-                                    "before it, scaled to its duration"}}
-            if gt is not None:
-                est = Trajectory(*read_tum(path), name=str(path))
-                errs = ape_errors(gt, est, "origin", e.max_time_diff_s)
-                o["metrics"] = {"ape_m": errs.mean, "ape_in_outage_m": in_outage_ape(errs, spans),
-                                "drift_in_outage_m": outage_drift(gt, est, spans, e.max_time_diff_s)}
-            entry["outage"] = o
-    return entry
 
 
 def outage_plan(params, seq: str, t_imu: np.ndarray, edges: Edges) -> OutagePlan:
@@ -191,7 +92,6 @@ def main(params, argv):
     plan = outage_plan(params, seq, t_imu, edges)
     spans = spans_ns(plan.spans_s, int(t_imu[0]))
     withheld = withheld_edges(edges.t_i_ns, edges.t_j_ns, spans)
-    solver = solver_for(params)
     noise = _stage.imu_noise(params, seq)
     cache: dict = {}
     imu_cache: dict = {}
@@ -208,44 +108,22 @@ def main(params, argv):
             if variant == "lidar_only":
                 result["variants"][variant] = lidar_only_entry(out, t_imu, imu, edges, withheld, spans, gt, params)
                 continue
-            network, mode = VARIANTS[variant]
+            network = VARIANTS[variant][0]
             if network is not None and network not in params.trained_variants:
                 result["variants"][variant] = {"status": "skipped",
                                                "reason": f"network {network!r} is not in trained_variants"}
                 log.warning("%s: %s skipped (network %s not trained)", seq, variant, network)
                 continue
             gyro, acc, eta = corrected_imu(info.dataset, network, imu, cache, params.train.device)
-            w = weights_for(mode, params)
-            entry = {"status": "ok", "network": network or "none", "weights": mode}
-            runs = [("", None)] + ([("outage", withheld)] if len(spans) else [])
-            for name, mask in runs:
-                fused = fuse(t_imu, gyro, acc, edges, noise, w, eta=eta, withheld=mask, solver=solver,
-                             bias_prior_scale=1.0 if network is None else params.train.learned_bias_prior_scale,
-                             source=f"{seq} {variant}{' ' + name if name else ''}")
-                path = (out / name if name else out) / f"{variant}.tum"
-                write_tum(path, fused.t_ns, fused.p, Rotation.from_matrix(fused.R).as_quat())
-                counts = {"nodes": len(fused.t_ns), "icp_edges_used": fused.icp_used,
-                          "icp_edges_withheld": fused.icp_withheld, "pgo_iterations": fused.iterations,
-                          "pgo_converged": fused.converged}
-                if not name:
-                    entry.update(counts=counts, repairs=fused.repairs,
-                                 graph={k: v for k, v in fused.summary.items()
-                                        if k.startswith("variance_scale_") or k in ("repreintegrated", "static_start_s",
-                                                                                     "icp_degenerate_used")})
-                    if gt is not None:
-                        if network not in imu_cache:
-                            imu_cache[network] = imu_only_metrics(gt, gyro, acc, t_imu, e, params.pgo.gravity)
-                        entry["metrics"] = trajectory_metrics(out / "gt.tum", path, gt, e, imu_cache[network])
-                else:
-                    o = {"icp_edges_withheld": fused.icp_withheld, "counts": counts}
-                    if gt is not None:
-                        est = Trajectory(*read_tum(path), name=str(path))
-                        errs = ape_errors(gt, est, "origin", e.max_time_diff_s)
-                        o["metrics"] = {"ape_m": errs.mean, "ape_in_outage_m": in_outage_ape(errs, spans),
-                                        "drift_in_outage_m": outage_drift(gt, est, spans, e.max_time_diff_s)}
-                    entry["outage"] = o
-            result["variants"][variant] = entry
-        write_json(_json_safe(result), out / "metrics.json")
+
+            def imu_metrics(network=network, gyro=gyro, acc=acc):
+                if network not in imu_cache:
+                    imu_cache[network] = imu_only_metrics(gt, gyro, acc, t_imu, e, params.pgo.gravity)
+                return imu_cache[network]
+
+            result["variants"][variant] = fused_entry(out, seq, variant, gyro, acc, eta, t_imu, edges, withheld,
+                                                      spans, gt, noise, params, imu_metrics)
+        write_json(json_safe(result), out / "metrics.json")
 
 
 if __name__ == "__main__":
