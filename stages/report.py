@@ -15,6 +15,7 @@ import _stage
 import layout
 from kiss_imu.config.evaluate import ReportParams
 from kiss_imu.config.params import TRAINED_VARIANTS
+from kiss_imu.errors import ParamsError
 from kiss_imu.io.artifacts import write_text
 from kiss_imu.io.bias_truth import BIAS_TRUTH_FILE
 from kiss_imu.report.build import build_report
@@ -27,6 +28,8 @@ PACKAGES = ["kiss-imu", "numpy", "scipy", "pandas", "pyarrow", "torch", "scikit-
 
 
 def main(params, argv):
+    if argv:  # the report covers every sequence: a stray argument is a mistake, not a key to ignore
+        raise ParamsError(f"expected no arguments (this stage covers every sequence); got {argv}")
     report_params = getattr(params, "report", None) or ReportParams()
     sequences = [load_sequence(key, s.dataset, s.role, s.paper_name, layout.eval_dir(params, key),
                                # evaluate copies the ground truth it measured against: one dependency less

@@ -187,6 +187,17 @@ def test_evaluate_rejects_unknown_sequence(project):
     assert "KEY, one of sequences ['circ']; got ['nope']" in r.stderr
 
 
+def test_report_rejects_an_argument(project):
+    """The report covers every sequence: an argument is refused before anything is written."""
+    reports = project / "reports"
+    files = lambda: {p: p.read_bytes() for p in sorted(reports.rglob("*")) if p.is_file()}  # noqa: E731
+    before = files()
+    r = _run(project, "stages/report.py", "circ")
+    assert r.returncode == 2
+    assert "report circ: expected no arguments (this stage covers every sequence); got ['circ']" in r.stderr
+    assert files() == before  # no page, no CSV, no timing file under the stray name
+
+
 def _bare_project(tmp_path, evaluate, **sequence):
     (tmp_path / "stages").mkdir(parents=True)
     for name in ("_stage.py", "layout.py", "evaluate.py"):
