@@ -779,3 +779,18 @@ def test_information_section_lists_each_recordings_variance_factors(synthetic):
     from kiss_imu.report.information import information_section
     from kiss_imu.report.inputs import SequenceInputs
     assert "cannot be drawn" in information_section([SequenceInputs("x", "d", "test", metrics={"variants": {}})])
+
+
+def test_a_variant_without_a_colour_of_its_own_gets_the_same_one_in_every_process():
+    """A name outside the colour table falls back to the palette; the choice must not depend on the
+    process's string-hash seed, or the same inputs would give a different page."""
+    import os
+    import subprocess
+    import sys
+
+    code = "from kiss_imu.report.build import _color; print(_color('my_variant'), _color('other'))"
+    seen = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                           env=dict(os.environ, PYTHONHASHSEED=str(seed))).stdout for seed in (1, 2, 3)}
+    assert len(seen) == 1
+    a, b = seen.pop().split()
+    assert a in svg.PALETTE and b in svg.PALETTE

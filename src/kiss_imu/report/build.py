@@ -6,6 +6,7 @@ says it cannot be drawn and why, and the rest of the report still builds.
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from html import escape
@@ -45,7 +46,8 @@ class Report:
 
 
 def _color(v: str) -> str:
-    return VARIANT_COLORS.get(v, svg.PALETTE[hash(v) % len(svg.PALETTE)])
+    # crc32, not hash(): str hashes change from process to process (PYTHONHASHSEED), the page must not
+    return VARIANT_COLORS.get(v, svg.PALETTE[zlib.crc32(v.encode()) % len(svg.PALETTE)])
 
 
 def _ranks(values: list[float]) -> list[str]:
