@@ -9,10 +9,11 @@ from html import escape
 import numpy as np
 
 from kiss_imu.config.evaluate import ReportParams
+from kiss_imu.io.bias_truth import ACCEL_BIAS_COLUMNS, GYRO_BIAS_COLUMNS
 from kiss_imu.report import svg
 from kiss_imu.report.guard import guard
 from kiss_imu.report.html import missing
-from kiss_imu.report.inputs import ACCEL_BIAS_COLUMNS, GYRO_BIAS_COLUMNS, LOAD_ERRORS, SequenceInputs
+from kiss_imu.report.inputs import LOAD_ERRORS, SequenceInputs
 
 __all__ = ["BiasCheck", "bias_check", "bias_check_line", "bias_rows", "bias_section", "GYRO_BIAS_CLAIM"]
 

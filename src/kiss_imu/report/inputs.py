@@ -22,7 +22,7 @@ from kiss_imu.errors import KissImuError
 from kiss_imu.eval.metrics import Trajectory
 from kiss_imu.io.artifacts import read_frame_checked, read_json_checked
 # bias columns of data/pgo/...parquet (per node) and of extract's bias_truth.parquet (per IMU sample)
-from kiss_imu.io.bias_truth import ACCEL_BIAS_COLUMNS, BIAS_COLUMNS, GYRO_BIAS_COLUMNS  # noqa: F401
+from kiss_imu.io.bias_truth import BIAS_COLUMNS
 from kiss_imu.io.tum import read_tum
 
 log = logging.getLogger(__name__)
