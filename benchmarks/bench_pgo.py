@@ -1,6 +1,6 @@
 """Benchmark: the bias-aware pose-graph solver vs gtsam LM on the same chains, and preintegration throughput.
 
-    .venv/bin/python benchmarks/bench_pgo.py [--sizes 1000 10000 100000] [--seeds 0 1 2 3]
+    .venv/bin/python benchmarks/bench_pgo.py [--sizes 1000 10000 100000] [--seeds 0 1 2 3] [--motions robot tumble]
 
 Each (solver, size) runs in a fresh process; "peak MB" is the rise of its peak resident memory
 over the RSS after the problem was built (the peak is reset there, so the construction's own
@@ -54,7 +54,7 @@ def _peak_mb() -> float:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def make_problem(n: int, seed: int = 0):
+def make_problem(n: int, seed: int = 0, motion: str = "robot"):
     import gtsam
     from kiss_imu import lie
     from kiss_imu.graph import States
@@ -62,9 +62,7 @@ def make_problem(n: int, seed: int = 0):
 
     rng = np.random.default_rng(seed)
     E = n - 1
-    axis = rng.normal(size=(E, 1, 3))
-    w = axis / np.linalg.norm(axis, axis=2, keepdims=True) * rng.uniform(-0.3, 0.3, (E, STEPS, 1))
-    a = rng.normal(size=(E, STEPS, 3)) * 0.2 + [0, 0, 9.81]
+    w, a, v0 = robot_imu(E, rng) if motion == "robot" else tumble_imu(E, rng)
     # measurements carry a slowly walking bias; both solvers integrate them at zero bias
     bias = np.cumsum(rng.normal(size=(n, 6)) * WALK, 0) + np.r_[[2e-3] * 3, [2e-2] * 3]
     wm, am = w + bias[:-1, None, :3], a + bias[:-1, None, 3:]
@@ -82,7 +80,7 @@ def make_problem(n: int, seed: int = 0):
         pims.append(pim)
     # Truth propagated through the IMU deltas (eq. 4), node by node.
     R = np.empty((n, 3, 3)); p = np.empty((n, 3)); v = np.empty((n, 3))
-    R[0], p[0], v[0] = np.eye(3), 0.0, [1.0, 0, 0]
+    R[0], p[0], v[0] = np.eye(3), 0.0, v0
     g = np.array([0, 0, -9.81])
     T = STEPS * H
     for k in range(E):
@@ -98,6 +96,47 @@ def make_problem(n: int, seed: int = 0):
     return truth, pims, pre, Z, icp_cov, init
 
 
+def robot_imu(E: int, rng, speed: float = 1.5):
+    """Body rates and specific forces (E, STEPS, 3) of a ground robot, and its start velocity: about
+    `speed` m/s along a heading that wanders (AR(1) turn rate, spread ~0.3 rad/s, ~2 s correlation),
+    roll and pitch pulled back to level (tilt under ~1 deg), 0.2 m/s^2 of acceleration noise. The
+    pipeline's graphs look like this: a 10k-node chain spans ~1.4 km."""
+    import scipy.signal
+    K = E * STEPS
+    yaw_rate = scipy.signal.lfilter([1.0], [1.0, -0.95], rng.normal(size=E) * 0.1)
+    wn, an = rng.normal(size=(K, 3)) * [0.05, 0.05, 0.02], rng.normal(size=(K, 3)) * 0.2
+    w, f = np.empty((K, 3)), np.empty((K, 3))
+    R, v, up = np.eye(3), np.array([speed, 0.0, 0.0]), np.array([0.0, 0.0, 9.81])
+    for k in range(K):  # sequential: each sample's specific force needs the attitude so far
+        wk = np.array([-np.arctan2(R[2, 1], R[2, 2]), np.arcsin(np.clip(R[2, 0], -1, 1)), yaw_rate[k // STEPS]]) + wn[k]
+        head = np.array([R[0, 0], R[1, 0], 0.0])
+        acc = 0.5 * (speed * head / np.linalg.norm(head) - v) + an[k]
+        w[k], f[k] = wk, R.T @ (acc + up)
+        R, v = R @ _exp3(wk * H), v + acc * H
+    return w.reshape(E, STEPS, 3), f.reshape(E, STEPS, 3), np.array([speed, 0.0, 0.0])
+
+
+def tumble_imu(E: int, rng):
+    """The stress case: random body rates up to 0.3 rad/s about a random axis per edge and a specific
+    force of g along the body z plus noise. The body tumbles, so gravity is not cancelled and the chain
+    accelerates to ~1 km/s (a 10k-node chain spans ~10^5-10^6 m): its drift modes have lever arms no
+    robot has, and LM creeps along their flat valley (docs/math.md, "Measured")."""
+    axis = rng.normal(size=(E, 1, 3))
+    w = axis / np.linalg.norm(axis, axis=2, keepdims=True) * rng.uniform(-0.3, 0.3, (E, STEPS, 1))
+    return w, rng.normal(size=(E, STEPS, 3)) * 0.2 + [0, 0, 9.81], np.array([1.0, 0.0, 0.0])
+
+
+def _exp3(phi):
+    """Rodrigues for one rotation vector: kiss_imu.lie's batched so3_exp costs ~330 us per single call
+    here, this ~16 us, and robot_imu calls it once per IMU sample."""
+    th = np.linalg.norm(phi)
+    if th < 1e-12:
+        return np.eye(3)
+    k = phi / th
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * K @ K
+
+
 WALK = np.r_[[1e-4] * 3, [1e-3] * 3]  # bias random walk per edge (std), [b_g, b_a]
 BIAS_PRIOR = np.r_[[1e-2] * 3, [1e-1] * 3]  # std of the first node's bias prior
 SWAP = [3, 4, 5, 0, 1, 2]  # gtsam's ConstantBias vector is [acc, gyro]
@@ -107,11 +146,11 @@ def _prior_cov():
     return np.diag([1e-8] * 3 + [1e-8] * 3 + [1e-8] * 3)
 
 
-def run_ours(n: int, tol: float, seed: int = 0, scan: bool = False):
+def run_ours(n: int, tol: float, seed: int = 0, scan: bool = False, motion: str = "robot"):
     from kiss_imu.graph import BiasFactors, ImuFactors, PoseFactors, Prior, solve_chain
     from kiss_imu.graph.factors import ScanFactors
 
-    truth, pims, pre, Z, icp_cov, init = make_problem(n, seed)
+    truth, pims, pre, Z, icp_cov, init = make_problem(n, seed, motion)
     info = np.empty((n - 1, 9, 9))
     for e, pim in enumerate(pims):
         M = np.zeros((9, 9))
@@ -138,8 +177,8 @@ def run_ours(n: int, tol: float, seed: int = 0, scan: bool = False):
                 peak_mb=_peak_mb() - rss0, p=_rel_t(res.states.R, res.states.p))
 
 
-def run_ours_scan(n: int, tol: float, seed: int = 0):
-    return run_ours(n, tol, seed, scan=True)
+def run_ours_scan(n: int, tol: float, seed: int = 0, motion: str = "robot"):
+    return run_ours(n, tol, seed, scan=True, motion=motion)
 
 
 def _rel_t(R, p):
@@ -147,11 +186,11 @@ def _rel_t(R, p):
     return np.einsum("kji,kj->ki", R[:-1], p[1:] - p[:-1])
 
 
-def run_gtsam(n: int, tol: float, seed: int = 0):
+def run_gtsam(n: int, tol: float, seed: int = 0, motion: str = "robot"):
     import gtsam
     from gtsam.symbol_shorthand import B, V, X
 
-    truth, pims, pre, Z, icp_cov, init = make_problem(n, seed)
+    truth, pims, pre, Z, icp_cov, init = make_problem(n, seed, motion)
     rss0 = _reset_peak()
     t0 = time.perf_counter()
     graph = gtsam.NonlinearFactorGraph()
@@ -219,8 +258,8 @@ def preintegration_throughput(B=5000, K=20, repeats=3):
     return rows
 
 
-def _child(fn, n, tol, seed):
-    return globals()[fn](n, tol, seed)
+def _child(fn, n, tol, seed, motion):
+    return globals()[fn](n, tol, seed, motion=motion)
 
 
 def main():
@@ -230,6 +269,8 @@ def main():
                     help="largest chain gtsam is run on (its LM takes minutes beyond 10k bias-aware nodes)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0],
                     help="problem seeds (noise, initial values); each size runs once per seed")
+    ap.add_argument("--motions", nargs="+", default=["robot", "tumble"], choices=["robot", "tumble"],
+                    help="robot: a ground robot's chain (the target rows); tumble: the stress case")
     ap.add_argument("--rel-tol", type=float, default=None,
                     help="relative cost-decrease tolerance of both solvers (default: params' pgo.rel_tol default)")
     args = ap.parse_args()
@@ -239,8 +280,8 @@ def main():
     ctx = mp.get_context("spawn")
     results = []
     thr = preintegration_throughput()
-    for n, seed in ((n, seed) for n in args.sizes for seed in args.seeds):
-        row = {"nodes": n, "seed": seed}
+    for motion, n, seed in ((m, n, seed) for m in args.motions for n in args.sizes for seed in args.seeds):
+        row = {"motion": motion, "nodes": n, "seed": seed}
         for name in ("ours", "ours_scan", "gtsam"):
             if name == "gtsam" and n > args.gtsam_max:
                 row[name] = dict(build_s=np.nan, solve_s=np.nan, iterations=0, cost=np.nan, peak_mb=np.nan, p=None,
@@ -248,14 +289,14 @@ def main():
                 continue
             with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as ex:
                 try:
-                    row[name] = ex.submit(_child, f"run_{name}", n, tol, seed).result()
+                    row[name] = ex.submit(_child, f"run_{name}", n, tol, seed, motion).result()
                 except cf.process.BrokenProcessPool:  # e.g. gtsam segfaulting on a 100k chain
                     row[name] = dict(build_s=np.nan, solve_s=np.nan, iterations=0, cost=np.nan,
                                      peak_mb=np.nan, p=None, crashed=True)
         ok = row["ours"]["p"] is not None and row["gtsam"]["p"] is not None
         row["agree_m"] = float(np.abs(row["ours"]["p"] - row["gtsam"]["p"]).max()) if ok else float("nan")
         results.append(row)
-        print(f"n={n} seed {seed}: ours {row['ours']['solve_s']:.2f} s, with scan errors {row['ours_scan']['solve_s']:.2f} s, "
+        print(f"{motion} n={n} seed {seed}: ours {row['ours']['solve_s']:.2f} s, with scan errors {row['ours_scan']['solve_s']:.2f} s, "
               f"gtsam {row['gtsam']['solve_s']:.2f} s", flush=True)
         write_report(results, thr, tol)  # after every size: a long 100k gtsam run leaves the rest on disk
 
@@ -266,35 +307,40 @@ def write_report(results, thr, tol):
              f"Python {sys.version.split()[0]}. Command: `.venv/bin/python benchmarks/bench_pgo.py`.", "",
              "Chains of n nodes with bias states (15 per node): ICP between-pose, bias-aware IMU and bias "
              "random-walk factor per edge, priors on node 0, same graphs and "
-             "initial values for both; LM to convergence (relative cost decrease "
+             "initial values for both. Motion 'robot': a ground robot at ~1.5 m/s with a wandering heading, "
+             "tilt under 1 deg (a 10k chain spans ~1.4 km), like the pipeline's graphs; the targets are read "
+             "on these rows. 'tumble': the stress case, a body tumbling under a specific force of g along its "
+             "z axis, which accelerates it to ~1 km/s (a 10k chain spans 10^5-10^6 m), so its drift modes form "
+             "a flat, curved valley where both solvers creep. LM to convergence (relative cost decrease "
              f"tolerance {tol:g} for both, the pipeline's pgo.rel_tol; cap 50 iterations). The gap column compares per-edge relative translations (a long "
              "chain's far end drifts along a nearly flat valley, where second-order differences "
              "between gtsam's IMU error and eq. 6 move the argmin). Times exclude problem "
              "generation; gtsam's 'build' is constructing its factor graph from Python. 'scan' columns: ours "
              "with scan errors as states (21 per node, pgo.icp_errors: scan), same factors plus a scan-error factor "
              "per node.", "",
-             "| nodes | seed | ours solve s | ours iters | ours ms/iter | ours peak MB | gtsam build s | gtsam LM s | "
+             "| motion | nodes | seed | ours solve s | ours iters | ours ms/iter | ours peak MB | gtsam build s | gtsam LM s | "
              "gtsam iters | gtsam ms/iter | gtsam peak MB | LM time ratio gtsam/ours | max per-edge rel. translation gap m | "
              "scan solve s | scan iters | scan ms/iter | scan peak MB |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    csv = ["nodes,seed,ours_build_s,ours_solve_s,ours_iterations,ours_peak_mb,gtsam_build_s,gtsam_lm_s,"
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    csv = ["motion,nodes,seed,ours_build_s,ours_solve_s,ours_iterations,ours_peak_mb,gtsam_build_s,gtsam_lm_s,"
            "gtsam_iterations,gtsam_peak_mb,ratio_lm,max_position_gap_m,scan_solve_s,scan_iterations,scan_peak_mb"]
     for r in results:
         o, g, sc = r["ours"], r["gtsam"], r["ours_scan"]
         ratio = g["solve_s"] / o["solve_s"]
-        lines.append(f"| {r['nodes']} | {r['seed']} | {o['solve_s']:.3f} | {o['iterations']} | "
+        lines.append(f"| {r['motion']} | {r['nodes']} | {r['seed']} | {o['solve_s']:.3f} | {o['iterations']} | "
                      f"{1e3 * o['solve_s'] / max(o['iterations'], 1):.1f} | {o['peak_mb']:.0f} | "
                      f"{g['build_s']:.2f} | {g['solve_s']:.3f} | {g['iterations']} | "
                      f"{1e3 * g['solve_s'] / max(g['iterations'], 1):.1f} | {g['peak_mb']:.0f} | "
                      f"{ratio:.2f} | {r['agree_m']:.1e} | {sc['solve_s']:.3f} | {sc['iterations']} | "
                      f"{1e3 * sc['solve_s'] / max(sc['iterations'], 1):.1f} | {sc['peak_mb']:.0f} |")
-        csv.append(f"{r['nodes']},{r['seed']},{o['build_s']:.4f},{o['solve_s']:.4f},{o['iterations']},{o['peak_mb']:.1f},"
+        csv.append(f"{r['motion']},{r['nodes']},{r['seed']},{o['build_s']:.4f},{o['solve_s']:.4f},{o['iterations']},{o['peak_mb']:.1f},"
                    f"{g['build_s']:.4f},{g['solve_s']:.4f},{g['iterations']},{g['peak_mb']:.1f},{ratio:.3f},"
                    f"{r['agree_m']:.3e},{sc['solve_s']:.4f},{sc['iterations']},{sc['peak_mb']:.1f}")
-    crashed = [str(r["nodes"]) for r in results for k in ("ours", "ours_scan", "gtsam") if r[k].get("crashed")]
+    crashed = sorted({f"{r['nodes']} ({r['motion']}, seed {r['seed']}, {k})" for r in results
+                      for k in ("ours", "ours_scan", "gtsam") if r[k].get("crashed")})
     if crashed:
         lines += ["", f"nan = the solver's process died (segfault) at n = {', '.join(crashed)}."]
-    skipped = [str(r["nodes"]) for r in results if r["gtsam"].get("skipped")]
+    skipped = [str(n) for n in sorted({r["nodes"] for r in results if r["gtsam"].get("skipped")})]
     if skipped:
         lines += ["", f"gtsam not run at n = {', '.join(skipped)} (--gtsam-max)."]
     lines += ["", "| preintegration | IMU samples/s |", "|---|---|"]
