@@ -30,7 +30,26 @@ if [ ! -x $VENV/bin/python ]; then
 fi
 want="$(cat requirements.txt pyproject.toml; if [ $DEV -eq 1 ]; then cat requirements-dev.txt; fi)"
 want_hash=$(printf '%s' "$want" | sha256sum | cut -c1-16)
+free_gb() {  # free_gb DIR: GiB available on DIR's file system
+  df -Pk "$1" 2>/dev/null | awk 'NR == 2 { printf "%.1f", $4 / 1048576 }'
+}
+need_space() {  # need_space DIR GIB WHAT: fail with a clear message before pip fills the disk
+  local have; have=$(free_gb "$1")
+  if [ -n "$have" ] && awk -v h="$have" -v n="$2" 'BEGIN { exit !(h < n) }'; then
+    echo "setup: only $have GiB free on the file system of $1; $3 needs about $2 GiB." >&2
+    echo "setup: free some space (or point TMPDIR at a larger disk) and rerun." >&2
+    exit 1
+  fi
+}
 if [ ! -f $STAMP ] || ! grep -qx "$want_hash" $STAMP; then
+  # Measured: the environment takes 3.1 GiB, and pip unpacks the torch and open3d wheels in TMPDIR
+  # (about 1.5 GiB more) before copying them. A full disk otherwise ends in pip's OSError midway.
+  tmp=${TMPDIR:-/tmp}
+  if [ "$(df -P "$tmp" 2>/dev/null | awk 'NR == 2 { print $1 }')" = "$(df -P . | awk 'NR == 2 { print $1 }')" ]; then
+    need_space . 5 "the environment in $VENV plus pip's unpacking in $tmp"
+  else
+    need_space . 3.5 "the environment in $VENV"; need_space "$tmp" 1.5 "pip's unpacking in $tmp"
+  fi
   echo "setup: installing packages into $VENV (first run takes a few minutes)"
   reqs=(-r requirements.txt); [ $DEV -eq 1 ] && reqs+=(-r requirements-dev.txt)
   # pip warns about every local index folder it does not use; keep real messages only.
