@@ -42,13 +42,14 @@ need_space() {  # need_space DIR GIB WHAT: fail with a clear message before pip 
   fi
 }
 if [ ! -f $STAMP ] || ! grep -qx "$want_hash" $STAMP; then
-  # Measured: the environment takes 3.1 GiB, and pip unpacks the torch and open3d wheels in TMPDIR
-  # (about 1.5 GiB more) before copying them. A full disk otherwise ends in pip's OSError midway.
+  # Measured (a fresh --dev install, 2026-12-24): the environment ends at 3.1 GiB; pip's unpacking in
+  # TMPDIR peaked at 0.75 GiB, the two together at 3.7 GiB. A full disk otherwise ends in pip's
+  # OSError midway. The limits below leave about a third in hand.
   tmp=${TMPDIR:-/tmp}
   if [ "$(df -P "$tmp" 2>/dev/null | awk 'NR == 2 { print $1 }')" = "$(df -P . | awk 'NR == 2 { print $1 }')" ]; then
     need_space . 5 "the environment in $VENV plus pip's unpacking in $tmp"
   else
-    need_space . 3.5 "the environment in $VENV"; need_space "$tmp" 1.5 "pip's unpacking in $tmp"
+    need_space . 3.5 "the environment in $VENV"; need_space "$tmp" 1 "pip's unpacking in $tmp"
   fi
   echo "setup: installing packages into $VENV (first run takes a few minutes)"
   reqs=(-r requirements.txt); [ $DEV -eq 1 ] && reqs+=(-r requirements-dev.txt)
