@@ -61,8 +61,9 @@ class PgoParams(Section):
     robust: Literal["none", "huber", "cauchy"] = Field("huber", description="robust kernel on ICP factors")
     robust_scale: float = Field(3.0, gt=0, le=1e3, description="robust kernel scale, in whitened residual units (sigmas)")
     max_iterations: int = Field(20, ge=1, le=1000, description="Levenberg-Marquardt iteration cap (per window)")
-    # 1e-6: per-edge relative poses within ~1e-6 m of the fully converged graph (bench_pgo);
-    # a long chain's far end keeps creeping along its drift valley below that.
+    # 1e-6: on bench_pgo's robot chains LM then stops at the optimum (4 iterations at 10k nodes, per-edge
+    # relative translations within 5e-9 m of a 1e-14 solve); on its tumbling stress chain the far end
+    # keeps creeping along a drift valley below that, per-edge within 1.2e-4 m (docs/math.md, "Measured").
     rel_tol: float = Field(1e-6, gt=0, lt=1, description="LM stops once an iteration lowers the cost by less than this fraction")
     window: int = Field(0, ge=0, le=10_000_000,
                         description="N_node: solve windows of this many nodes sharing a boundary node; 0 = whole sequence")

@@ -328,8 +328,9 @@ def solve_chain(t_ns, init: States, pose_factors: PoseFactors | None = None,
     lambda_initial: the first iteration's damping (relative to diag(H)). 0 tries the Gauss-Newton
     step first; a rejected step is damped from 1e-9 up. Long chains have drift modes whose
     curvature is ~1e-12 of the largest diagonal, so any initial damping turns the first iterations
-    into slow descent along them (benchmarks/bench_pgo.py, 10k nodes, four problem seeds: 6-11
-    iterations at 0 against 13-22 at 1e-5, which also stopped at higher costs).
+    into slow descent along them (benchmarks/bench_pgo.py's tumbling chain, 10k nodes, four problem
+    seeds: 6-11 iterations at 0 against 13-22 at 1e-5, which also stopped at higher costs; its robot
+    chain takes 4 at 0).
     variance: also the variance-component statistics {group: (chi2, redundancy)} at the solution;
     a dict {factor name: [(group, residual rows)]} splits factor types into groups.
     scan_factors: the nodes' scan registration errors become states, and every ICP factor reads
