@@ -1,9 +1,12 @@
-"""TUM files keep nanosecond stamps exactly and agree with evo's reader."""
+"""TUM files keep nanosecond stamps exactly and agree with evo's reader; time text in every
+ground-truth file is parsed as an exact decimal."""
 
 import numpy as np
 import pytest
 
 from kiss_imu.errors import InputError
+from kiss_imu.io.decimal_time import decimal_to_ns
+from kiss_imu.io.groundtruth import read_csv_poses
 from kiss_imu.io.tum import read_tum, write_tum
 
 
@@ -38,3 +41,32 @@ def test_bad_line_names_file_and_line(tmp_path):
     p.write_text("# header\n1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 1\n")
     with pytest.raises(InputError, match=r"bad.tum:3: expected 8 columns"):
         read_tum(p)
+
+
+def test_csv_times_are_exact_in_every_unit_and_an_empty_cell_names_its_line(tmp_path):
+    hdr = "t,x,y,z,qx,qy,qz,qw\n"
+    cases = {"ns": ("1700000000123456789", 1700000000123456789),
+             "us": ("1700000000123456.7", 1700000000123456700),
+             "ms": ("1700000000123.456789", 1700000000123456789),
+             "s": ("1700000000.123456789", 1700000000123456789)}
+    for unit, (text, want) in cases.items():
+        (tmp_path / f"{unit}.csv").write_text(hdr + f"{text},0,0,0,0,0,0,1\n")
+        assert read_csv_poses(tmp_path / f"{unit}.csv", {}, unit)[0].tolist() == [want], unit
+    (tmp_path / "empty.csv").write_text(hdr + "1.0,0,0,0,0,0,0,1\n,0,0,0,0,0,0,1\n")
+    with pytest.raises(InputError, match=r"empty.csv:3: column 't' is empty; expected a number"):
+        read_csv_poses(tmp_path / "empty.csv", {}, "s")
+
+
+def test_time_text_must_be_a_plain_decimal_and_rounds_to_the_nearest_ns(tmp_path):
+    for bad in ["1.-5", "2.+3", "3_0.5", "nan", "inf", "0x10", ""]:
+        with pytest.raises(ValueError, match="is not a decimal number"):
+            decimal_to_ns(bad)
+    assert decimal_to_ns("0.1234567894") == 123456789
+    assert decimal_to_ns("0.1234567896") == 123456790
+    assert decimal_to_ns("-0.0000000016") == -2
+    assert decimal_to_ns("1.5e-3") == 1_500_000
+    assert decimal_to_ns("12.5", 1_000) == 12_500
+    (tmp_path / "bad.tum").write_text("1.0 0 0 0 0 0 0 1\n2.+3 0 0 0 0 0 0 1\n")
+    with pytest.raises(InputError, match=r"bad.tum:2: not a number"):
+        read_tum(tmp_path / "bad.tum")
+    assert decimal_to_ns("1700000000.000000001") == 1700000000000000001

@@ -16,7 +16,8 @@ import pandas as pd
 from scipy.spatial.transform import Rotation, Slerp
 
 from kiss_imu.errors import InputError
-from kiss_imu.io.tum import _seconds_to_ns, read_tum
+from kiss_imu.io.decimal_time import decimal_to_ns
+from kiss_imu.io.tum import read_tum
 
 log = logging.getLogger(__name__)
 
@@ -47,8 +48,8 @@ def read_kitti(path: str | Path, times_path: str | Path, time_offset_s: float = 
     if len(times) != len(rows):
         raise InputError(f"{times_path}: {len(times)} times but {path} has {len(rows)} poses; expected equal")
     try:
-        offset = _seconds_to_ns(repr(float(time_offset_s)))
-        t_ns = np.array([_seconds_to_ns(t) for t in times], dtype=np.int64) + offset
+        offset = decimal_to_ns(repr(float(time_offset_s)))
+        t_ns = np.array([decimal_to_ns(t) for t in times], dtype=np.int64) + offset
     except ValueError:
         raise InputError(f"{times_path}: expected one time in seconds per line") from None
     M = np.asarray(rows, dtype=np.float64).reshape(-1, 3, 4)
@@ -68,13 +69,17 @@ def read_csv_poses(path: str | Path, columns: dict[str, str], time_unit: str = "
     if missing:
         raise InputError(f"{path}: column(s) {missing} not found; the file has {list(frame.columns)}; "
                          f"map them with sequences.<key>.ground_truth.columns")
+    cols = [names[k] for k in POSE_COLUMNS]
+    empty = frame[cols].isna()
+    if empty.to_numpy().any():
+        row, col = np.argwhere(empty.to_numpy())[0]
+        # +2: the header is line 1 and rows count from 0.
+        raise InputError(f"{path}:{int(row) + 2}: column {cols[col]!r} is empty; expected a number in every "
+                         f"pose column")
     try:
-        values = frame[[names[k] for k in POSE_COLUMNS[1:]]].astype(np.float64).to_numpy()
-        if time_unit == "s":
-            t_ns = np.array([_seconds_to_ns(v.strip()) for v in frame[names["t"]]], dtype=np.int64)
-        else:
-            t_ns = np.array([int(round(float(v))) * _UNIT_NS[time_unit] for v in frame[names["t"]]],
-                            dtype=np.int64)
+        values = frame[cols[1:]].astype(np.float64).to_numpy()
+        # Exact decimal parsing in every unit: float64 loses the last digits of epoch stamps.
+        t_ns = np.array([decimal_to_ns(v, _UNIT_NS[time_unit]) for v in frame[names["t"]]], dtype=np.int64)
     except ValueError as exc:
         raise InputError(f"{path}: non-numeric value: {exc}") from None
     return t_ns, values[:, :3], values[:, 3:]
@@ -129,13 +134,13 @@ def read_groundtruth_file(gt: Any, root: Path):
     path = root / gt.path
     if gt.format == "tum":
         t, xyz, q = read_tum(path)
-        t = t + _seconds_to_ns(repr(float(gt.time_offset_s)))
+        t = t + decimal_to_ns(repr(float(gt.time_offset_s)))
         return t, xyz, q
     if gt.format == "kitti":
         return read_kitti(path, root / gt.times_path, gt.time_offset_s)
     if gt.format == "csv":
         t, xyz, q = read_csv_poses(path, dict(gt.columns), gt.csv_time_unit)
-        return t + _seconds_to_ns(repr(float(gt.time_offset_s))), xyz, q
+        return t + decimal_to_ns(repr(float(gt.time_offset_s))), xyz, q
     raise ValueError(f"not a file source: {gt.format}")
 
 

@@ -9,6 +9,7 @@ import numpy as np
 
 from kiss_imu.errors import InputError
 from kiss_imu.io.artifacts import write_text
+from kiss_imu.io.decimal_time import decimal_to_ns
 
 
 def write_tum(path: str | os.PathLike, t_ns: np.ndarray, xyz: np.ndarray, quat_xyzw: np.ndarray) -> Path:
@@ -39,19 +40,9 @@ def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarra
         if len(parts) != 8:
             raise InputError(f"{path}:{lineno}: expected 8 columns 't x y z qx qy qz qw', got {len(parts)}")
         try:
-            t_list.append(_seconds_to_ns(parts[0]))
+            t_list.append(decimal_to_ns(parts[0]))
             rows.append([float(v) for v in parts[1:]])
         except ValueError:
             raise InputError(f"{path}:{lineno}: not a number in {line!r}") from None
     data = np.asarray(rows, dtype=np.float64).reshape(-1, 7)
     return np.asarray(t_list, dtype=np.int64), data[:, :3], data[:, 3:]
-
-
-def _seconds_to_ns(text: str) -> int:
-    """Parse decimal seconds exactly (float64 loses ns at epoch-sized stamps)."""
-    if "e" in text.lower():
-        return int(round(float(text) * 1e9))
-    whole, _, frac = text.partition(".")
-    sign = -1 if whole.startswith("-") else 1
-    frac = (frac + "000000000")[:9]
-    return sign * (abs(int(whole or "0")) * 1_000_000_000 + int(frac))
