@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
@@ -47,6 +48,10 @@ class Extrinsic(Section):
     def _shape(cls, v: list[float]) -> list[float]:
         if len(v) not in (7, 16):
             raise ValueError(f"expected 16 numbers (4x4 row-major) or 7 (x y z qx qy qz qw), got {len(v)}")
+        # NaN compares False, so the rigidity checks downstream would let it through.
+        bad = [i for i, x in enumerate(v) if not math.isfinite(x)]
+        if bad:
+            raise ValueError(f"expected finite numbers; entries {bad} are {[v[i] for i in bad]}")
         return v
 
 

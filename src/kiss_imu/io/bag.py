@@ -35,6 +35,11 @@ def bag_paths(path: str | Path) -> list[Path]:
         return [path]
     if (path / "metadata.yaml").exists():
         return [path]
+    active = sorted(p.name for p in path.iterdir() if p.name.endswith(".bag.active"))
+    if active:
+        # rosbag record leaves a part as .bag.active when it is killed; skipping it would lose its data.
+        raise InputError(f"recording {path}: {active} is an interrupted ROS1 recording part; repair it with "
+                         f"`rosbag reindex` and rename it to .bag, or move it out of the directory")
     parts = sorted(p for p in path.iterdir() if p.suffix == ".bag")
     if parts:
         return parts

@@ -1,7 +1,7 @@
 """Streaming extraction of one sequence: a recording -> imu, scans, points, gt, extract.json.
 
-Messages are read once in bag order. Scans go straight to points.parquet (one row group
-each), so memory holds one cloud at a time; the IMU stream (56 bytes a sample) is kept in
+Messages are read once in bag order. Scans go to points.parquet (one row group each) one
+message late (`scan_sink`), so memory holds two clouds at a time; the IMU stream (56 bytes a sample) is kept in
 compact arrays and repaired at the end (sort, de-duplicate, gaps). Everything is written
 inside `atomic_dir`: an error anywhere leaves no partial artifact.
 """
@@ -26,7 +26,7 @@ from kiss_imu.io.bag import connections_for, iter_messages, open_bag
 from kiss_imu.io.bias_truth import write_bias_truth
 from kiss_imu.io.groundtruth import (POSE_MSGTYPES, clean_poses, pose_from_msg, read_groundtruth_file,
                                      to_imu_frame)
-from kiss_imu.io.pointcloud2 import TimeLayout, decode_cloud, resolve_time_layout
+from kiss_imu.io.scan_sink import ScanSink, stamp_ns
 from kiss_imu.io.scans import ScanWriter
 
 log = logging.getLogger(__name__)
@@ -38,13 +38,11 @@ STANDARD_GRAVITY = 9.80665
 MAX_TIMES = 100  # repair times listed per kind in extract.json (the count is always exact)
 
 
-def stamp_ns(header: Any) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
-
-
 def extrinsic_matrix(values: list[float], where: str = "extrinsic.T_imu_lidar") -> np.ndarray:
     """4x4 T_imu_lidar from 16 numbers (row-major) or 7 (x y z qx qy qz qw)."""
     v = np.asarray(values, dtype=np.float64)
+    if not np.isfinite(v).all():
+        raise ParamsError(f"{where} = {values}: expected finite numbers")
     if v.size == 7:
         q = v[3:]
         if abs(np.linalg.norm(q) - 1.0) > 1e-6:
@@ -182,62 +180,6 @@ def _tf_edges(msg: Any) -> list[tuple[str, str, np.ndarray]]:
     return out
 
 
-class _ScanSink:
-    """Decode clouds, drop bad points and scans (counted), write kept scans."""
-
-    def __init__(self, writer: ScanWriter, lidar: Any, bag: Path, key: str, repairs: _Repairs):
-        self.writer, self.lidar, self.bag, self.key, self.repairs = writer, lidar, bag, key, repairs
-        self.layout: TimeLayout | None = None
-        self.fields: list[str] | None = None
-        self.frame = ""
-        self.n_msgs = 0
-        self.n_points = 0
-        self.last_stamp: int | None = None
-
-    def add(self, msg: Any) -> None:
-        self.n_msgs += 1
-        stamp = stamp_ns(msg.header)
-        names = [f.name for f in msg.fields]
-        if self.layout is None:
-            where = f"recording {self.bag}, topic {self.lidar.topic}"
-            self.layout = resolve_time_layout(names, self.lidar.time_field, self.lidar.time_unit,
-                                              self.lidar.time_reference, self.lidar.stamp, where)
-            self.fields, self.frame = names, msg.header.frame_id.lstrip("/")
-            log.info("%s: fields %s, point times %s", self.lidar.topic, names, self.layout.describe())
-        elif self.layout.field is not None and self.layout.field not in names:
-            raise InputError(f"recording {self.bag}, topic {self.lidar.topic}: cloud at {stamp} ns lacks "
-                             f"time field {self.layout.field!r} of the first cloud; fields found: {names}")
-        if self.last_stamp is not None and stamp <= self.last_stamp:
-            self.repairs.add("scan_out_of_order_dropped", stamp)
-            return
-        try:
-            cloud = decode_cloud(msg, self.layout, stamp, self.lidar.drop_zero_points)
-        except InputError as exc:
-            raise InputError(f"recording {self.bag}, topic {self.lidar.topic}, cloud at {stamp} ns: {exc}") \
-                from None
-        if cloud.n_nonfinite:
-            self.repairs.add("nonfinite_points_dropped", stamp, cloud.n_nonfinite)
-        if cloud.n_zero:
-            self.repairs.add("zero_points_dropped", stamp, cloud.n_zero)
-        n = len(cloud.t_ns)
-        if n == 0:
-            self.repairs.add("empty_scan_skipped", stamp)
-            return
-        if n < self.lidar.min_points:
-            self.repairs.add("sparse_scan_skipped", stamp)
-            return
-        span = int(cloud.t_ns.max() - cloud.t_ns.min())
-        if span > self.lidar.max_sweep_s * 1e9:
-            lay = self.layout.describe()
-            raise InputError(f"recording {self.bag}, topic {self.lidar.topic}: cloud at {stamp} ns spans "
-                             f"{span / 1e9:.3f} s of point times (> lidar.max_sweep_s {self.lidar.max_sweep_s}) "
-                             f"with field {lay['field']!r} read as {lay['unit']} {lay['reference']}; check "
-                             f"sequences.{self.key}.lidar.time_unit and time_reference")
-        self.writer.write(cloud.xyz, cloud.t_ns, stamp, cloud.ring, cloud.intensity)
-        self.n_points += n
-        self.last_stamp = stamp
-
-
 def _rate(t_ns: np.ndarray) -> float:
     return float(1e9 / np.median(np.diff(t_ns))) if len(t_ns) > 1 else 0.0
 
@@ -271,7 +213,7 @@ def extract_sequence(bag: str | Path, seq: SequenceParams, out_dir: str | Path, 
         tf_ids = {c.id for c in tf_conns}
         with atomic_dir(out_dir) as tmp:
             writer = ScanWriter(tmp)
-            sink = _ScanSink(writer, seq.lidar, bag, key, repairs)
+            sink = ScanSink(writer, seq.lidar, bag, key, repairs)
             imu = _ImuBuffer()
             tf_edges: list = []
             gt_rows: list = []
@@ -287,16 +229,22 @@ def extract_sequence(bag: str | Path, seq: SequenceParams, out_dir: str | Path, 
                     tf_edges += _tf_edges(msg)
                 else:
                     gt_rows.append(pose_from_msg(msg))
+            sink.finish()
             if writer.n == 0:
                 raise InputError(f"recording {bag}, topic {seq.lidar.topic}: no scan kept out of "
                                  f"{sink.n_msgs} messages (repairs: {repairs.as_list()}); check "
                                  f"sequences.{key}.lidar.min_points")
             writer.close()
-            if len(imu.t) < 2:
-                raise InputError(f"recording {bag}, topic {seq.imu.topic}: {len(imu.t)} IMU messages, "
-                                 "expected at least 2")
+            n_imu = len(imu.t)
             t_imu, vals = _imu_table(imu, seq, repairs)
+            if len(t_imu) < 2:  # counted after the repairs, which drop non-finite samples
+                raise InputError(f"recording {bag}, topic {seq.imu.topic}: {len(t_imu)} usable IMU samples of "
+                                 f"{n_imu} messages (repairs: {repairs.as_list()}); expected at least 2")
             warnings, g_mag = check_imu_units(t_imu, vals, seq.imu)
+            flat = sink.flat_sweeps_warning(np.asarray(writer.rows, dtype=np.int64).reshape(-1, 5))
+            if flat:
+                log.warning(flat)
+                warnings.append(flat)
             write_table(pa.table({"t_ns": t_imu, **{c: vals[:, i] for i, c in
                                                     enumerate(["gx", "gy", "gz", "ax", "ay", "az"])}}),
                         tmp / "imu.parquet")

@@ -24,6 +24,9 @@ UNIT_NS = {"s": 1_000_000_000, "ms": 1_000_000, "us": 1_000, "ns": 1}
 # Field name -> (unit, reference) for `auto`: Velodyne, Ouster, absolute (Hesai and others).
 AUTO_LAYOUTS = {"time": ("s", "relative"), "t": ("ns", "relative"), "timestamp": ("s", "absolute")}
 TIME_PARAM = "sequences.<key>.lidar.time_field"
+PAD_FIELD = "_"
+# What `auto` assumes of each field's type: Ouster's `t` holds integer ns, the others float s.
+AUTO_KINDS = {"t": ("integer", (1, 2, 3, 4, 5, 6)), "time": ("float", (7, 8)), "timestamp": ("float", (7, 8))}
 
 
 @dataclass(frozen=True)
@@ -53,6 +56,8 @@ def cloud_dtype(fields: Any, point_step: int, is_bigendian: bool) -> np.dtype:
     order = ">" if is_bigendian else "<"
     names, formats, offsets = [], [], []
     for f in fields:
+        if f.name == PAD_FIELD:
+            continue  # PCL marks padding bytes as fields named "_", several per cloud
         code = DATATYPES.get(int(f.datatype))
         if code is None:
             raise InputError(f"PointField {f.name!r} has datatype {f.datatype}; expected one of "
@@ -93,8 +98,12 @@ def cloud_array(msg: Any) -> np.ndarray:
 
 
 def resolve_time_layout(field_names: list[str], time_field: str = "auto", time_unit: str = "auto",
-                        time_reference: str = "auto", stamp: str = "start", where: str = "") -> TimeLayout:
-    """Choose the per-point time layout from params, detecting what `auto` leaves open."""
+                        time_reference: str = "auto", stamp: str = "start", where: str = "",
+                        field_types: dict[str, int] | None = None) -> TimeLayout:
+    """Choose the per-point time layout from params, detecting what `auto` leaves open.
+
+    `field_types` (name -> PointField datatype) lets `auto` check that the field's type is the one
+    its unit assumes: a float `t` read as integer ns would give every point the same time."""
     prefix = f"{where}: " if where else ""
     if time_field == "none":
         return TimeLayout(None, 1, "none", stamp)
@@ -111,6 +120,13 @@ def resolve_time_layout(field_names: list[str], time_field: str = "auto", time_u
             raise InputError(f"{prefix}{TIME_PARAM} = {field!r} is not a field of the cloud; "
                              f"fields found: {field_names}")
     default_unit, default_ref = AUTO_LAYOUTS.get(field, (None, None))
+    if time_unit == "auto" and field_types is not None and field in AUTO_KINDS and field in field_types:
+        kind, codes = AUTO_KINDS[field]
+        code = int(field_types[field])
+        if code not in codes:
+            raise InputError(f"{prefix}time field {field!r} has datatype {code} ({DATATYPES.get(code, '?')}), but "
+                             f"time_unit auto reads {field!r} as {kind} {default_unit}; set "
+                             f"sequences.<key>.lidar.time_unit (s|ms|us|ns) to the field's unit")
     unit = default_unit if time_unit == "auto" else time_unit
     ref = default_ref if time_reference == "auto" else time_reference
     if unit is None or ref is None:
@@ -170,6 +186,9 @@ def decode_cloud(msg: Any, layout: TimeLayout, stamp_ns: int, drop_zero: bool = 
         zero = keep & (xyz64 == 0.0).all(axis=1)
         n_zero = int(zero.sum())
         keep &= ~zero
+    for extra in ("ring", "intensity"):
+        if extra in names and arr[extra].ndim > 1:
+            raise InputError(f"field {extra!r} has count {arr[extra].shape[1]}; expected one value per point")
     ring = arr["ring"][keep].astype(np.uint16) if "ring" in names else None
     intensity = arr["intensity"][keep].astype(np.float32) if "intensity" in names else None
     return DecodedCloud(xyz=xyz64[keep].astype(np.float32), t_ns=t_ns[keep], ring=ring,

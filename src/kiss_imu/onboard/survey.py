@@ -15,7 +15,8 @@ from typing import Any
 import numpy as np
 
 from kiss_imu.io.bag import iter_messages, list_topics, open_bag
-from kiss_imu.io.extract import IMU, PC2, STANDARD_GRAVITY, TF, _tf_edges, lookup_tf, stamp_ns
+from kiss_imu.io.extract import IMU, PC2, STANDARD_GRAVITY, TF, _tf_edges, lookup_tf
+from kiss_imu.io.scan_sink import stamp_ns
 from kiss_imu.io.pointcloud2 import AUTO_LAYOUTS, UNIT_NS, cloud_array
 
 GRAVITY = 9.81
