@@ -137,3 +137,28 @@ def test_outage_drift_reads_only_the_error_grown_inside_each_span():
     assert outage_drift(gt, est, spans, 0.01) == pytest.approx(c * since[inside].mean(), rel=1e-9)
     assert in_outage_ape(ape_errors(gt, est, "origin", 0.01), spans) > 10 * outage_drift(gt, est, spans, 0.01)
     assert np.isnan(outage_drift(gt, est, spans_ns([(100.0, 1.0)], int(t[0])), 0.01))
+
+
+def test_in_outage_ape_counts_a_pose_by_its_own_stamp_as_outage_drift_does():
+    from kiss_imu.eval.outages import outage_drift, withheld_edges
+    # Ground truth at 100 Hz; the estimate's poses 0.2 ms before the truth's 10 Hz stamps (a scan
+    # stamp and the truth's grid need not agree). Each estimate pose pairs with the truth's next stamp.
+    t_gt = T0 + np.arange(0, 20 * S + 1, S // 100, dtype=np.int64)
+    xyz = np.column_stack([np.linspace(0, 20, len(t_gt)), np.zeros(len(t_gt)), np.zeros(len(t_gt))])
+    q = np.tile([0.0, 0.0, 0.0, 1.0], (len(t_gt), 1))
+    gt = Trajectory(t_gt, xyz, q, "gt")
+    pick = np.arange(10, len(t_gt), 10)
+    t_est = t_gt[pick] - 200_000
+    err_x = 0.01 * np.arange(len(pick))  # a growing error: each pose's own value
+    est = Trajectory(t_est, xyz[pick] + np.column_stack([err_x, 0 * err_x, 0 * err_x]), q[pick], "est")
+    spans = spans_ns([(5.0, 2.0)], T0)  # [5, 7) s: the estimate's poses at 5.0998 .. 6.9998 s
+    inside = (t_est >= spans[0, 0]) & (t_est < spans[0, 1])
+    assert inside.sum() == 20 and t_est[inside][0] - T0 == 5 * S + S // 10 - 200_000
+    # the pose at 4.9998 s pairs with the truth at 5.0 s; its edge is not withheld and it is not inside
+    assert not withheld_edges(t_est[:-1], t_est[1:], spans)[np.flatnonzero(t_est - T0 == 5 * S - 200_000)[0] - 1]
+    first = err_x[0]  # first-pose alignment removes the first pose's error
+    assert in_outage_ape(ape_errors(gt, est, "origin", 0.01), spans) == pytest.approx(
+        np.abs(err_x[inside] - first).mean(), rel=1e-9)
+    # the same poses as the drift since the span's entry (entry: the pose at 4.9998 s)
+    entry = np.flatnonzero(t_est < spans[0, 0])[-1]
+    assert outage_drift(gt, est, spans, 0.01) == pytest.approx(np.abs(err_x[inside] - err_x[entry]).mean(), rel=1e-9)

@@ -105,10 +105,11 @@ def umeyama_se3(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarra
 class PoseErrors:
     """Per-pose position errors after association and alignment."""
 
-    t_ns: np.ndarray
+    t_ns: np.ndarray      # the reference's stamp of each pair (shared by every variant: paired tests)
     errors: np.ndarray
     n_ref: int
     n_est: int
+    t_est_ns: np.ndarray  # the estimate's stamp of each pair (what says whether a pose is in a span)
 
     @property
     def mean(self) -> float:
@@ -125,7 +126,7 @@ def ape_errors(ref: Trajectory, est: Trajectory, align: Literal["origin", "se3",
     R, t = alignment(ref, est, i_ref, i_est, align)
     p_ref, p_est = ref.xyz[i_ref], est.xyz[i_est] @ R.T + t
     err = np.linalg.norm(p_est - p_ref, axis=1)
-    return PoseErrors(ref.t_ns[i_ref], err, len(ref), len(est))
+    return PoseErrors(ref.t_ns[i_ref], err, len(ref), len(est), est.t_ns[i_est])
 
 
 def alignment(ref: Trajectory, est: Trajectory, i_ref: np.ndarray, i_est: np.ndarray,

@@ -116,6 +116,8 @@ def outage_drift(gt: Trajectory, est: Trajectory, spans: np.ndarray, max_diff_s:
 
 def in_outage_ape(errors: PoseErrors, spans: np.ndarray) -> float:
     """Mean of the per-pose APE over the poses inside the spans (the alignment is the whole
-    trajectory's, so this is the error the outage leaves in the full trajectory); NaN if none."""
-    inside = in_spans(errors.t_ns, spans)
+    trajectory's, so this is the error the outage leaves in the full trajectory); NaN if none.
+    A pose is inside by its own stamp, as in outage_drift and withheld_edges: the reference pose
+    it pairs with may lie across a span's boundary."""
+    inside = in_spans(errors.t_est_ns, spans)
     return float(errors.errors[inside].mean()) if inside.any() else float("nan")
