@@ -11,6 +11,8 @@ reports/timings/*.json).
 
 from __future__ import annotations
 
+import os
+
 import _stage
 import layout
 from kiss_imu.config.evaluate import ReportParams
@@ -25,6 +27,12 @@ from kiss_imu.report.labels import LABEL_ERROR_COLUMNS
 
 PACKAGES = ["kiss-imu", "numpy", "scipy", "pandas", "pyarrow", "torch", "scikit-learn", "kiss-icp", "small-gicp",
             "open3d", "rosbags", "evo", "dvc", "hydra-core", "pydantic"]
+
+
+def _portable(text: str) -> str:
+    """Paths relative to the project (missing inputs name their files): DVC outputs are then the
+    same bytes from any checkout."""
+    return text.replace(f"{layout.ROOT}{os.sep}", "")
 
 
 def main(params, argv):
@@ -45,10 +53,10 @@ def main(params, argv):
     run = load_run(layout.ROOT, layout.ROOT / "params.yaml", layout.REPORTS / "timings", PACKAGES)
     report = build_report(sequences, datasets, run, params.variants, report_params,
                           params.evaluate.max_time_diff_s, params.labels.source)
-    write_text(report.html, layout.REPORTS / "index.html")
-    write_text(csv_text(report.metrics_rows, METRICS_COLUMNS), layout.REPORTS / "metrics.csv")
-    write_text(csv_text(report.ttest_rows, TTEST_COLUMNS), layout.REPORTS / "ttests.csv")
-    write_text(csv_text(report.label_rows, LABEL_ERROR_COLUMNS), layout.REPORTS / "label_errors.csv")
+    write_text(_portable(report.html), layout.REPORTS / "index.html")
+    write_text(_portable(csv_text(report.metrics_rows, METRICS_COLUMNS)), layout.REPORTS / "metrics.csv")
+    write_text(_portable(csv_text(report.ttest_rows, TTEST_COLUMNS)), layout.REPORTS / "ttests.csv")
+    write_text(_portable(csv_text(report.label_rows, LABEL_ERROR_COLUMNS)), layout.REPORTS / "label_errors.csv")
     # Side files, not DVC outputs: they change between identical runs (docs/report.md).
     write_text(report.run_html, layout.REPORTS / "run.html")
     write_text(csv_text(report.timing_rows, TIMING_COLUMNS), layout.REPORTS / "timings.csv")

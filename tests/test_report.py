@@ -227,6 +227,18 @@ def test_claims_stated_with_numbers(synthetic):
     assert check_claims(close, {"s1": "test"}, rpe_tolerance=0.01)[1].status == "holds"
     assert check_claims(close, {"s1": "test"})[1].status == "holds"  # no tolerance: the sign alone
     assert check_claims(table, {"s1": "test"}, rpe_tolerance=0.4)[1].status == "does not hold"  # +50 %
+    # an unseen recording without ground truth (a real one) is named, not "missing": the claims still decide
+    good = {"s1": {"full": {"ape_m": 0.5, "rpe_m": 0.1}, "baseline": {"ape_m": 1.0, "rpe_m": 0.2},
+                   "gmm": {"ape_m": 0.6, "rpe_m": 0.1}, "plain": {"ape_m": 0.7, "rpe_m": 0.2}}}
+    real = {**good, "r1": {v: {"ape_m": float("nan"), "rpe_m": float("nan")} for v in good["s1"]}}
+    roles = {"s1": "test", "r1": "test"}
+    for with_gt in (None, {"s1"}):
+        c = check_claims(real, roles, with_gt)
+        assert [x.status for x in c] == ["holds"] * 3
+        assert all(x.detail.endswith(" (no ground truth, not checked: ['r1'])") for x in c)
+    # with ground truth claimed for r1, its missing APE is what the claims say
+    c = check_claims(real, roles, {"s1", "r1"})
+    assert [x.status for x in c] == ["cannot be checked"] * 3 and "APE missing on ['r1']" in c[0].detail
 
 
 def test_lidar_only_claim_names_each_failing_variant_per_sequence():
@@ -306,7 +318,8 @@ def test_lidar_only_drawn_tested_and_outage_labelled(synthetic):
 
 def _pose_errors(e):
     from kiss_imu.eval.metrics import PoseErrors
-    return PoseErrors(np.arange(len(e), dtype=np.int64) * 100_000_000, np.asarray(e, float), len(e), len(e))
+    t = np.arange(len(e), dtype=np.int64) * 100_000_000
+    return PoseErrors(t, np.asarray(e, float), len(e), len(e), t)
 
 
 def test_paired_ttest_on_block_means_matches_textbook_formula():
@@ -794,3 +807,21 @@ def test_a_variant_without_a_colour_of_its_own_gets_the_same_one_in_every_proces
     assert len(seen) == 1
     a, b = seen.pop().split()
     assert a in svg.PALETTE and b in svg.PALETTE
+
+
+def test_a_null_outage_metric_reads_n_a_in_its_cell_and_keeps_the_section():
+    # metrics.json holds null where no pose falls inside a span (evaluate's json_safe)
+    from kiss_imu.config.evaluate import ReportParams
+    from kiss_imu.report.build import outage_section
+    from kiss_imu.report.inputs import SequenceInputs
+
+    def seq(key, ape_in):
+        out = {"metrics": {"ape_m": 0.3, "ape_in_outage_m": ape_in, "drift_in_outage_m": None}, "icp_edges_withheld": 1}
+        m = {"outage_source": "explicit", "outage_spans_s": [[10.0, 0.05]],
+             "variants": {"full": {"metrics": {"ape_m": 0.2}, "outage": out}}}
+        return SequenceInputs(key, "d", "test", metrics=m)
+
+    html = outage_section([seq("a", None), seq("b", 0.25)], ["full"], ReportParams(), 0.01)
+    assert "a: ICP edges withheld during" in html and "b: ICP edges withheld during" in html
+    assert "<td>0.25</td><td>n/a</td>" in html  # b keeps its in-outage APE (the old code raised on a's null)
+    assert "<td>n/a</td><td>n/a</td>" in html  # a: both in-outage cells

@@ -163,6 +163,8 @@ def test_evaluate_and_report_stages(project):
     html = (root / "reports" / "index.html").read_text()
     assert 'data-figure="trajectory-circ"' in html and 'data-figure="outage-circ"' in html
     assert "pseudo-labels" in html and "does not exist" in html  # no labels in this project: said so
+    # named relative to the project, so another checkout writes the same page
+    assert str(root) not in html and "data/labels/" in html
     from kiss_imu.report.labels import LABEL_ERROR_COLUMNS
     assert (root / "reports" / "label_errors.csv").read_text() == ",".join(LABEL_ERROR_COLUMNS) + "\n"  # header only
     df = pd.read_csv(root / "reports" / "metrics.csv")

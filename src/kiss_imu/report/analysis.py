@@ -106,7 +106,14 @@ def check_claims(table: dict[str, dict[str, dict[str, float]]], roles: dict[str,
     mean-RPE difference of gmm against plain that training seeds alone produce; within it claim 2
     says neither.
     """
-    unseen = [s for s in table if roles.get(s) == "test"]
+    if with_gt is None:
+        with_gt = {s for s, row in table.items()
+                   if any(np.isfinite(m.get("ape_m", np.nan)) for m in row.values())}
+    # Every claim reads ground-truth metrics: a recording without any is left out and named, not
+    # "missing" (real recordings have none; they would otherwise make every claim uncheckable).
+    no_gt = [s for s in table if s not in with_gt]
+    note = f" (no ground truth, not checked: {no_gt})" if no_gt else ""
+    unseen = [s for s in table if roles.get(s) == "test" and s in with_gt]
     claims = []
 
     def val(seq, v, m):
@@ -145,7 +152,7 @@ def check_claims(table: dict[str, dict[str, dict[str, float]]], roles: dict[str,
                                 detail + f"; seed spread +-{rpe_tolerance * 100:.1f} %)"))
     # 3. full < gmm APE on every sequence
     text = "full has lower APE than gmm (every sequence)"
-    pairs = [(s, val(s, "full", "ape_m"), val(s, "gmm", "ape_m")) for s in table]
+    pairs = [(s, val(s, "full", "ape_m"), val(s, "gmm", "ape_m")) for s in table if s in with_gt]
     known = [(s, f, b) for s, f, b in pairs if np.isfinite(f) and np.isfinite(b)]
     if not known:
         claims.append(Claim(text, "cannot be checked", "APE of full or gmm missing everywhere"))
@@ -157,10 +164,8 @@ def check_claims(table: dict[str, dict[str, dict[str, float]]], roles: dict[str,
             detail += f" (missing on {[s for s, f, b in pairs if (s, f, b) not in known]})"
         claims.append(Claim(text, "holds" if not fails and not partial else
                             ("does not hold" if fails else "cannot be checked"), detail))
+    claims = [Claim(c.text, c.status, c.detail + note) for c in claims]
     if any(REFERENCE in row for row in table.values()):
-        if with_gt is None:
-            with_gt = {s for s, row in table.items()
-                       if any(np.isfinite(m.get("ape_m", np.nan)) for m in row.values())}
         claims.append(lidar_only_claim(table, [s for s in table if s in with_gt]))
     return claims
 

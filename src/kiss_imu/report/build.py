@@ -242,9 +242,9 @@ def outage_section(sequences: list[SequenceInputs], variants: list[str], params:
         rows = []
         for v in variants:
             o = ((s.metrics or {}).get("variants", {}).get(v, {}) or {}).get("outage") or {}
-            om = o.get("metrics", {})
-            rows.append([v, metric(s.metrics, v, "ape_m"), float(om.get("ape_m", np.nan)),
-                         float(om.get("ape_in_outage_m", np.nan)), float(om.get("drift_in_outage_m", np.nan)),
+            # A metric is null where no pose falls inside a span: one cell reads n/a, not the section.
+            rows.append([v, metric(s.metrics, v, "ape_m"), *(outage_metric(s.metrics, v, k) for k in
+                                                              ("ape_m", "ape_in_outage_m", "drift_in_outage_m")),
                          o.get("icp_edges_withheld", "n/a")])
         span_txt = ", ".join(f"{a:.3f}-{a + d:.3f} s" for a, d in spans)
         out.append(f"<h3>{escape(s.key)}: ICP edges withheld during {escape(span_txt)}</h3>")
