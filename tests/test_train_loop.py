@@ -149,6 +149,21 @@ def test_a_validation_set_with_no_finite_sample_never_picks_an_epoch():
         fit(train, val, p)
 
 
+def test_an_epoch_with_some_non_finite_validation_samples_is_not_picked(caplog):
+    train, _, _ = _small_set(duration=6.0)
+    val, _, _ = _small_set(duration=4.0)
+    n = len(val)
+    val.stream[int(val.win_start[int(0.2 * n)]):] = float("nan")  # most windows non-finite, the first fifth not
+    with caplog.at_level(logging.WARNING), pytest.raises(InputError, match=r"no usable epoch"):
+        fit(train, val, _params())  # ranked on the finite fifth alone, an epoch would have been picked
+    bad = [r for r in caplog.records if "validation samples have a non-finite loss" in r.getMessage()]
+    assert len(bad) == 2 and f"of {n} validation samples" in bad[0].getMessage()
+    # a clean validation set picks an epoch, and every curve row says it had no non-finite sample
+    val, _, _ = _small_set(duration=4.0)
+    res = fit(train, val, _params())
+    assert [r["val_nonfinite"] for r in res.curves] == [0, 0] and res.metrics["best_epoch"] in (1, 2)
+
+
 def test_zero_weight_samples_contribute_no_gradient():
     ds, _, _ = _small_set()
     p = _params()

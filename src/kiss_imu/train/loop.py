@@ -38,7 +38,7 @@ from kiss_imu.train.losses import COMPONENTS, interval_losses, state_residuals
 
 log = logging.getLogger(__name__)
 
-CHECKPOINT_FORMAT = "kiss_imu.train.checkpoint/1"
+CHECKPOINT_FORMAT = "kiss_imu.train.checkpoint/2"  # 2: curves gained val_nonfinite
 # How many non-finite samples are listed per report (all are counted).
 _MAX_LISTED = 5
 
@@ -201,12 +201,19 @@ def fit(train_set: IntervalSet, val_set: IntervalSet, params: TrainParams, *, ch
         row.update({f"train_{k}": sums[k] / max(n_used, 1) for k in COMPONENTS})
         row["val_loss"] = val.get("loss", float("nan"))
         row.update({f"val_{k}": val.get(k, float("nan")) for k in COMPONENTS})
+        row["val_nonfinite"] = int(val.get("nonfinite", 0))
         row["skipped_batches"] = skipped
         row["label_switch_share"] = switched
         row["refreshed"] = refreshed
         curves.append(row)
         # Validation picks the checkpoint; without a validation set the last epoch wins.
         score = row["val_loss"] if len(val_set) else -epoch
+        if row["val_nonfinite"]:
+            # The mean over the finite rest would rank epochs on different samples: such an epoch
+            # is not a candidate (a diverged network, or inputs the dataset should have dropped).
+            log.warning("epoch %d/%d: %d of %d validation samples have a non-finite loss; the epoch is not "
+                        "a checkpoint candidate", epoch + 1, p.epochs, row["val_nonfinite"], len(val_set))
+            score = float("nan")
         if n_used and math.isfinite(score) and score < best["loss"]:
             best = {"epoch": epoch + 1, "loss": score,
                     "state": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}}
