@@ -101,6 +101,12 @@ class ImuFactors:
     def bias_aware(self) -> bool:
         return self.J_bias is not None
 
+    def select(self, rows) -> "ImuFactors":
+        """The factors `rows` (indices or a mask), node indices unchanged."""
+        sel = lambda x: None if x is None else np.asarray(x)[rows]  # noqa: E731
+        return ImuFactors(*(sel(getattr(self, k)) for k in ("i", "j", "dR", "dv", "dp", "dt", "info")),
+                          sel(self.J_bias), sel(self.b_lin))
+
     @classmethod
     def from_preintegrated(cls, i, j, pre, info) -> "ImuFactors":
         pre = pre.numpy() if hasattr(pre, "numpy") else pre

@@ -39,7 +39,7 @@ from kiss_imu.graph.init import initial_states, static_edges
 from kiss_imu.graph.lm import Repreintegration, solve_chain
 from kiss_imu.graph.scan_errors import scan_error_information, scan_error_rms, split_edge_variance
 from kiss_imu.graph.variance import icp_groups, scale_vector
-from kiss_imu.imu import covered_span, in_motion_densities, preintegrate_stream
+from kiss_imu.imu import GAP_FACTOR, covered_span, gap_intervals, in_motion_densities, preintegrate_stream
 from kiss_imu.information import ImuNoise, Repairs, adaptive_icp_information, icp_information, imu_information
 from kiss_imu.information.table import has_information, information_from_table
 
@@ -328,6 +328,17 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
                                            solver.icp_fallback_sigma_trans)
         scan_f = ScanFactors(np.arange(n_edges + 1), scan_info)
     imu_f = ImuFactors.from_preintegrated(every, every + 1, pre, imu_info)
+    # An edge over an IMU dropout gets no IMU factor: a held sample is not a measurement of it.
+    imu_edges = np.flatnonzero(~gap_intervals(t_imu, edges.t_i_ns, edges.t_j_ns))
+    n_gap = n_edges - len(imu_edges)
+    if n_gap:
+        stranded = np.setdiff1d(every, np.union1d(imu_edges, ui))
+        if stranded.size:
+            raise InputError(f"{source}: edge {int(stranded[0])} ({stranded.size} in all) spans an IMU gap and has "
+                             "no usable ICP factor either: nothing links its two nodes")
+        log.warning("%s: %d edges span an IMU gap (a step over %g median sample periods): no IMU factor there, "
+                    "their ICP factors bridge it", source, n_gap, GAP_FACTOR)
+        imu_f = imu_f.select(imu_edges)
     bias_f = BiasFactors(every, every + 1, noise.bias_walk_information(pre.dt_total))
     T_static = float(pre.dt_total[:n_still].sum())
     gyro_sigma = None
@@ -338,7 +349,8 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
                                                     noise.accel_bias_sigma * bias_prior_scale)
     prior = Prior(init.R[0].copy(), init.p[0].copy(), init.v[0].copy(), prior_info, 0,
                   b0, noise.bias_prior_information(gyro_sigma, bias_prior_scale))
-    repre = Repreintegration(lambda k, b: integrate(k, b, False), solver.repreintegrate_gyro, solver.repreintegrate_acc)
+    repre = Repreintegration(lambda k, b: integrate(imu_edges[k], b, False), solver.repreintegrate_gyro,
+                             solver.repreintegrate_acc)
     kw = dict(robust=solver.robust, robust_scale=solver.robust_scale, gravity=g, max_iterations=solver.max_iterations,
               rel_tol=solver.rel_tol, window=solver.window or None, bias_factors=bias_f, repreintegration=repre,
               window_prior_info=np.eye(15) * solver.window_prior, scan_factors=scan_f)
@@ -396,9 +408,9 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
              " ".join(f"{g} {v:.3g}" for g, v in scales.items() if g.startswith("icp_")), res.cost, iterations,
              "converged" if res.converged else "NOT converged", res.repreintegrated)
     repairs = {**Repairs(r_icp.nan_overlap, r_imu.floored_covariances).as_dict(), "icp_without_information": missing,
-               "edges_trimmed_start": trimmed[0], "edges_trimmed_end": trimmed[1]}
+               "edges_trimmed_start": trimmed[0], "edges_trimmed_end": trimmed[1], "imu_gap_edges": int(n_gap)}
     summary = {"nodes": int(len(t_nodes)), "icp_factors": int(len(ui)), "icp_failed": int((~edges.ok).sum()),
-               "icp_degenerate_used": int((usable & ~edges.ok).sum()), "imu_factors": int(n_edges), "edges_trimmed": int(sum(trimmed)), "static_start_s": T_static,
+               "icp_degenerate_used": int((usable & ~edges.ok).sum()), "imu_factors": int(len(imu_f)), "edges_trimmed": int(sum(trimmed)), "static_start_s": T_static,
                **{f"variance_scale_{g}": v for g, v in scales.items()},
                "variance_groups": {a: [int(r) for r in rows] for a, rows in parts},
                "variance_rounds": rounds,

@@ -19,7 +19,11 @@ import numpy as np
 
 from kiss_imu.errors import InputError
 
-__all__ = ["Intervals", "cut_intervals", "covered_span"]
+__all__ = ["Intervals", "cut_intervals", "covered_span", "gap_intervals", "GAP_FACTOR"]
+
+# An IMU step longer than this many median sample periods is a dropout, not a sample period:
+# what happened in it was not measured.
+GAP_FACTOR = 5.0
 
 
 @dataclass(frozen=True)
@@ -59,17 +63,27 @@ class Intervals:
 
 def covered_span(t_imu_ns: np.ndarray, t_start_ns: np.ndarray, t_end_ns: np.ndarray, source: str) -> slice:
     """The consecutive intervals inside the IMU stream, as a slice (a recording's IMU often starts
-    after its first scan or stops before its last). A gap inside raises: it cannot be bridged."""
+    after its first scan or stops before its last). Chained intervals inside [first, last sample]
+    form one run; gaps in the stream between them are `gap_intervals`' concern."""
     t_imu = np.asarray(t_imu_ns)
     s, e = np.asarray(t_start_ns), np.asarray(t_end_ns)
     covered = (s >= t_imu[0]) & (e <= t_imu[-1])
     if not covered.any():
         raise InputError(f"{source}: no edge lies inside the IMU stream [{t_imu[0]}, {t_imu[-1]}] ns")
     first, last = int(np.argmax(covered)), len(covered) - int(np.argmax(covered[::-1])) - 1
-    if not covered[first:last + 1].all():
-        raise InputError(f"{source}: the IMU stream has a gap inside the scans (edge "
-                         f"{first + int(np.argmin(covered[first:last + 1]))} is not covered)")
+    if not covered[first:last + 1].all():  # unchained intervals (not a scan chain): say so
+        raise InputError(f"{source}: interval {first + int(np.argmin(covered[first:last + 1]))} lies outside the "
+                         f"IMU stream between covered ones")
     return slice(first, last + 1)
+
+
+def gap_intervals(t_imu_ns: np.ndarray, t_start_ns: np.ndarray, t_end_ns: np.ndarray) -> np.ndarray:
+    """(B,) bool: the intervals that hold one sample over more than GAP_FACTOR median sample
+    periods (a dropout). Their preintegration would carry one rate and force through the gap
+    with the covariance of a measured interval, so no IMU factor may use them."""
+    iv = cut_intervals(t_imu_ns, t_start_ns, t_end_ns)
+    period = float(np.median(np.diff(np.asarray(t_imu_ns, np.int64)))) * 1e-9
+    return (np.where(iv.mask, iv.dt, 0.0) > GAP_FACTOR * period).any(1)
 
 
 def cut_intervals(t_imu_ns: np.ndarray, t_start_ns: np.ndarray, t_end_ns: np.ndarray) -> Intervals:

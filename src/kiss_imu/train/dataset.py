@@ -31,9 +31,9 @@ LABEL_COLUMNS = ("edge", "t_i_ns", "t_j_ns", "source", "x", "y", "z", "qx", "qy"
 NODE_COLUMNS = ("node", "t_ns", "x", "y", "z", "qx", "qy", "qz", "qw", "vx", "vy", "vz")
 GT_COLUMNS = ("t_ns", "x", "y", "z", "qx", "qy", "qz", "qw")
 IMU_COLUMNS = ("t_ns", "gx", "gy", "gz", "ax", "ay", "az")
-# An IMU step longer than this many median sample periods is a gap: holding one sample
-# over it would feed the loss a wrong prediction, so such intervals are dropped (counted).
-GAP_FACTOR = 5.0
+# An IMU step longer than GAP_FACTOR median sample periods is a gap: holding one sample over it
+# would feed the loss a wrong prediction, so such intervals are dropped (counted).
+GAP_FACTOR = imu_math.GAP_FACTOR
 
 
 @dataclass
