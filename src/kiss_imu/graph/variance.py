@@ -76,22 +76,27 @@ def group_statistics(terms, weights, diag, upper, blocks: dict | None = None) ->
     L, IRLS weights per term; every binary factor must join consecutive nodes.
 
     blocks {name: [(group, rows)]} splits a factor type by residual rows (ICP rotation and
-    translation, say): each group is then scored with its own diagonal block of the information,
-    r_b^T Omega_bb r_b against d_b - tr(Omega_bb J_b C J_b^T). Where the information couples the
-    blocks this splits the factor's chi2 and redundancy approximately; the groups' ratio is what
-    the estimation needs."""
+    translation, say): each group is then scored with the marginal information of its rows,
+    M_b = ((Omega^-1)_bb)^-1: r_b^T M_b r_b against d_b - tr(M_b J_b C J_b^T). A group's residuals
+    are distributed by their marginal, so that ratio reads 1 where the model is right; the diagonal
+    block Omega_bb instead reads tr(Omega_bb (Omega^-1)_bb) / d_b > 1 wherever the information
+    couples the blocks (registration informations: 3-7 % on most recordings, 24-50 % on the most
+    coupled, docs/math.md)."""
     blocks = blocks or {}
     C, C_up = chain_covariances(diag, upper)
     out: dict[str, tuple[float, float]] = {}
     for (name, i, j, r, Ji, Jj, ci, cj, L), w in zip(terms, weights):
         info = L @ np.swapaxes(L, 1, 2)
+        split = blocks.get(name)
+        cov = np.linalg.inv(info) if split else None
         Cii = C[i][:, ci, ci]
         if Jj is not None:
             up = C_up[np.minimum(i, j)]
             Cij = np.where((i < j)[:, None, None], up, np.swapaxes(up, 1, 2))[:, ci, cj]
             Cjj = C[j][:, cj, cj]
-        for group, rows in blocks.get(name, [(name, slice(None))]):
-            O = info[:, rows][:, :, rows]  # rows may be an index array: two fancy indices would pair up
+        for group, rows in split or [(name, slice(None))]:
+            # rows may be an index array: two fancy indices would pair up, hence [:, rows][:, :, rows]
+            O = info if cov is None else np.linalg.inv(cov[:, rows][:, :, rows])
             rb, Jib = r[:, rows], Ji[:, rows]
             chi2 = float((w * np.einsum("ea,eab,eb->e", rb, O, rb)).sum())
             # tr(O J C J^T) with J C J^T = Ji C_ii Ji^T + Ji C_ij Jj^T + (.)^T + Jj C_jj Jj^T
