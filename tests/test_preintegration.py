@@ -120,6 +120,23 @@ def test_cut_intervals_splits_straddling_samples():
     np.testing.assert_array_equal(iv.mask, iv.index >= 0)
 
 
+def test_step_midpoints_do_not_depend_on_the_epoch():
+    # 1 kHz with jitter, intervals off the samples: the interpolation fraction of every step is the
+    # same whether the stamps start at 0 or at an epoch of 1.7e18 ns (float64 steps 256 ns there)
+    rng = np.random.default_rng(0)
+    t = np.cumsum(rng.integers(900_000, 1_100_000, 2000)).astype(np.int64)
+    s = t[5] + np.arange(0, 1_500_000_000, 100_000_000) + 12_345
+    a = cut_intervals(t, s, s + 100_000_000)
+    off = np.int64(1_700_000_000_000_000_000)
+    b = cut_intervals(t + off, s + off, s + off + 100_000_000)
+    assert np.array_equal(a.index, b.index) and np.array_equal(a.dt, b.dt)
+    assert np.abs(a.frac - b.frac)[a.mask].max() < 1e-12
+    # and it is the midpoint's place in its sample's span
+    k = a.index[0, 1]
+    assert a.frac[0, 1] == pytest.approx(0.5, abs=1e-12)  # a whole sample span inside the interval
+    assert k == a.index[0, 0] + 1
+
+
 def _chain(pre):
     R, v, p = np.eye(3), np.zeros(3), np.zeros(3)
     for b in range(len(pre)):  # composition of preintegrated deltas (no gravity)

@@ -126,7 +126,8 @@ def cut_intervals(t_imu_ns: np.ndarray, t_start_ns: np.ndarray, t_end_ns: np.nda
     dt_ns = np.where(mask, t1 - t0, 0)
     # Midpoint of each step within its sample's span, for interpolated measurements.
     span = t_imu[np.minimum(idx + 1, t_imu.size - 1)] - t_imu[idx]
-    mid = 0.5 * (t0 + t1) - t_imu[idx]
+    # Integers first: t0 + t1 at epoch-sized stamps (3.4e18 ns) has a float64 step of 512 ns.
+    mid = 0.5 * ((t0 - t_imu[idx]) + (t1 - t_imu[idx]))
     frac = np.where(mask & (span > 0), mid / np.where(span > 0, span, 1), 0.0)
     index = np.where(mask, index, -1)
     return Intervals(index=index.astype(np.int64), dt=dt_ns.astype(np.float64) * 1e-9, mask=mask,
