@@ -21,14 +21,15 @@ def test_exp_matches_scipy_and_log_inverts(rng):
     np.testing.assert_allclose(lie.so3_log(R), Rotation.from_matrix(R).as_rotvec(), atol=1e-12)
 
 
-@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 1.0, np.pi - 1e-5, np.pi - 1e-9])
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 1.0, np.pi - 1e-3, np.pi - 1e-5, np.pi - 1e-7, np.pi - 1e-9])
 def test_log_near_zero_and_pi(rng, angle):
     axis = rng.normal(size=(20, 3))
     axis /= np.linalg.norm(axis, axis=1, keepdims=True)
     phi = axis * angle
     back = lie.so3_log(lie.so3_exp(phi))
-    # Near pi the rotation is barely affected by the angle's last digits: compare matrices too.
-    np.testing.assert_allclose(lie.so3_exp(back), lie.so3_exp(phi), atol=1e-12)
+    # Near pi the rotation is barely affected by the angle's last digits: compare matrices too,
+    # to double precision on every branch (pi - 1e-7 read 1.2e-9 off before the near-pi switch moved).
+    np.testing.assert_allclose(lie.so3_exp(back), lie.so3_exp(phi), rtol=0, atol=1e-14)
     np.testing.assert_allclose(back, phi, atol=5e-8 if angle > 3 else 1e-12)
 
 

@@ -135,8 +135,9 @@ def so3_log(R: torch.Tensor) -> torch.Tensor:
                         theta / torch.where(small, torch.ones_like(s), s))
     phi = ratio[..., None] * w
     # Near pi sin(theta) -> 0 and w loses the axis: take it from the symmetric part,
-    # (R + R^T)/2 - c I = (1 - c) n n^T, using its largest column.
-    near_pi = small & (c < 0)
+    # (R + R^T)/2 - c I = (1 - c) n n^T, using its largest column. From s < 1e-3 on: the
+    # antisymmetric part alone leaves Exp(Log R) 1e-9 off at pi - 1e-7 (1e-15 this way).
+    near_pi = (s < 1e-3) & (c < 0)
     if bool(near_pi.any()):
         sym = 0.5 * (R + R.transpose(-1, -2)) - c[..., None, None] * torch.eye(3, dtype=R.dtype, device=R.device)
         diag = sym.diagonal(dim1=-2, dim2=-1)
