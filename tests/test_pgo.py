@@ -144,6 +144,11 @@ def test_windowed_mode_recovers_too():
     # solution and far better than ICP; the first window is the batch problem restricted.
     assert e_full <= 1.01 * e_win and e_win < 0.5 * icp_edge
     assert win.converged
+    # scan-error states are not windowed: refused, not solved with a boundary scan factor twice
+    from kiss_imu.graph.factors import ScanFactors
+    scan = ScanFactors(np.arange(n), np.broadcast_to(np.eye(6) * 1e4, (n, 6, 6)).copy())
+    with pytest.raises(InputError, match=r"window = 20 with scan factors; windowed solves do not support scan"):
+        solve_chain(t, X.copy(), pose, imu, _prior(X), gravity=G, window=20, scan_factors=scan)
 
 
 def test_huber_kernel_resists_a_gross_icp_outlier():

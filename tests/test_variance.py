@@ -212,32 +212,20 @@ def test_split_groups_are_scored_with_their_marginal_information():
     """Edges drawn exactly from a strongly coupled information: rotation and translation, each its
     own variance group, read chi2 / redundancy near 1. Scored with the diagonal blocks they would
     read tr(Omega_bb (Omega^-1)_bb) / d_b, about 4 here, though nothing is miscalibrated."""
-    from kiss_imu.graph import ImuFactors, PoseFactors, Prior, States, relative_poses, solve_chain
+    from kiss_imu.graph import PoseFactors, relative_poses, solve_chain
+    from test_pgo import G, _edges, _prior, _truth
     rng = np.random.default_rng(5)
     n, h = 400, 0.1
-    t = np.arange(n) * h
-    X = States(lie.so3_exp(np.stack([0.1 * np.sin(t), 0.2 * np.cos(0.5 * t), 0.3 * t], 1)),
-               np.stack([3 * np.sin(0.3 * t), 2 * np.sin(0.2 * t) + t, 0.2 * np.sin(t)], 1),
-               np.stack([0.9 * np.cos(0.3 * t), 0.4 * np.cos(0.2 * t) + 1, 0.2 * np.cos(t)], 1))
+    t, X = _truth(n, h)
     info = _coupled_registration_information(rng, np.array([8.0, 0.0, 0.0]))
     cov = np.linalg.inv(info)
     diag_block = [np.trace(info[b, b] @ cov[b, b]) / 3 for b in (slice(0, 3), slice(3, 6))]
     assert min(diag_block) > 3.5
-    infos = np.broadcast_to(info, (n - 1, 6, 6)).copy()
+    _, imu = _edges(rng, X, h)
     Z = relative_poses(X) @ lie.se3_exp(rng.multivariate_normal(np.zeros(6), cov, n - 1))
-    pose = PoseFactors(np.arange(n - 1), np.arange(1, n), Z, infos)
-    g = np.array([0.0, 0.0, -9.81])
-    sig = np.array([5e-4] * 3 + [3e-3] * 3 + [3e-4] * 3)
-    i, j = np.arange(n - 1), np.arange(1, n)
-    Rit = np.swapaxes(X.R[i], 1, 2)
-    dR = Rit @ X.R[j] @ lie.so3_exp(rng.normal(size=(n - 1, 3)) * sig[:3])
-    dv = np.einsum("eab,eb->ea", Rit, X.v[j] - X.v[i] - g * h) + rng.normal(size=(n - 1, 3)) * sig[3:6]
-    dp = np.einsum("eab,eb->ea", Rit, X.p[j] - X.p[i] - X.v[i] * h - 0.5 * g * h * h) + rng.normal(size=(n - 1, 3)) * sig[6:]
-    imu = ImuFactors(i, j, dR, dv, dp, np.full(n - 1, h), np.tile(np.diag(sig ** -2.0), (n - 1, 1, 1)))
-    prior = Prior(X.R[0], X.p[0], X.v[0], np.eye(9) * 1e8)
+    pose = PoseFactors(np.arange(n - 1), np.arange(1, n), Z, np.broadcast_to(info, (n - 1, 6, 6)).copy())
     groups = {"icp": [("icp_rot", np.arange(3)), ("icp_trans", np.arange(3, 6))]}
-    res = solve_chain((t * 1e9).round().astype(np.int64), X.copy(), pose, imu, prior, gravity=g,
-                      variance=groups, rel_tol=1e-12)
+    res = solve_chain(t, X.copy(), pose, imu, _prior(X), gravity=G, variance=groups, rel_tol=1e-12)
     for name in ("icp_rot", "icp_trans"):
         chi2, red = res.variance[name]
         assert 0.85 < chi2 / red < 1.15, (name, chi2 / red)

@@ -354,6 +354,11 @@ def solve_chain(t_ns, init: States, pose_factors: PoseFactors | None = None,
                            if variance is not False else {})
     if window < 2:
         raise InputError(f"pose graph: window = {window}; expected >= 2 nodes (or None for the whole graph)")
+    if scan_factors is not None:
+        # A window's boundary node would carry its scan factor twice, its scan error re-estimated
+        # with no window prior (solve_sequence refuses the combination for the same reason).
+        raise InputError(f"pose graph: window = {window} with scan factors; windowed solves do not support scan "
+                         "errors (solve the whole graph: window None)")
     wp = prior.info if window_prior_info is None else np.asarray(window_prior_info, np.float64)
     wp_nav = wp[:NAV_DIM, :NAV_DIM]
     wp_bias = wp[NAV_DIM:, NAV_DIM:] if wp.shape[0] > NAV_DIM else prior.bias_info
