@@ -1,9 +1,9 @@
 """Streaming extraction of one sequence: a recording -> imu, scans, points, gt, extract.json.
 
 Messages are read once in bag order. Scans go to points.parquet (one row group each) one
-message late (`scan_sink`), so memory holds two clouds at a time; the IMU stream (56 bytes a sample) is kept in
-compact arrays and repaired at the end (sort, de-duplicate, gaps). Everything is written
-inside `atomic_dir`: an error anywhere leaves no partial artifact.
+message late (`scan_sink`), so memory holds two clouds at a time; the IMU stream (56 bytes a
+sample) is kept in compact arrays and repaired at the end (sort, de-duplicate, gaps).
+Everything is written inside `atomic_dir`: an error anywhere leaves no partial artifact.
 """
 
 from __future__ import annotations

@@ -42,7 +42,6 @@ class ScanSink:
         self.n_msgs = 0
         self.n_points = 0
         self.n_dropped_order = 0
-        self.n_flat = 0
         self.last_written: int | None = None
         self.pending: tuple[int, DecodedCloud] | None = None
 
