@@ -218,3 +218,31 @@ def test_an_interrupted_split_bag_part_is_an_error(tmp_path):
 def test_a_non_finite_extrinsic_is_a_params_error(values):
     with pytest.raises(ValidationError, match=r"extrinsic.T_imu_lidar\n  Value error, expected finite numbers"):
         bf.sequence_params(extrinsic={"T_imu_lidar": values})
+
+
+def test_scans_and_imu_on_two_clocks_are_an_error_naming_both_spans(tmp_path):
+    # the IMU stamped from its power-up (5 s), the LiDAR from the epoch
+    n = len(np.arange(0, 4 * bf.SWEEP_NS, 5_000_000))
+    imu_t = 5_000_000_000 + np.arange(n, dtype=np.int64) * 5_000_000
+    rec = bf.simple_recording(tmp_path, "ros1", n_scans=3, t0_ns=T0, imu_t=imu_t,
+                              imu_vals=np.tile([0, 0, 0, 0, 0, 9.81], (n, 1)))
+    out = tmp_path / "out"
+    with pytest.raises(InputError, match=rf"rec.bag: the scans of /points span \[{T0}, \d+\] ns and the IMU samples of "
+                                         rf"/imu \[5000000000, \d+\] ns, which do not overlap; expected both stamped "
+                                         rf"on one clock"):
+        extract_sequence(rec.path, bf.sequence_params(), out)
+    _nothing_left(out)
+
+
+def test_ground_truth_out_of_order_and_repeated_poses_are_counted_at_their_times(tmp_path):
+    rec = bf.simple_recording(tmp_path, "ros1", n_scans=3, t0_ns=T0)
+    t = T0 + np.arange(6, dtype=np.int64) * 50_000_000
+    rows = [t[0], t[2], t[1], t[3], t[3], t[4], t[5]]  # t1 after t2; t3 twice
+    text = "".join(f"{r // 10**9}.{r % 10**9:09d} {k} 0 0 0 0 0 1\n" for k, r in enumerate(rows))
+    (tmp_path / "gt.tum").write_text(text)
+    s = extract_sequence(rec.path, bf.sequence_params(ground_truth={"format": "tum", "path": "gt.tum"}),
+                         tmp_path / "out", root=tmp_path)
+    got = {r["kind"]: (r["count"], r["times_ns"]) for r in s["repairs"] if r["kind"].startswith("gt_")}
+    assert got == {"gt_out_of_order_sorted": (1, [int(t[1])]), "gt_duplicate_dropped": (1, [int(t[3])])}
+    gt = pq.read_table(tmp_path / "out" / "gt.parquet").to_pandas()
+    assert gt["t_ns"].tolist() == t.tolist() and gt["x"].tolist() == [0, 2, 1, 3, 5, 6]  # the first t3 kept

@@ -240,6 +240,7 @@ def extract_sequence(bag: str | Path, seq: SequenceParams, out_dir: str | Path, 
             if len(t_imu) < 2:  # counted after the repairs, which drop non-finite samples
                 raise InputError(f"recording {bag}, topic {seq.imu.topic}: {len(t_imu)} usable IMU samples of "
                                  f"{n_imu} messages (repairs: {repairs.as_list()}); expected at least 2")
+            _check_one_clock(bag, seq, t_imu, writer)
             warnings, g_mag = check_imu_units(t_imu, vals, seq.imu)
             flat = sink.flat_sweeps_warning(np.asarray(writer.rows, dtype=np.int64).reshape(-1, 5))
             if flat:
@@ -315,13 +316,24 @@ def _write_gt(gt: Any, rows: list, root: Path, T: np.ndarray, out: Path, repairs
     else:
         t, xyz, q = read_groundtruth_file(gt, root)
         source = str(root / gt.path)
-    t, xyz, q, n_dup = clean_poses(t, xyz, q, source)
-    if n_dup:
-        repairs.add("gt_duplicate_dropped", int(t[0]), n_dup)
+    t, xyz, q, late, dup = clean_poses(t, xyz, q, source)
+    for kind, times in (("gt_out_of_order_sorted", late), ("gt_duplicate_dropped", dup)):
+        for t_bad in times:
+            repairs.add(kind, int(t_bad))
     xyz, q = to_imu_frame(xyz, q, gt.frame, T)
     write_table(pa.table({"t_ns": t, "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2],
                           "qx": q[:, 0], "qy": q[:, 1], "qz": q[:, 2], "qw": q[:, 3]}), out / "gt.parquet")
     return int(len(t))
+
+
+def _check_one_clock(bag: Path, seq: SequenceParams, t_imu: np.ndarray, writer: ScanWriter) -> None:
+    """The scans and the IMU must overlap in time: disjoint spans mean two clocks (an IMU stamped
+    from its power-up, a LiDAR from the epoch), which no later stage could pair."""
+    s0, s1 = int(writer.rows[0][1]), int(writer.rows[-1][2])
+    if s1 < int(t_imu[0]) or s0 > int(t_imu[-1]):
+        raise InputError(f"recording {bag}: the scans of {seq.lidar.topic} span [{s0}, {s1}] ns and the IMU "
+                         f"samples of {seq.imu.topic} [{int(t_imu[0])}, {int(t_imu[-1])}] ns, which do not "
+                         f"overlap; expected both stamped on one clock")
 
 
 def _scan_index_summary(writer: ScanWriter) -> np.ndarray:

@@ -96,7 +96,10 @@ def pose_from_msg(msg: Any) -> tuple[int, list[float], list[float]]:
 
 
 def clean_poses(t_ns, xyz, quat, source: str):
-    """Sort by time, drop duplicate times, normalise quaternions (a zero one is an error)."""
+    """Sort by time, drop duplicate times, normalise quaternions (a zero one is an error).
+
+    Returns (t_ns, xyz, quat, late, dup): the cleaned poses, the times of poses that came after a
+    later one in the source (sorted into place) and of those dropped for a repeated time."""
     t_ns = np.asarray(t_ns, dtype=np.int64)
     xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
     quat = np.asarray(quat, dtype=np.float64).reshape(-1, 4)
@@ -108,14 +111,17 @@ def clean_poses(t_ns, xyz, quat, source: str):
         i = int(np.flatnonzero(bad)[0])
         raise InputError(f"ground truth {source}: pose {i} (t={t_ns[i]} ns) has a zero or non-finite "
                          f"quaternion/position {quat[i].tolist()} {xyz[i].tolist()}")
+    late = t_ns[1:][t_ns[1:] < np.maximum.accumulate(t_ns)[:-1]]
+    if len(late):
+        log.warning("ground truth %s: sorted %d poses that came after a later one", source, len(late))
     order = np.argsort(t_ns, kind="stable")
     t_ns, xyz, quat = t_ns[order], xyz[order], quat[order] / norm[order, None]
     keep = np.ones(len(t_ns), dtype=bool)
     keep[1:] = np.diff(t_ns) > 0
-    n_dup = int((~keep).sum())
-    if n_dup:
-        log.warning("ground truth %s: dropped %d poses with duplicate times", source, n_dup)
-    return t_ns[keep], xyz[keep], quat[keep], n_dup
+    dup = t_ns[~keep]
+    if len(dup):
+        log.warning("ground truth %s: dropped %d poses with duplicate times", source, len(dup))
+    return t_ns[keep], xyz[keep], quat[keep], late, dup
 
 
 def to_imu_frame(xyz, quat, frame: str, T_imu_lidar: np.ndarray):
