@@ -51,6 +51,10 @@ def _xyz(sw):
     return {"x": sw.xyz[:, 0], "y": sw.xyz[:, 1], "z": sw.xyz[:, 2]}
 
 
+def _kept_stamps(out):
+    return pq.read_table(out / "scans.parquet").column("stamp_ns").to_pylist()
+
+
 def _nothing_left(out):
     assert not out.exists()
     assert [p.name for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")] == []
@@ -148,8 +152,7 @@ def test_one_stamp_glitched_ahead_loses_only_that_scan(tmp_path):
     assert s["lidar"]["scans_kept"] == 9
     assert [(r["kind"], r["count"], r["times_ns"]) for r in s["repairs"]] == \
         [("scan_stamp_ahead_dropped", 1, [sweeps[1].stamp_ns + 3600 * 10**9])]
-    stamps = pq.read_table(tmp_path / "out" / "scans.parquet").column("stamp_ns").to_pylist()
-    assert stamps == [sw.stamp_ns for k, sw in enumerate(sweeps) if k != 1]
+    assert _kept_stamps(tmp_path / "out") == [sw.stamp_ns for k, sw in enumerate(sweeps) if k != 1]
 
 
 def test_a_duplicated_stamp_keeps_the_first_and_counts_the_second(tmp_path):
@@ -160,8 +163,7 @@ def test_a_duplicated_stamp_keeps_the_first_and_counts_the_second(tmp_path):
     path, sweeps = _recording(tmp_path, 6, dup)
     s = extract_sequence(path, bf.sequence_params(), tmp_path / "out")
     assert [(r["kind"], r["count"]) for r in s["repairs"]] == [("scan_out_of_order_dropped", 1)]
-    stamps = pq.read_table(tmp_path / "out" / "scans.parquet").column("stamp_ns").to_pylist()
-    assert stamps == [sw.stamp_ns for k, sw in enumerate(sweeps) if k != 4]
+    assert _kept_stamps(tmp_path / "out") == [sw.stamp_ns for k, sw in enumerate(sweeps) if k != 4]
 
 
 def test_stamps_that_jump_back_for_many_scans_are_an_error(tmp_path):

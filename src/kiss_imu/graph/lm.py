@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -410,6 +410,4 @@ def _subset(f, keep, offset):
         return BiasFactors(f.i[keep] - offset, f.j[keep] - offset, f.info[keep])
     if isinstance(f, ScanFactors):
         return ScanFactors(f.node[keep] - offset, f.info[keep])
-    sel = lambda x: None if x is None else x[keep]
-    return ImuFactors(f.i[keep] - offset, f.j[keep] - offset, f.dR[keep], f.dv[keep], f.dp[keep],
-                      f.dt[keep], f.info[keep], sel(f.J_bias), sel(f.b_lin))
+    return replace(f.select(keep), i=f.i[keep] - offset, j=f.j[keep] - offset)

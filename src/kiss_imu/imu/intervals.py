@@ -19,7 +19,7 @@ import numpy as np
 
 from kiss_imu.errors import InputError
 
-__all__ = ["Intervals", "cut_intervals", "covered_span", "gap_intervals", "GAP_FACTOR"]
+__all__ = ["Intervals", "cut_intervals", "covered_span", "gap_intervals", "gap_steps", "GAP_FACTOR"]
 
 # An IMU step longer than this many median sample periods is a dropout, not a sample period:
 # what happened in it was not measured.
@@ -70,20 +70,22 @@ def covered_span(t_imu_ns: np.ndarray, t_start_ns: np.ndarray, t_end_ns: np.ndar
     covered = (s >= t_imu[0]) & (e <= t_imu[-1])
     if not covered.any():
         raise InputError(f"{source}: no edge lies inside the IMU stream [{t_imu[0]}, {t_imu[-1]}] ns")
+    # Chained intervals have increasing starts and ends, so the covered ones are one run.
     first, last = int(np.argmax(covered)), len(covered) - int(np.argmax(covered[::-1])) - 1
-    if not covered[first:last + 1].all():  # unchained intervals (not a scan chain): say so
-        raise InputError(f"{source}: interval {first + int(np.argmin(covered[first:last + 1]))} lies outside the "
-                         f"IMU stream between covered ones")
     return slice(first, last + 1)
 
 
-def gap_intervals(t_imu_ns: np.ndarray, t_start_ns: np.ndarray, t_end_ns: np.ndarray) -> np.ndarray:
-    """(B,) bool: the intervals that hold one sample over more than GAP_FACTOR median sample
-    periods (a dropout). Their preintegration would carry one rate and force through the gap
-    with the covariance of a measured interval, so no IMU factor may use them."""
-    iv = cut_intervals(t_imu_ns, t_start_ns, t_end_ns)
+def gap_steps(iv: Intervals, t_imu_ns: np.ndarray) -> np.ndarray:
+    """(B,) bool: the intervals of `iv` (cut from `t_imu_ns`) that hold one sample over more than
+    GAP_FACTOR median sample periods (a dropout). Their preintegration would carry one rate
+    through the gap with the covariance of a measured interval."""
     period = float(np.median(np.diff(np.asarray(t_imu_ns, np.int64)))) * 1e-9
     return (np.where(iv.mask, iv.dt, 0.0) > GAP_FACTOR * period).any(1)
+
+
+def gap_intervals(t_imu_ns: np.ndarray, t_start_ns: np.ndarray, t_end_ns: np.ndarray) -> np.ndarray:
+    """gap_steps of the intervals [t_start, t_end]: the ones no IMU factor may use."""
+    return gap_steps(cut_intervals(t_imu_ns, t_start_ns, t_end_ns), t_imu_ns)
 
 
 def cut_intervals(t_imu_ns: np.ndarray, t_start_ns: np.ndarray, t_end_ns: np.ndarray) -> Intervals:

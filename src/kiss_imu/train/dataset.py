@@ -31,9 +31,6 @@ LABEL_COLUMNS = ("edge", "t_i_ns", "t_j_ns", "source", "x", "y", "z", "qx", "qy"
 NODE_COLUMNS = ("node", "t_ns", "x", "y", "z", "qx", "qy", "qz", "qw", "vx", "vy", "vz")
 GT_COLUMNS = ("t_ns", "x", "y", "z", "qx", "qy", "qz", "qw")
 IMU_COLUMNS = ("t_ns", "gx", "gy", "gz", "ax", "ay", "az")
-# An IMU step longer than GAP_FACTOR median sample periods is a gap: holding one sample over it
-# would feed the loss a wrong prediction, so such intervals are dropped (counted).
-GAP_FACTOR = imu_math.GAP_FACTOR
 
 
 @dataclass
@@ -326,8 +323,8 @@ def build_interval_set(sequences: list[SequenceSamples], context: int) -> Interv
         index = np.asarray(cut.index, dtype=np.int64)
         dt = np.asarray(cut.dt, dtype=np.float64)
         mask = np.asarray(cut.mask, dtype=bool) & (index >= 0)
-        period = float(np.median(np.diff(s.t_ns))) * 1e-9
-        gap = (np.where(mask, dt, 0.0) > GAP_FACTOR * period).any(1) | ~mask.any(1)
+        # a held sample over a dropout would feed the loss a wrong prediction: dropped, counted
+        gap = imu_math.gap_steps(cut, s.t_ns) | ~mask.any(1)
         dropped["imu_gap"] += int(gap.sum())
         good = ~gap
         keep, index, dt, mask = keep[good], index[good], dt[good], mask[good]
