@@ -54,11 +54,13 @@ if [ ! -f $STAMP ] || ! grep -qx "$want_hash" $STAMP; then
   echo "setup: installing packages into $VENV (first run takes a few minutes)"
   reqs=(-r requirements.txt); [ $DEV -eq 1 ] && reqs+=(-r requirements-dev.txt)
   # pip warns about every local index folder it does not use; keep real messages only.
-  if ! $VENV/bin/pip install -q --disable-pip-version-check "${reqs[@]}" 2>&1 \
+  # --no-compile: byte-compiling every installed module took 70 of pip's 170 s here (a fresh
+  # install, 2026-12-24); Python compiles the few it imports on first use instead.
+  if ! $VENV/bin/pip install -q --no-compile --disable-pip-version-check "${reqs[@]}" 2>&1 \
       | { grep -v "is ignored: it is neither a file nor a directory" || true; }; then
     echo "setup: pip install failed (see above)" >&2; exit 1
   fi
-  $VENV/bin/pip install -q --disable-pip-version-check --no-deps -e .
+  $VENV/bin/pip install -q --no-compile --disable-pip-version-check --no-deps -e .
   # A --dev install also satisfies a plain one: record both hashes.
   { echo "$want_hash"; printf '%s' "$(cat requirements.txt pyproject.toml)" | sha256sum | cut -c1-16; } > $STAMP
 fi
