@@ -14,7 +14,7 @@ from kiss_imu.eval.metrics import Trajectory, ape
 from kiss_imu.io.artifacts import write_json, write_table, write_text
 from kiss_imu.io.tum import write_tum
 from kiss_imu.report import svg
-from kiss_imu.report.analysis import check_claims, paired_ttest, per_pose_ape
+from kiss_imu.report.analysis import check_claims, holm_adjust, paired_ttest, per_pose_ape
 from kiss_imu.report.build import build_report
 from kiss_imu.report.csvs import METRICS_COLUMNS, csv_text
 from kiss_imu.report.inputs import load_dataset, load_run, load_sequence
@@ -314,6 +314,52 @@ def test_lidar_only_drawn_tested_and_outage_labelled(synthetic):
     # A drift is one slow realisation: too few independent blocks on one sequence to test it.
     assert t["blocks"] * t["block_poses"] <= t["n"] and np.isnan(t["p_value"]) == (t["blocks"] < 3)
     assert "lidar_only has no LiDAR in the span and no IMU: its 20 withheld edges are bridged" in report.html
+
+
+def _holm_step_down(p, alpha):
+    """Holm's procedure as written: walk the sorted p, reject while p_(j) <= alpha / (m - j + 1)."""
+    finite = [(v, i) for i, v in enumerate(p) if np.isfinite(v)]
+    rejected = set()
+    for j, (v, i) in enumerate(sorted(finite)):
+        if v > alpha / (len(finite) - j):
+            break
+        rejected.add(i)
+    return rejected
+
+
+def test_holm_adjustment_rejects_what_the_step_down_procedure_rejects():
+    rng = np.random.default_rng(11)
+    for trial in range(200):
+        p = rng.uniform(0, 1, rng.integers(1, 12)) ** rng.uniform(1, 6)  # many small ones
+        p[rng.uniform(size=len(p)) < 0.2] = np.nan  # too few blocks: no test, not in the family
+        adj = holm_adjust(p)
+        assert np.array_equal(np.isnan(adj), np.isnan(p))
+        ok = np.isfinite(p)
+        assert np.all(adj[ok] >= p[ok]) and np.all(adj[ok] <= 1.0)
+        for alpha in (0.01, 0.05, 0.2):
+            assert {i for i in range(len(p)) if adj[i] <= alpha} == _holm_step_down(p, alpha), (trial, alpha)
+    # closed form on three tests: (3 p1, max(3 p1, 2 p2), max(.., p3))
+    assert holm_adjust([0.04, 0.01, 0.03]) == pytest.approx([0.06, 0.03, 0.06])
+
+
+def test_report_significance_reads_the_holm_adjusted_p(synthetic):
+    """Over every sequence's tests at once: white pose errors (many blocks, finite p), one variant
+    3 mm worse, the rest level."""
+    from dataclasses import replace
+    _, sequences, _ = synthetic
+    rng = np.random.default_rng(3)
+    white = []
+    for s in sequences:
+        trajs = {v: Trajectory(s.gt.t_ns, s.gt.xyz + rng.normal(0, 0.01, s.gt.xyz.shape)
+                               + (0.003 if v == "lidar_only" else 0.0), s.gt.quat, v) for v in VARIANTS}
+        white.append(replace(s, trajectories=trajs))
+    _, datasets, run = load_all(synthetic[0], list(SEQS.items()))
+    report = build_report(white, datasets, run, VARIANTS, ReportParams())
+    rows = [r for r in report.ttest_rows if np.isfinite(r["p_value"])]
+    assert len(rows) == len(report.ttest_rows) >= 4
+    assert min(r["p_value"] for r in rows) < 0.05 / len(rows)  # the 3 mm offset survives the adjustment
+    assert [r["p_holm"] for r in rows] == pytest.approx(list(holm_adjust([r["p_value"] for r in rows])))
+    assert re.search(rf"Holm over the report\S*s {len(rows)} tests", report.html)
 
 
 def _pose_errors(e):

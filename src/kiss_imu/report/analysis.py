@@ -1,4 +1,5 @@
-"""Numbers the report derives: per-pose APE, paired t-tests on block means, the paper's claims.
+"""Numbers the report derives: per-pose APE, paired t-tests on block means (Holm-adjusted over the
+report), the paper's claims.
 
 Pseudo-label errors come from kiss_imu.labels.label_errors (one implementation)."""
 
@@ -87,6 +88,23 @@ def paired_ttest(errors: dict[str, PoseErrors], a: str, b: str) -> PairedTest | 
     means = d[: k * L].reshape(k, L).mean(axis=1)
     res = stats.ttest_1samp(means, 0.0)
     return PairedTest(a, b, len(common), float(d.mean()), float(res.pvalue), L, k)
+
+
+def holm_adjust(p_values) -> np.ndarray:
+    """Holm's step-down adjusted p-values (NaN stays NaN and does not count as a test): reject
+    where adjusted p < alpha and the family-wise error over all the report's tests stays below
+    alpha. Its tests are many (every pair on every sequence), so an unadjusted 5 % level would
+    call some difference significant by chance alone."""
+    p = np.asarray(p_values, np.float64)
+    out = np.full(p.shape, np.nan)
+    idx = np.flatnonzero(np.isfinite(p))
+    m = len(idx)
+    if m == 0:
+        return out
+    order = idx[np.argsort(p[idx], kind="stable")]
+    scaled = (m - np.arange(m)) * p[order]  # (m - j + 1) p_(j), j from 1
+    out[order] = np.minimum(np.maximum.accumulate(scaled), 1.0)
+    return out
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ says it cannot be drawn and why, and the rest of the report still builds.
 
 from __future__ import annotations
 
+import logging
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -16,15 +17,17 @@ import numpy as np
 from kiss_imu.config.evaluate import ReportParams
 from kiss_imu.eval.metrics import aligned_positions
 from kiss_imu.report import svg
-from kiss_imu.report.analysis import (MIN_BLOCKS, PAPER_NAMES, REFERENCE, check_claims, metric, outage_metric,
-                                      paired_ttest, per_pose_ape)
+from kiss_imu.report.analysis import (MIN_BLOCKS, PAPER_NAMES, REFERENCE, check_claims, holm_adjust, metric,
+                                      outage_metric, paired_ttest, per_pose_ape)
 from kiss_imu.report.biases import bias_rows, bias_section
 from kiss_imu.report.guard import guard
 from kiss_imu.report.html import Raw, missing, page, section, table
 from kiss_imu.report.information import information_section, variance_factors
-from kiss_imu.report.inputs import DatasetInputs, RunInputs, SequenceInputs
+from kiss_imu.report.inputs import LOAD_ERRORS, DatasetInputs, RunInputs, SequenceInputs
 from kiss_imu.report.labels import (edge_error_rows, label_error_rows, label_error_table, labels_section,  # noqa: F401
                                     sequence_label_errors)
+
+log = logging.getLogger(__name__)
 
 VARIANT_COLORS = {REFERENCE: "#d62728", "baseline": "#7f7f7f", "plain": "#ff7f0e", "gmm": "#1f77b4",
                   "adaptive": "#9467bd", "full": "#2ca02c", "supervised": "#8c564b"}
@@ -197,35 +200,63 @@ def _trajectory_figure(s: SequenceInputs, params: ReportParams, max_diff_s: floa
                           "x [m]", "y [m]", f"{kind}-{s.key}", equal_aspect=True, max_points=params.max_plot_points)
 
 
+def _pose_errors(s: SequenceInputs, variants: list[str], max_diff_s: float):
+    if s.gt is None:
+        raise KeyError(f"no ground truth for {s.key}")
+    errs = per_pose_ape(s.gt, {v: s.trajectories[v] for v in variants if v in s.trajectories}, max_diff_s)
+    if not errs:
+        raise KeyError(f"no trajectories for {s.key}")
+    return errs
+
+
+@dataclass(frozen=True)
+class SequenceTests:
+    errors: dict  # variant -> PoseErrors
+    tests: list  # PairedTest per present pair of ttest_pairs
+    p_holm: list  # their Holm-adjusted p over every test of the report
+
+
+def all_tests(sequences: list[SequenceInputs], variants: list[str], params: ReportParams,
+              max_diff_s: float) -> dict[str, SequenceTests]:
+    """The paired tests of every sequence that has what they need, with p adjusted over all of them
+    at once (a sequence without them is left out here; its box plot's guard says why)."""
+    found = {}
+    for s in sequences:
+        try:
+            errs = _pose_errors(s, variants, max_diff_s)
+            found[s.key] = (errs, [t for a, b in params.ttest_pairs if (t := paired_ttest(errs, a, b)) is not None])
+        except LOAD_ERRORS + (ArithmeticError, IndexError) as exc:
+            log.warning("report: no paired tests on %s: %s", s.key, exc)
+    adjusted = iter(holm_adjust([t.p_value for _, tests in found.values() for t in tests]))
+    return {k: SequenceTests(errs, tests, [float(next(adjusted)) for _ in tests]) for k, (errs, tests) in found.items()}
+
+
 def sequence_section(s: SequenceInputs, variants: list[str], params: ReportParams, max_diff_s: float,
-                     ttest_rows: list[dict]) -> str:
+                     ttest_rows: list[dict], tests: dict[str, SequenceTests]) -> str:
     parts = [f"<h3>{escape(s.key)} ({s.role_mark}{', ' + escape(s.paper_name) if s.paper_name else ''})</h3>"]
     figs = [guard(f"trajectory figure of {s.key}", lambda: _trajectory_figure(s, params, max_diff_s))]
+    m = sum(1 for st in tests.values() for p in st.p_holm if np.isfinite(p))  # the family Holm adjusts over
 
     def box() -> str:
-        if s.gt is None:
-            raise KeyError(f"no ground truth for {s.key}")
-        errs = per_pose_ape(s.gt, {v: s.trajectories[v] for v in variants if v in s.trajectories}, max_diff_s)
-        if not errs:
-            raise KeyError(f"no trajectories for {s.key}")
+        st = tests.get(s.key)
+        errs = st.errors if st is not None else _pose_errors(s, variants, max_diff_s)
         fig = svg.box_plot([(v, e.errors) for v, e in errs.items()], f"{s.key}: APE per pose",
                            "position error [m]", f"box-{s.key}", [_color(v) for v in errs])
         rows = []
-        for a, b in params.ttest_pairs:
-            t = paired_ttest(errs, a, b)
-            if t is None:
-                continue
-            sig = "yes" if np.isfinite(t.p_value) and t.p_value < params.significance else "no"
-            rows.append([f"{a} vs {b}", t.n, f"{t.blocks} x {t.block}", t.mean_diff, t.p_value, sig])
-            ttest_rows.append({"sequence": s.key, "role": s.role, "a": a, "b": b, "n": t.n, "blocks": t.blocks,
-                               "block_poses": t.block, "mean_diff_m": t.mean_diff, "p_value": t.p_value})
+        for t, p_holm in zip(st.tests, st.p_holm) if st is not None else ():
+            sig = "yes" if np.isfinite(p_holm) and p_holm < params.significance else "no"
+            rows.append([f"{t.a} vs {t.b}", t.n, f"{t.blocks} x {t.block}", t.mean_diff, t.p_value, p_holm, sig])
+            ttest_rows.append({"sequence": s.key, "role": s.role, "a": t.a, "b": t.b, "n": t.n, "blocks": t.blocks,
+                               "block_poses": t.block, "mean_diff_m": t.mean_diff, "p_value": t.p_value,
+                               "p_holm": p_holm})
         tt = table(["pair", "poses", "blocks x poses", "mean(APE a - APE b) [m]", "p (t-test on block means)",
-                    f"p < {params.significance}"], rows) if rows else \
+                    f"p, Holm over the report's {m} tests", f"Holm p < {params.significance}"], rows) if rows else \
             '<p class="note">no variant pair of ttest_pairs is present</p>'
         if rows:
             tt += ('<p class="note">Blocks are one correlation length of the APE difference (its autocorrelation'
                    f's first zero); p is empty with fewer than {MIN_BLOCKS} blocks: the difference drifts too slowly '
-                   'for this sequence alone to test it.</p>')
+                   'for this sequence alone to test it. Significance reads the Holm-adjusted p: with this many '
+                   'tests an unadjusted level would find differences by chance alone.</p>')
         return fig + tt
     figs.append(guard(f"APE box plot of {s.key}", box))
     parts.append('<div class="figures">' + "".join(figs) + "</div>")
@@ -404,6 +435,7 @@ def build_report(sequences: list[SequenceInputs], datasets: list[DatasetInputs],
         return label_error_table(label_rows, labels_source) + labels_section(sequences, labels_source)
 
     ttest_rows: list[dict] = []
+    tests = all_tests(sequences, variants, params, max_diff_s)
     body = []
     problems = {f"{s.key}: {k}": v for s in sequences for k, v in s.problems.items()}
     body.append(section("Results (paper Table I)",
@@ -412,7 +444,7 @@ def build_report(sequences: list[SequenceInputs], datasets: list[DatasetInputs],
                         + guard("The claims check", lambda: claims_section(sequences, variants, params.rpe_tolerance)),
                         "results"))
     body.append(section("Trajectories and APE per sequence (paper Fig. 9)",
-                        "\n".join(sequence_section(s, variants, params, max_diff_s, ttest_rows) for s in sequences)
+                        "\n".join(sequence_section(s, variants, params, max_diff_s, ttest_rows, tests) for s in sequences)
                         or missing("Per-sequence figures", "no sequences in params"), "sequences"))
     body.append(section("LiDAR outage scenario",
                         guard("The outage scenario", lambda: outage_section(sequences, variants, params, max_diff_s)),

@@ -27,5 +27,5 @@ def _fmt(v: object) -> str:
 
 
 METRICS_COLUMNS = ("sequence", "role", "variant", "metric", "value")
-TTEST_COLUMNS = ("sequence", "role", "a", "b", "n", "blocks", "block_poses", "mean_diff_m", "p_value")
+TTEST_COLUMNS = ("sequence", "role", "a", "b", "n", "blocks", "block_poses", "mean_diff_m", "p_value", "p_holm")
 TIMING_COLUMNS = ("stage", "seconds")
