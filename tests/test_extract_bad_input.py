@@ -142,6 +142,24 @@ def test_a_ring_field_with_count_two_is_an_error(tmp_path):
         extract_sequence(path, bf.sequence_params(), tmp_path / "out")
 
 
+@pytest.mark.parametrize("dtype, value", [(bf.I16, -1), (bf.F32, 2.5)])
+def test_a_ring_that_is_no_laser_index_is_an_error(tmp_path, dtype, value):
+    # int16 -1 (a driver's "no ring") cast to uint16 would read as ring 65535; float 2.5 as ring 2.
+    fields = [("x", bf.F32, 0), ("y", bf.F32, 4), ("z", bf.F32, 8), ("time", bf.F32, 12), ("ring", dtype, 16)]
+
+    def cloud(k, m, sw, ts):
+        ring = (np.arange(len(sw.xyz)) % 16).astype(np.float64)
+        if k == 1:
+            ring[5] = value
+        return _custom_cloud(ts, sw, fields, 20, {**_xyz(sw), "time": (sw.t_ns - sw.stamp_ns) * 1e-9, "ring": ring})
+    path, _ = _recording(tmp_path, 3, cloud)
+    out = tmp_path / "out"
+    with pytest.raises(InputError, match=rf"cloud at 1700000000100000000 ns: field 'ring' holds 1 value\(s\) that "
+                                         rf"are no laser ring index \(the first: .*{value}.*\); expected integers 0..65535"):
+        extract_sequence(path, bf.sequence_params(), out)
+    _nothing_left(out)
+
+
 def test_one_stamp_glitched_ahead_loses_only_that_scan(tmp_path):
     def glitch(k, m, sw, ts):
         if k == 1:

@@ -165,6 +165,21 @@ def point_times_ns(values: np.ndarray | None, stamp_ns: int, layout: TimeLayout,
     return stamp_ns + t
 
 
+def _ring(values: np.ndarray) -> np.ndarray:
+    """The laser ring index as uint16; a cast alone would wrap -1 to 65535 and truncate 3.5 to 3."""
+    v = np.asarray(values)
+    if v.size and v.dtype.kind in "iuf":
+        bad = ~np.isfinite(v) if v.dtype.kind == "f" else np.zeros(v.shape, bool)
+        with np.errstate(invalid="ignore"):
+            bad |= (v < 0) | (v > np.iinfo(np.uint16).max)
+            if v.dtype.kind == "f":
+                bad |= v != np.round(v)
+        if bad.any():
+            raise InputError(f"field 'ring' holds {int(bad.sum())} value(s) that are no laser ring index "
+                             f"(the first: {v[bad][0]!r}); expected integers 0..65535")
+    return v.astype(np.uint16)
+
+
 def decode_cloud(msg: Any, layout: TimeLayout, stamp_ns: int, drop_zero: bool = True) -> DecodedCloud:
     """Decode xyz, absolute point times, ring and intensity; drop non-finite points with their times."""
     arr = cloud_array(msg)
@@ -189,7 +204,7 @@ def decode_cloud(msg: Any, layout: TimeLayout, stamp_ns: int, drop_zero: bool = 
     for extra in ("ring", "intensity"):
         if extra in names and arr[extra].ndim > 1:
             raise InputError(f"field {extra!r} has count {arr[extra].shape[1]}; expected one value per point")
-    ring = arr["ring"][keep].astype(np.uint16) if "ring" in names else None
+    ring = _ring(arr["ring"][keep]) if "ring" in names else None
     intensity = arr["intensity"][keep].astype(np.float32) if "intensity" in names else None
     return DecodedCloud(xyz=xyz64[keep].astype(np.float32), t_ns=t_ns[keep], ring=ring,
                         intensity=intensity, n_nonfinite=n_nonfinite, n_zero=n_zero)
