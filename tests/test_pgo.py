@@ -213,6 +213,22 @@ def test_rejects_inconsistent_input(corrupt, match):
         solve_chain(t, X, pose, imu, prior, gravity=G)
 
 
+def test_rejects_bias_and_scan_factors_on_missing_nodes():
+    from kiss_imu.graph.factors import BiasFactors, ScanFactors
+    t, X, pose, imu = _small()
+    n = len(t)
+    eye = np.broadcast_to(np.eye(6), (n - 1, 6, 6)).copy()
+    bias = BiasFactors(np.arange(n - 1), np.arange(1, n), eye)
+    bias.j[3] = n
+    with pytest.raises(InputError, match=rf"bias factors 3 connects nodes 3 -> {n}; expected two different nodes"):
+        solve_chain(t, X, pose, imu, _prior(X), bias_factors=bias, gravity=G)
+    for node, match in ((np.r_[np.arange(n - 1), -1], rf"scan factor {n - 1} is on node -1; expected a node in \[0, {n}\)"),
+                        (np.r_[np.arange(n - 1), 2], "node 2 has 2 scan factors; expected at most one per node")):
+        scans = ScanFactors(node, np.broadcast_to(np.eye(6), (n, 6, 6)).copy())
+        with pytest.raises(InputError, match=match):
+            solve_chain(t, X, pose, imu, _prior(X), scan_factors=scans, gravity=G)
+
+
 def test_requires_prior_and_valid_kernel():
     t, X, pose, imu = _small()
     with pytest.raises(InputError, match="no prior"):

@@ -284,7 +284,7 @@ def graph_cost(states, pose_factors=None, imu_factors=None, prior=None,
                     bias_factors, scan=scan_factors).cost(states)
 
 
-def _validate(t_ns, init, pose, imu_f, prior):
+def _validate(t_ns, init, pose, imu_f, prior, bias_f=None, scan_f=None):
     n = len(init)
     t = np.asarray(t_ns)
     if t.shape != (n,):
@@ -292,7 +292,7 @@ def _validate(t_ns, init, pose, imu_f, prior):
     if n > 1 and np.any(np.diff(t) <= 0):
         raise InputError("pose graph: node times t_ns are not strictly increasing")
     check_finite("initial states", unit="node", R=init.R, p=init.p, v=init.v)
-    for name, f in (("ICP factors", pose), ("IMU factors", imu_f)):
+    for name, f in (("ICP factors", pose), ("IMU factors", imu_f), ("bias factors", bias_f)):
         if f is None or not len(f):
             continue
         i, j = np.asarray(f.i), np.asarray(f.j)
@@ -301,6 +301,16 @@ def _validate(t_ns, init, pose, imu_f, prior):
             k = int(np.flatnonzero(bad)[0])
             raise InputError(f"pose graph: {name} {k} connects nodes {i[k]} -> {j[k]}; expected two "
                              f"different nodes in [0, {n})")
+    if scan_f is not None and len(scan_f):
+        node = np.asarray(scan_f.node)
+        bad = (node < 0) | (node >= n)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise InputError(f"pose graph: scan factor {k} is on node {node[k]}; expected a node in [0, {n})")
+        values, counts = np.unique(node, return_counts=True)
+        if (counts > 1).any():
+            raise InputError(f"pose graph: node {values[counts > 1][0]} has {counts.max()} scan factors; "
+                             "expected at most one per node (a scan errs once)")
     if pose is not None and len(pose):
         check_finite("ICP factors", T=pose.T)
     if imu_f is not None and len(imu_f):
@@ -341,7 +351,7 @@ def solve_chain(t_ns, init: States, pose_factors: PoseFactors | None = None,
     state, or 15x15 with the biases; default the prior's). Factors spanning two windows are
     dropped (counted in the log).
     """
-    _validate(t_ns, init, pose_factors, imu_factors, prior)
+    _validate(t_ns, init, pose_factors, imu_factors, prior, bias_factors, scan_factors)
     if robust not in ROBUST_KERNELS:
         raise InputError(f"pose graph: robust kernel {robust!r}; expected one of {list(ROBUST_KERNELS)}")
     n = len(init)
