@@ -78,8 +78,10 @@ def sequence_rows(params, seq: str) -> list[dict]:
             imus[net] = np.c_[gyro, acc]
 
     def imu_only(x):
-        return (interval_errors(t, x[:, :3], x[:, 3:], gt, e.rpe_interval_s, g, e.max_imu_gap_s).mean * 1e3,
-                interval_errors(t, x[:, :3], x[:, 3:], gt, HORIZON_S, g, e.max_imu_gap_s).mean)
+        step = params.pgo.integration  # as the evaluate stage integrates
+        return (interval_errors(t, x[:, :3], x[:, 3:], gt, e.rpe_interval_s, g, e.max_imu_gap_s,
+                                integration=step).mean * 1e3,
+                interval_errors(t, x[:, :3], x[:, 3:], gt, HORIZON_S, g, e.max_imu_gap_s, integration=step).mean)
 
     rows = []
     for name, x in imus.items():

@@ -41,7 +41,7 @@ def run_case(rate: float, duration: float, epochs: int, batch: int) -> dict:
     p = TrainParams(epochs=epochs, batch_size=batch)
     seq, _ = simulate(duration_s=duration, rate_hz=rate, **ERR)
     t0 = time.perf_counter()
-    ds = build_interval_set([seq], p.network.context)
+    ds = build_interval_set([seq], p.network.context, "midpoint")  # the stages' step (pgo.integration)
     build_s = time.perf_counter() - t0
     tr, va = split_indices(len(ds), p.val_fraction, p.data_ratio)
     marks = []
@@ -76,9 +76,9 @@ def rpe_table() -> None:
         t, imu, _, gt = ev.sequence_inputs(params, seq)
         if gt is None:
             continue
-        # The evaluate stage's rpe_m: its interval, gravity and gap limit from params.
+        # The evaluate stage's rpe_m: its interval, gravity, gap limit and IMU step from params.
         rpe = lambda gyro, acc: 1e3 * interval_errors(t, gyro, acc, gt, e.rpe_interval_s, params.pgo.gravity,
-                                                      e.max_imu_gap_s).mean
+                                                      e.max_imu_gap_s, integration=params.pgo.integration).mean
         row = {"sequence": seq, "role": sp.role, "raw_mm": rpe(imu[:, :3], imu[:, 3:])}
         for v in params.trained_variants:
             if (layout.model_dir(sp.dataset, v) / "model.pt").exists():

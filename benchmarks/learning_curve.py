@@ -75,7 +75,8 @@ def load_sets(params, dataset: str, variant: str, lengths: list[int]):
             va_parts.append(va)
             val_start[(seq, L)] = int(va.states.t_i_ns.min()) if len(va.states) else None
         ctx = p.network.context
-        sets[L] = (build_interval_set(tr_parts, ctx), build_interval_set(va_parts, ctx))
+        step = params.pgo.integration  # as the train stage builds them
+        sets[L] = (build_interval_set(tr_parts, ctx, step), build_interval_set(va_parts, ctx, step))
     for seq, *_ in inputs:  # the held-out edges must be the same at every length
         starts = {val_start[(seq, L)] for L in lengths}
         if len(starts) != 1:

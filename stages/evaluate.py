@@ -118,7 +118,8 @@ def main(params, argv):
 
             def imu_metrics(network=network, gyro=gyro, acc=acc):
                 if network not in imu_cache:
-                    imu_cache[network] = imu_only_metrics(gt, gyro, acc, t_imu, e, params.pgo.gravity)
+                    imu_cache[network] = imu_only_metrics(gt, gyro, acc, t_imu, e, params.pgo.gravity,
+                                                              params.pgo.integration)
                 return imu_cache[network]
 
             result["variants"][variant] = fused_entry(out, seq, variant, gyro, acc, eta, t_imu, edges, withheld,

@@ -143,7 +143,8 @@ def make_refresher(params, imus, weight_fns):
             val_parts.append(va)
         log.info("epoch %d: labels refreshed, %d of %d switched source", epoch, switched, total)
         ctx = p.network.context
-        return build_interval_set(train_parts, ctx), build_interval_set(val_parts, ctx), switched / max(total, 1)
+        return (build_interval_set(train_parts, ctx, g.integration), build_interval_set(val_parts, ctx, g.integration),
+                switched / max(total, 1))
 
     return refresh
 
@@ -196,8 +197,8 @@ def main(params, argv):
         raise InputError(f"dataset {dataset!r}, variant {variant!r}: no training sequence has "
                          f"{'ground truth' if variant == 'supervised' else 'labels'} (sequences {seqs})")
     ctx = p.network.context
-    train_set = build_interval_set(train_parts, ctx)
-    val_set = build_interval_set(val_parts, ctx)
+    train_set = build_interval_set(train_parts, ctx, params.pgo.integration)
+    val_set = build_interval_set(val_parts, ctx, params.pgo.integration)
     if len(train_set) < p.min_intervals:
         raise InputError(f"dataset {dataset!r}, variant {variant!r}: {len(train_set)} usable training samples "
                          f"in {sources}; expected at least train.min_intervals = {p.min_intervals}. "

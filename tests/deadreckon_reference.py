@@ -32,11 +32,13 @@ def so3_exp(phi: np.ndarray) -> np.ndarray:
 
 
 def dead_reckon(t_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, start: np.ndarray, end: np.ndarray,
-                R0: np.ndarray, v0: np.ndarray, p0: np.ndarray, gravity: np.ndarray,
+                R0: np.ndarray, v0: np.ndarray, p0: np.ndarray, gravity: np.ndarray, midpoint: bool = False,
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Integrate IMU samples start[m]..end[m]-1 of each interval m from (R0, v0, p0)[m].
 
     Step k uses measurement k over [t_k, t_{k+1}], so interval m ends at sample end[m].
+    midpoint: step k uses the mean of samples k and k+1 instead, and the specific force is
+    rotated by the attitude half way through the step, R_k Exp(w dt / 2).
     Returns (R, v, p) at t[end[m]], shapes (M, 3, 3), (M, 3), (M, 3).
     """
     t = np.asarray(t_ns, dtype=np.int64)
@@ -53,9 +55,11 @@ def dead_reckon(t_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, start: np.n
         active = np.nonzero(start + j < end)[0]
         k = start[active] + j
         dt = dt_all[k][:, None]
-        Ra = R[active]
-        a_w = np.einsum("mij,mj->mi", Ra, acc[k]) + g
+        w, a = (0.5 * (gyro[k] + gyro[k + 1]), 0.5 * (acc[k] + acc[k + 1])) if midpoint else (gyro[k], acc[k])
+        Rk = R[active]
+        Ra = Rk @ so3_exp(0.5 * w * dt) if midpoint else Rk
+        a_w = np.einsum("mij,mj->mi", Ra, a) + g
         p[active] = p[active] + v[active] * dt + 0.5 * a_w * dt**2
         v[active] = v[active] + a_w * dt
-        R[active] = Ra @ so3_exp(gyro[k] * dt)
+        R[active] = Rk @ so3_exp(w * dt)
     return R, v, p

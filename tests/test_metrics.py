@@ -197,3 +197,33 @@ def test_preintegration_module_agrees_with_an_independent_integrator():
     np.testing.assert_allclose(R1, R2, atol=1e-10)
     np.testing.assert_allclose(v1, v2, atol=1e-9)
     np.testing.assert_allclose(p1, p2, atol=1e-9)
+    # The midpoint step, as the graph and the metrics take it with pgo.integration midpoint.
+    R1, v1, p1 = dead_reckon(t, gyro, acc, start, end, R0, v0, p0, g, midpoint=True)
+    pre = preintegrate(iv.gather(gyro, True), iv.gather(acc, True), iv.dt, iv.mask, integration="midpoint")
+    R2, v2, p2 = (x.numpy() for x in propagate(R0, v0, p0, pre, tuple(g)))
+    np.testing.assert_allclose(R1, R2, atol=1e-10)
+    np.testing.assert_allclose(v1, v2, atol=1e-9)
+    np.testing.assert_allclose(p1, p2, atol=1e-9)
+
+
+def test_interval_errors_integrate_with_the_step_they_are_given():
+    """RPE with integration midpoint equals the independent midpoint dead reckoning from the
+    ground-truth start states; with zoh the hold's, and the two differ."""
+    from deadreckon_reference import dead_reckon
+    rng = np.random.default_rng(4)
+    n, dt_ns = 300, 10_000_000
+    t = 1_700_000_000_000_000_000 + np.arange(n, dtype=np.int64) * dt_ns
+    ang = np.cumsum(rng.normal(scale=0.02, size=(n, 3)), 0)
+    gt = Trajectory(t, np.cumsum(rng.normal(scale=0.01, size=(n, 3)), 0), Rotation.from_rotvec(ang).as_quat())
+    gyro = rng.normal(scale=0.5, size=(n, 3))
+    acc = rng.normal(scale=2.0, size=(n, 3)) + [0, 0, G]
+    errs = {}
+    for integration in ("midpoint", "zoh"):
+        res = interval_errors(t, gyro, acc, gt, 0.2, G, 0.05, integration=integration)
+        s, e = res.intervals.start, res.intervals.end
+        s0, s1 = ground_truth_states(gt, t[s]), ground_truth_states(gt, t[e])
+        _, _, p = dead_reckon(t, gyro, acc, s, e, s0.R, s0.v, s0.p, np.array([0.0, 0.0, -G]),
+                              midpoint=integration == "midpoint")
+        np.testing.assert_allclose(res.errors, np.linalg.norm(p - s1.p, axis=1), rtol=1e-9, atol=1e-12)
+        errs[integration] = res.errors
+    assert np.abs(errs["midpoint"] - errs["zoh"]).max() > 1e-4

@@ -178,6 +178,32 @@ def test_windows_hold_the_interval_samples_after_their_context():
                                    atol=1e-12)
 
 
+def test_midpoint_steps_match_the_graph_preintegration_of_the_corrected_stream():
+    """With pgo.integration midpoint the loss integrates the corrected samples as the graph does
+    (preintegrate_stream on the corrected stream, interpolated): a correction that is a function of
+    each sample alone must give the graph's deltas exactly, the zero-order hold not."""
+    from kiss_imu.imu import preintegrate, preintegrate_stream
+    from kiss_imu.train.loop import corrected_steps
+
+    seq, _ = simulate(duration_s=3.0)
+    f = lambda x: 0.02 * torch.sin(3.0 * x) + torch.tensor([1e-3, -2e-3, 5e-4, 0.05, -0.03, 0.02])  # noqa: E731
+    truth = preintegrate_stream(seq.t_ns, *np.split(seq.imu + f(torch.from_numpy(seq.imu)).numpy(), 2, axis=1),
+                                seq.states.t_i_ns, seq.states.t_j_ns, integration="midpoint", jacobians=False)
+    out = {}
+    for integration in ("midpoint", "zoh"):
+        ds = build_interval_set([seq], 7, integration)
+        assert (ds.frac is not None) == (integration == "midpoint")
+        rows = ds.win_start[:, None] + torch.arange(ds.window)
+        win = ds.stream[rows]
+        corrected, _ = corrected_steps(ds, f(win), torch.ones_like(win))
+        pre = preintegrate(corrected[..., :3], corrected[..., 3:], ds.dt, ds.mask, integration=integration)
+        out[integration] = max(float((pre.dv - torch.from_numpy(truth.dv)).abs().max()),
+                               float((pre.dR - torch.from_numpy(truth.dR)).abs().max()))
+        assert len(ds) == len(seq.states)
+    assert out["midpoint"] < 1e-12
+    assert out["zoh"] > 1e-6
+
+
 def test_intervals_outside_the_imu_or_over_a_gap_are_dropped_and_counted():
     seq, _ = simulate(duration_s=3.0)
     keep = np.ones(len(seq.t_ns), bool)

@@ -250,13 +250,15 @@ class IntervalErrors:
 
 def interval_errors(t_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, gt: Trajectory, interval_s: float,
                     gravity_mps2: float = 9.81, max_gap_s: float = 0.05,
-                    gt_velocity: np.ndarray | None = None) -> IntervalErrors:
+                    gt_velocity: np.ndarray | None = None, integration: str = "zoh") -> IntervalErrors:
     """The paper's RPE protocol over intervals of interval_s (RPE: 0.2 s; drift: 1, 5, 10 s).
 
     Each interval starts from the ground-truth pose and velocity at its first IMU sample and
     is integrated with the given (raw or corrected) gyro/acc; the error is the distance
     between the integrated and the ground-truth position at its last sample. Intervals
-    outside the ground truth's time span are skipped and counted.
+    outside the ground truth's time span are skipped and counted. integration: the IMU step,
+    "zoh" (eq. 3 as printed) or "midpoint" (the graph's, pgo.integration: the evaluate stage
+    passes it, so the metric scores the IMU and not a step the pipeline does not take).
     """
     t = np.asarray(t_ns, dtype=np.int64)
     gyro = np.asarray(gyro, dtype=np.float64)
@@ -273,12 +275,13 @@ def interval_errors(t_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, gt: Tra
         return IntervalErrors(np.zeros(0, np.int64), np.zeros(0), iv, interval_s)
     s0 = ground_truth_states(gt, t[iv.start], gt_velocity)
     s1 = ground_truth_states(gt, t[iv.end], gt_velocity)
-    p_end = integrate_from(t, gyro, acc, t[iv.start], t[iv.end], s0, gravity_mps2)
+    p_end = integrate_from(t, gyro, acc, t[iv.start], t[iv.end], s0, gravity_mps2, integration)
     return IntervalErrors(t[iv.start], np.linalg.norm(p_end - s1.p, axis=1), iv, interval_s)
 
 
 def integrate_from(t: np.ndarray, gyro: np.ndarray, acc: np.ndarray, t_start_ns: np.ndarray,
-                   t_end_ns: np.ndarray, s0: "GroundTruthStates", gravity_mps2: float) -> np.ndarray:
+                   t_end_ns: np.ndarray, s0: "GroundTruthStates", gravity_mps2: float,
+                   integration: str = "zoh") -> np.ndarray:
     """End positions of IMU-only integration over each [t_start, t_end] from states s0.
 
     Uses the method's own preintegration (eq. 3) and propagation (eq. 4), the one IMU
@@ -292,7 +295,9 @@ def integrate_from(t: np.ndarray, gyro: np.ndarray, acc: np.ndarray, t_start_ns:
 
     steps = cut_steps(t, t_start_ns, t_end_ns)
     with torch.no_grad():
-        pre = preintegrate(steps.gather(gyro), steps.gather(acc), steps.dt, steps.mask)
+        mid = integration == "midpoint"
+        pre = preintegrate(steps.gather(gyro, mid), steps.gather(acc, mid), steps.dt, steps.mask,
+                           integration=integration)
         _, _, p_end = propagate(torch.as_tensor(s0.R), torch.as_tensor(s0.v), torch.as_tensor(s0.p), pre,
                                 g=(0.0, 0.0, -gravity_mps2))
     return p_end.numpy()

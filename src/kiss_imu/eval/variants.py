@@ -60,11 +60,15 @@ def trajectory_metrics(gt_tum, est_tum, gt: Trajectory, e, imu_metrics: dict[str
     return out
 
 
-def imu_only_metrics(gt: Trajectory, gyro, acc, t_imu, e, gravity: float) -> dict[str, float]:
-    """RPE (paper protocol) and drift: they depend on the network only, not on the PGO weights."""
-    out = {"rpe_m": interval_errors(t_imu, gyro, acc, gt, e.rpe_interval_s, gravity, e.max_imu_gap_s).mean}
+def imu_only_metrics(gt: Trajectory, gyro, acc, t_imu, e, gravity: float, integration: str = "zoh"
+                     ) -> dict[str, float]:
+    """RPE (paper protocol) and drift: they depend on the network only, not on the PGO weights.
+    integration: the IMU step (the graph's, pgo.integration)."""
+    def mean(h):
+        return interval_errors(t_imu, gyro, acc, gt, h, gravity, e.max_imu_gap_s, integration=integration).mean
+    out = {"rpe_m": mean(e.rpe_interval_s)}
     for h in e.drift_horizons_s:
-        out[f"drift_{h:g}s_m"] = interval_errors(t_imu, gyro, acc, gt, h, gravity, e.max_imu_gap_s).mean
+        out[f"drift_{h:g}s_m"] = mean(h)
     return out
 
 

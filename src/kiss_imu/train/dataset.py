@@ -271,6 +271,9 @@ class IntervalSet:
     p_j: torch.Tensor
     weight: torch.Tensor  # (B,) float64
     dropped: dict[str, int] = field(default_factory=dict)
+    # (B, K) float64: where each step's midpoint lies between its sample and the next (0..1), with
+    # the midpoint IMU step; None with the zero-order hold (kiss_imu.imu.cut_intervals)
+    frac: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.seq.shape[0])
@@ -302,12 +305,18 @@ class IntervalSet:
         return h.hexdigest()
 
 
-def build_interval_set(sequences: list[SequenceSamples], context: int) -> IntervalSet:
+def build_interval_set(sequences: list[SequenceSamples], context: int, integration: str = "zoh") -> IntervalSet:
     """Cut every sample's IMU steps and window and stack all sequences into one set.
 
     Samples whose span is not covered by IMU samples, or that contain an IMU gap, are
-    dropped and counted (reasons in `dropped`).
+    dropped and counted (reasons in `dropped`). integration: the IMU step the loss integrates
+    with, the graph's (`pgo.integration`): with "midpoint" the set keeps each step's midpoint
+    fraction and every window one sample more, the next sample a last step interpolates towards.
     """
+    if integration not in imu_math.INTEGRATIONS:
+        raise InputError(f"build_interval_set: integration = {integration!r}; expected one of "
+                         f"{list(imu_math.INTEGRATIONS)}")
+    midpoint = integration == "midpoint"
     dropped: Counter = Counter()
     parts = []  # per sequence: (offset-less arrays)
     for si, s in enumerate(sequences):
@@ -322,27 +331,29 @@ def build_interval_set(sequences: list[SequenceSamples], context: int) -> Interv
         cut = imu_math.cut_intervals(s.t_ns, st.t_i_ns[keep], st.t_j_ns[keep])
         index = np.asarray(cut.index, dtype=np.int64)
         dt = np.asarray(cut.dt, dtype=np.float64)
+        frac = np.asarray(cut.frac, dtype=np.float64)
         mask = np.asarray(cut.mask, dtype=bool) & (index >= 0)
         # a held sample over a dropout would feed the loss a wrong prediction: dropped, counted
         gap = imu_math.gap_steps(cut, s.t_ns) | ~mask.any(1)
         dropped["imu_gap"] += int(gap.sum())
         good = ~gap
-        keep, index, dt, mask = keep[good], index[good], dt[good], mask[good]
-        parts.append((si, keep, index, dt, mask))
+        keep, index, dt, mask, frac = keep[good], index[good], dt[good], mask[good], frac[good]
+        parts.append((si, keep, index, dt, mask, frac))
     n_total = sum(len(p[1]) for p in parts)
     if n_total == 0:
         return _empty_set([s.name for s in sequences], dropped)
 
     k_max = max(p[2].shape[1] for p in parts)
     span = max(int((np.where(p[4], p[2], -1).max(1) - _first(p[2], p[4])).max()) + 1 for p in parts)
-    window = context + span
+    window = context + span + int(midpoint)
     stream_parts, offset = [], 0
-    cols: dict[str, list] = {k: [] for k in ("seq", "t0", "t1", "win", "index", "dt", "mask", "R_i", "v_i",
-                                             "p_i", "R_j", "v_j", "p_j", "w")}
-    for si, keep, index, dt, mask in parts:
+    cols: dict[str, list] = {k: [] for k in ("seq", "t0", "t1", "win", "index", "dt", "mask", "frac", "R_i",
+                                             "v_i", "p_i", "R_j", "v_j", "p_j", "w")}
+    for si, keep, index, dt, mask, frac in parts:
         s = sequences[si]
         # Repeat the first/last sample so early windows have full context and late ones full span.
-        padded = np.concatenate([np.repeat(s.imu[:1], context, 0), s.imu, np.repeat(s.imu[-1:], span, 0)])
+        padded = np.concatenate([np.repeat(s.imu[:1], context, 0), s.imu,
+                                 np.repeat(s.imu[-1:], span + int(midpoint), 0)])
         stream_parts.append(padded)
         first = _first(index, mask)
         win = offset + first  # = offset + context + first - context
@@ -351,6 +362,7 @@ def build_interval_set(sequences: list[SequenceSamples], context: int) -> Interv
         cols["index"].append(np.pad(g_index, ((0, 0), (0, pad)), mode="edge"))
         cols["dt"].append(np.pad(np.where(mask, dt, 0.0), ((0, 0), (0, pad))))
         cols["mask"].append(np.pad(mask, ((0, 0), (0, pad))))
+        cols["frac"].append(np.pad(np.where(mask, frac, 0.0), ((0, 0), (0, pad))))
         cols["seq"].append(np.full(len(keep), si))
         cols["win"].append(win)
         st = s.states
@@ -368,7 +380,7 @@ def build_interval_set(sequences: list[SequenceSamples], context: int) -> Interv
         stream=t(np.concatenate(stream_parts)), win_start=t(cat["win"].astype(np.int64)), window=window,
         index=t(cat["index"]), dt=t(cat["dt"]), mask=t(cat["mask"]),
         R_i=t(cat["R_i"]), v_i=t(cat["v_i"]), p_i=t(cat["p_i"]), R_j=t(cat["R_j"]), v_j=t(cat["v_j"]),
-        p_j=t(cat["p_j"]), weight=t(cat["w"]), dropped=dict(dropped))
+        p_j=t(cat["p_j"]), weight=t(cat["w"]), dropped=dict(dropped), frac=t(cat["frac"]) if midpoint else None)
 
 
 def _first(index: np.ndarray, mask: np.ndarray) -> np.ndarray:

@@ -43,6 +43,19 @@ CHECKPOINT_FORMAT = "kiss_imu.train.checkpoint/2"  # 2: curves gained val_nonfin
 _MAX_LISTED = 5
 
 
+def corrected_steps(data: IntervalSet, sigma: torch.Tensor, eta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The corrected measurement (eq. 2) and the noise density of every step, (B,K,6) both, from the
+    network's outputs over each sample's window (B,W,6)."""
+    pos = (data.index - data.win_start[:, None])[..., None].expand(-1, -1, 6)
+    corrected = data.stream[data.index] + torch.gather(sigma, 1, pos)
+    if data.frac is not None:
+        # The graph integrates the corrected stream with midpoint steps (pgo.integration): the loss
+        # must too, or the network learns to undo the hold's own error, which the graph then adds.
+        nxt = data.stream[data.index + 1] + torch.gather(sigma, 1, pos + 1)
+        corrected = corrected + data.frac[..., None] * (nxt - corrected)
+    return corrected, torch.gather(eta, 1, pos)
+
+
 def forward_batch(net: ImuNet, data: IntervalSet, gravity: float, epsilon: float, device: torch.device
                   ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Per-sample losses (B,) and their parts for one batch (a subset of the set)."""
@@ -51,14 +64,11 @@ def forward_batch(net: ImuNet, data: IntervalSet, gravity: float, epsilon: float
     win = data.stream[rows]  # (B, W, 6) float64 raw IMU
     sigma, eta = net(win.to(device=device, dtype=torch.float32))
     # The preintegration runs in float64 on the CPU, where the shared IMU module lives.
-    sigma, eta = sigma.double().cpu(), eta.double().cpu()
-    pos = (data.index - data.win_start[:, None])[..., None].expand(-1, -1, 6)
-    sig_k = torch.gather(sigma, 1, pos)
-    eta_k = torch.gather(eta, 1, pos)
-    corrected = data.stream[data.index] + sig_k  # eq. 2
+    corrected, eta_k = corrected_steps(data, sigma.double().cpu(), eta.double().cpu())
     var = imu_math.density_to_variance(eta_k, data.dt)
     pre = imu_math.preintegrate(corrected[..., :3], corrected[..., 3:], data.dt, data.mask,
-                                var[..., :3], var[..., 3:])
+                                var[..., :3], var[..., 3:],
+                                integration="midpoint" if data.frac is not None else "zoh")
     R_hat, v_hat, p_hat = imu_math.propagate(data.R_i, data.v_i, data.p_i, pre, (0.0, 0.0, -gravity))
     res = state_residuals(data.R_i, R_hat, v_hat, p_hat, data.R_j, data.v_j, data.p_j)
     return interval_losses(res, pre.cov, data.weight, epsilon)
