@@ -81,7 +81,8 @@ def unseen_rpe_mm(params, dataset: str, variant: str, rare: float = np.inf) -> d
             continue
         gyro, acc, _ = ev.corrected_imu(dataset, variant, imu, {})
         e = params.evaluate
-        err = interval_errors(t_imu, gyro, acc, gt, e.rpe_interval_s, params.pgo.gravity, e.max_imu_gap_s)
+        err = interval_errors(t_imu, gyro, acc, gt, e.rpe_interval_s, params.pgo.gravity, e.max_imu_gap_s,
+                              integration=params.pgo.integration)  # the evaluate stage's step
         out[seq] = 1e3 * err.mean
         t0, rate = _interval_rate(t_imu, imu, e)
         is_rare = np.isin(err.t_start_ns, t0[rate > rare])
