@@ -54,13 +54,17 @@ if [ ! -f $STAMP ] || ! grep -qx "$want_hash" $STAMP; then
   echo "setup: installing packages into $VENV (first run takes a few minutes)"
   reqs=(-r requirements.txt); [ $DEV -eq 1 ] && reqs+=(-r requirements-dev.txt)
   # pip warns about every local index folder it does not use; keep real messages only.
-  # --no-compile: byte-compiling every installed module took 70 of pip's 170 s here (a fresh
-  # install, 2026-12-24); Python compiles the few it imports on first use instead.
+  # --no-compile, then compileall on all cores below: pip byte-compiles on one core (2 min 27 s for
+  # the pipeline's packages here, 1 min 49 s this way, 2026-12-24). The .pyc files must exist:
+  # with PYTHONDONTWRITEBYTECODE set (this machine sets it) Python would recompile torch's sources
+  # in every stage and test process (the test suite took 3 minutes longer without them).
   if ! $VENV/bin/pip install -q --no-compile --disable-pip-version-check "${reqs[@]}" 2>&1 \
       | { grep -v "is ignored: it is neither a file nor a directory" || true; }; then
     echo "setup: pip install failed (see above)" >&2; exit 1
   fi
   $VENV/bin/pip install -q --no-compile --disable-pip-version-check --no-deps -e .
+  # A few vendored files use newer syntax and fail to compile, as pip's own step skips them: logged.
+  $VENV/bin/python -m compileall -q -j 0 $VENV/lib > $VENV/compileall.log 2>&1 || true
   # A --dev install also satisfies a plain one: record both hashes.
   { echo "$want_hash"; printf '%s' "$(cat requirements.txt pyproject.toml)" | sha256sum | cut -c1-16; } > $STAMP
 fi
