@@ -113,8 +113,9 @@ def test_outage_spans_withhold_overlapping_edges():
     t_i = t0 + np.arange(0, 50, dtype=np.int64) * 100_000_000
     t_j = t_i + 100_000_000
     w = withheld_edges(t_i, t_j, spans)
-    # edges [t0+k*0.1, t0+(k+1)*0.1] intersect [t0+1.0, t0+1.5) for k = 10..14, [t0+3, t0+4) for k = 30..39
-    assert np.nonzero(w)[0].tolist() == list(range(10, 15)) + list(range(30, 40))
+    # edges [t0+k*0.1, t0+(k+1)*0.1] intersect [t0+1.0, t0+1.5) for k = 9..14, [t0+3, t0+4) for k = 29..39:
+    # edge 9 ends at t0+1.0, a scan inside the span; edge 15 starts at t0+1.5, the first scan after it
+    assert np.nonzero(w)[0].tolist() == list(range(9, 15)) + list(range(29, 40))
     assert in_spans(np.array([2_000_000_000, 2_500_000_000, 4_999_999_999]), spans).tolist() == [True, False, True]
     assert not withheld_edges(t_i, t_j, spans_ns([], t0)).any()
 
@@ -176,10 +177,10 @@ def test_outage_withholds_edges_and_imu_carries_through():
     edges = Edges(t_i, t_j, T_rel, np.full(len(t_i), 0.8), np.ones(len(t_i), bool))
     spans = spans_ns([(3.0, 2.0)], int(t[0]))
     mask = withheld_edges(t_i, t_j, spans)
-    assert mask.sum() == 20  # 2 s of 10 Hz edges
+    assert mask.sum() == 21  # 2 s of 10 Hz scans missing (3.0 .. 4.9 s) break the 21 edges that use them
     unit = ImuNoise(1e-4, 1e-5, 1e-3, 1e-4, 0.02, 0.05)
     res = fuse(t, gyro + [0.0, 0.0, 0.01], acc, edges, unit, Weights("fixed"), withheld=mask)
-    assert res.icp_withheld == 20 and res.icp_used == len(t_i) - 20
+    assert res.icp_withheld == 21 and res.icp_used == len(t_i) - 21
     # The 0.01 rad/s gyro bias is a state of the graph: estimated from the ICP edges around the
     # outage, it no longer drifts the yaw through it.
     assert abs(res.states.bg[:, 2].mean() - 0.01) < 1e-3

@@ -126,7 +126,7 @@ def test_evaluate_and_report_stages(project):
         assert e["counts"]["icp_edges_used"] == 119 and e["counts"]["nodes"] == 120
         # exact ICP edges: the fused trajectory follows the simulated circle
         assert e["metrics"]["ape_m"] < 0.1
-        assert e["outage"]["icp_edges_withheld"] == 20
+        assert e["outage"]["icp_edges_withheld"] == 21  # the 20 scans of [9, 11) s break 21 edges
         assert np.isfinite(e["metrics"]["rpe_m"]) and e["metrics"]["drift_10s_m"] > e["metrics"]["drift_1s_m"]
     # The raw IMU is exact here: the RPE protocol gives (almost) no error for the baseline,
     # and networks sharing a model share RPE (paper: Ours-dagger and Ours share RPE values).
@@ -141,10 +141,10 @@ def test_evaluate_and_report_stages(project):
     assert lo["metrics"]["evo_abs_diff_m"] < 1e-6
     for k in ("rpe_m", "drift_1s_m", "drift_5s_m", "drift_10s_m"):
         assert lo["metrics"][k] is None and lo["null_reasons"][k].startswith("not applicable: lidar_only uses no IMU")
-    # the outage: 20 edges withheld and bridged at constant velocity, exact on a circle at constant speed
-    assert lo["outage"]["icp_edges_withheld"] == 20
-    assert lo["outage"]["bridge"]["method"] == "constant_velocity" and lo["outage"]["bridge"]["edges_bridged"] == 20
-    assert lo["outage"]["counts"]["icp_edges_used"] == 99
+    # the outage: 21 edges withheld and bridged at constant velocity, exact on a circle at constant speed
+    assert lo["outage"]["icp_edges_withheld"] == 21
+    assert lo["outage"]["bridge"]["method"] == "constant_velocity" and lo["outage"]["bridge"]["edges_bridged"] == 21
+    assert lo["outage"]["counts"]["icp_edges_used"] == 98
     assert lo["outage"]["metrics"]["ape_in_outage_m"] < 1e-9 and lo["outage"]["metrics"]["drift_in_outage_m"] < 1e-9
     # same world frame as the fused variants: the graph's initial pose (origin, attitude from gravity),
     # which the PGO then refines by the initialisation's error (here ~3 mrad: one-sided finite-difference
@@ -266,7 +266,7 @@ def test_default_rule_places_two_outages_on_a_test_sequence(tmp_path):
     t0 = int(imu.t_ns.iloc[0])
     assert m["outage_spans_ns"] == [[t0 + 1_225_000_000, t0 + 6_225_000_000], [t0 + 6_675_000_000, t0 + 11_675_000_000]]
     ti, tj = icp.t_i_ns.to_numpy() - t0, icp.t_j_ns.to_numpy() - t0
-    hit = ((tj > 1_225_000_000) & (ti < 6_225_000_000)) | ((tj > 6_675_000_000) & (ti < 11_675_000_000))
+    hit = ((tj >= 1_225_000_000) & (ti < 6_225_000_000)) | ((tj >= 6_675_000_000) & (ti < 11_675_000_000))
     for v in ("lidar_only", "baseline"):
         o = m["variants"][v]["outage"]
         assert o["icp_edges_withheld"] == int(hit.sum()), v

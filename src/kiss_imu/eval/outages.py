@@ -21,14 +21,15 @@ def withheld_edges(t_i_ns: np.ndarray, t_j_ns: np.ndarray, spans: np.ndarray) ->
     """Bool mask of edges [t_i, t_j] that intersect any span [start, end).
 
     An edge that only partly falls into the outage is withheld too: the sensor produced
-    no scan for part of its interval, so the registration would not exist.
+    no scan for part of its interval, so the registration would not exist. That includes an
+    edge ending exactly at a span's start, whose last scan lies in the span (as `in_spans` says).
     """
     t_i = np.asarray(t_i_ns, dtype=np.int64)[:, None]
     t_j = np.asarray(t_j_ns, dtype=np.int64)[:, None]
     if len(spans) == 0:
         return np.zeros(len(t_i), dtype=bool)
     s, e = spans[None, :, 0], spans[None, :, 1]
-    return ((t_j > s) & (t_i < e)).any(axis=1)
+    return ((t_j >= s) & (t_i < e)).any(axis=1)
 
 
 def in_spans(t_ns: np.ndarray, spans: np.ndarray) -> np.ndarray:
