@@ -114,7 +114,7 @@ def test_rpe_gyro_bias_hand_computed_discrete_sum():
     w = 0.01
     gyro = np.tile([w, 0.0, 0.0], (len(t), 1))
     acc = np.tile([0.0, 0.0, G], (len(t), 1))
-    res = interval_errors(t, gyro, acc, gt, K * dt_ns * 1e-9, G, 0.05)
+    res = interval_errors(t, gyro, acc, gt, K * dt_ns * 1e-9, G, 0.05, integration="zoh")  # the sum above
     dt = dt_ns * 1e-9
     # sum_{k=0}^{K-1} [ (sum_{j<k} theta_j) + theta_k / 2 ] dt^2 with theta_j = w j dt
     s = sum(sum(range(k)) + k / 2 for k in range(K))

@@ -250,15 +250,15 @@ class IntervalErrors:
 
 def interval_errors(t_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, gt: Trajectory, interval_s: float,
                     gravity_mps2: float = 9.81, max_gap_s: float = 0.05,
-                    gt_velocity: np.ndarray | None = None, integration: str = "zoh") -> IntervalErrors:
+                    gt_velocity: np.ndarray | None = None, integration: str = "midpoint") -> IntervalErrors:
     """The paper's RPE protocol over intervals of interval_s (RPE: 0.2 s; drift: 1, 5, 10 s).
 
     Each interval starts from the ground-truth pose and velocity at its first IMU sample and
     is integrated with the given (raw or corrected) gyro/acc; the error is the distance
     between the integrated and the ground-truth position at its last sample. Intervals
     outside the ground truth's time span are skipped and counted. integration: the IMU step,
-    "zoh" (eq. 3 as printed) or "midpoint" (the graph's, pgo.integration: the evaluate stage
-    passes it, so the metric scores the IMU and not a step the pipeline does not take).
+    "midpoint" (the graph's, pgo.integration's default: the evaluate stage passes the setting, so
+    the metric scores the IMU and not a step the pipeline does not take) or "zoh" (eq. 3 as printed).
     """
     t = np.asarray(t_ns, dtype=np.int64)
     gyro = np.asarray(gyro, dtype=np.float64)
@@ -281,7 +281,7 @@ def interval_errors(t_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, gt: Tra
 
 def integrate_from(t: np.ndarray, gyro: np.ndarray, acc: np.ndarray, t_start_ns: np.ndarray,
                    t_end_ns: np.ndarray, s0: "GroundTruthStates", gravity_mps2: float,
-                   integration: str = "zoh") -> np.ndarray:
+                   integration: str = "midpoint") -> np.ndarray:
     """End positions of IMU-only integration over each [t_start, t_end] from states s0.
 
     Uses the method's own preintegration (eq. 3) and propagation (eq. 4), the one IMU

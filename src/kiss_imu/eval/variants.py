@@ -60,7 +60,7 @@ def trajectory_metrics(gt_tum, est_tum, gt: Trajectory, e, imu_metrics: dict[str
     return out
 
 
-def imu_only_metrics(gt: Trajectory, gyro, acc, t_imu, e, gravity: float, integration: str = "zoh"
+def imu_only_metrics(gt: Trajectory, gyro, acc, t_imu, e, gravity: float, integration: str = "midpoint"
                      ) -> dict[str, float]:
     """RPE (paper protocol) and drift: they depend on the network only, not on the PGO weights.
     integration: the IMU step (the graph's, pgo.integration)."""

@@ -305,12 +305,12 @@ class IntervalSet:
         return h.hexdigest()
 
 
-def build_interval_set(sequences: list[SequenceSamples], context: int, integration: str = "zoh") -> IntervalSet:
+def build_interval_set(sequences: list[SequenceSamples], context: int, integration: str = "midpoint") -> IntervalSet:
     """Cut every sample's IMU steps and window and stack all sequences into one set.
 
     Samples whose span is not covered by IMU samples, or that contain an IMU gap, are
     dropped and counted (reasons in `dropped`). integration: the IMU step the loss integrates
-    with, the graph's (`pgo.integration`): with "midpoint" the set keeps each step's midpoint
+    with, the graph's (`pgo.integration`, whose default is the default here): with "midpoint" the set keeps each step's midpoint
     fraction and every window one sample more, the next sample a last step interpolates towards.
     """
     if integration not in imu_math.INTEGRATIONS:
