@@ -33,7 +33,13 @@ Needs ground truth; nothing here feeds back into a default. Per sequence with re
   - ideal_imu: the real edges with an IMU that is exactly its noise model (the simulator's true
     rate and specific force plus its true biases, white noise at the model's densities), where
     data/raw/<seq>/truth.parquet has them. Where the graph wins here and loses with the real IMU,
-    the loss is the unit's error beyond its model.
+    the loss is the unit's error beyond its model;
+  - noise_free_imu: the real edges with the simulator's true rate and specific force alone (no
+    bias, no noise, no scale error), the best IMU a network could make;
+  - true_attitude (no graph): the real edges' translations chained with the true attitude,
+    p_k+1 = p_k + R_gt,k t_k. It is what the ICP translations give once the attitude is exact.
+    Where it is above the chain, the chain's own attitude error cancels part of its translation
+    error, and a graph that corrects the attitude from the IMU loses that cancellation.
 
 Writes reports/bench_icp_drift.md and .csv (docs/math.md, 'Scan errors').
 """
@@ -195,7 +201,7 @@ def sequence_rows(params, seq: str, seed: int) -> list[dict]:
     res_l, chain_l = _solve_and_chain(params, seq, t_imu, imu, local, noise)
     res_g, _ = _solve_and_chain(params, seq, t_imu, imu, edges, noise, w_rot=GYRO_OFF)
     truth_file = layout.raw_dir(seq) / "truth.parquet"  # the simulator's, where the sequence is simulated
-    ape_ideal = float("nan")
+    ape_ideal = ape_noise_free = float("nan")
     if truth_file.exists():
         truth = pd.read_parquet(truth_file)
         if set(TRUTH_IMU) <= set(truth.columns):
@@ -203,10 +209,17 @@ def sequence_rows(params, seq: str, seed: int) -> list[dict]:
                               np.random.default_rng(seed))
             res_i, _ = _solve_and_chain(params, seq, t_imu, imu_i, edges, noise)
             ape_ideal = _ape(gt, res_i.t_ns, res_i.R, res_i.p, max_diff)
+            imu_f = ideal_imu(truth, t_imu, 0.0, 0.0, np.random.default_rng(seed), biases=False)
+            res_f, _ = _solve_and_chain(params, seq, t_imu, imu_f, edges, noise)
+            ape_noise_free = _ape(gt, res_f.t_ns, res_f.R, res_f.p, max_diff)
+    p_true_att = gt_nodes.p[0] + np.vstack([np.zeros((1, 3)), np.cumsum(
+        np.einsum("nij,nj->ni", gt_nodes.R[:-1], edges.T[:, :3, 3]), axis=0)])
     apes = {"ape_chain_real_m": _ape(gt, chain.t_ns, chain.R, chain.p, max_diff),
             "ape_graph_real_m": _ape(gt, res.t_ns, res.R, res.p, max_diff),
             "ape_graph_real_gyro_off_m": _ape(gt, res_g.t_ns, res_g.R, res_g.p, max_diff),
             "ape_graph_real_ideal_imu_m": ape_ideal,
+            "ape_graph_real_noise_free_imu_m": ape_noise_free,
+            "ape_true_attitude_m": _ape(gt, edges.t_nodes, gt_nodes.R, p_true_att, max_diff),
             "ape_chain_model_m": _ape(gt, chain_s.t_ns, chain_s.R, chain_s.p, max_diff),
             "ape_graph_model_m": _ape(gt, res_s.t_ns, res_s.R, res_s.p, max_diff),
             "ape_chain_local_m": _ape(gt, chain_l.t_ns, chain_l.R, chain_l.p, max_diff),
@@ -255,7 +268,10 @@ def main() -> None:
           f"on edges drawn from the graph's own model (model, seed {args.seed}) and on the real errors' local part "
           f"(local: the chain's pose error less its {LOCAL_S:g} s running mean, on the ground truth); gyro_off: the "
           f"real edges with the IMU rotation information times {GYRO_OFF:g}; ideal_imu: the real edges, the "
-          "simulator's true rate, specific force and biases plus the model's white noise.\n\n"
+          "simulator's true rate, specific force and biases plus the model's white noise; noise_free_imu: the real "
+          "edges, the true rate and specific force alone; true_attitude: no graph, the real edges' translations "
+          "chained with the true attitude (above the chain: the chain's attitude error cancels part of its "
+          "translation error).\n\n"
           + ape.to_markdown(index=False, floatfmt=".3f")
           + "\n\nReproduce: `.venv/bin/python benchmarks/bench_icp_drift.py`\n")
     print(md)
