@@ -122,31 +122,45 @@ def refresh_inputs(params, seq: str, imu) -> label_refresh.RefreshInputs:
                                        icp["fail_reason"].to_numpy(str) == "degenerate" if "fail_reason" in icp else None)
 
 
-def make_refresher(params, imus, weight_fns):
-    """fit()'s refresh callback: new labels for every training sequence from the network."""
-    p, g = params.train, params.pgo
-    settings = label_refresh.RefreshSettings(w_icp=g.w_icp,
-                                             solver=Solver.from_params(g), selection_z=params.labels.selection_z,
-                                             bias_prior_scale=p.learned_bias_prior_scale,
-                                             label_anchor=p.label_anchor, label_source=params.labels.source)
-    inputs = {seq: refresh_inputs(params, seq, imus[seq]) for seq in imus}
+class LabelRefresher:
+    """fit()'s refresh callback: new labels for every training sequence from the network. Each
+    refresh starts from the previous one's PGO solution and sources; state() / restore() carry
+    them through a checkpoint (kiss_imu.train.loop.fit)."""
 
-    def refresh(net, epoch):
+    def __init__(self, params, imus, weight_fns):
+        p, g = params.train, params.pgo
+        self.p, self.integration, self.imus, self.weight_fns = p, g.integration, imus, weight_fns
+        self.settings = label_refresh.RefreshSettings(
+            w_icp=g.w_icp, solver=Solver.from_params(g), selection_z=params.labels.selection_z,
+            bias_prior_scale=p.learned_bias_prior_scale, label_anchor=p.label_anchor,
+            label_source=params.labels.source)
+        self.inputs = {seq: refresh_inputs(params, seq, imus[seq]) for seq in imus}
+
+    def __call__(self, net, epoch):
+        p = self.p
         train_parts, val_parts, switched, total = [], [], 0, 0
-        for seq, inp in inputs.items():
-            res = label_refresh.refresh_sequence(net, inp, settings)
+        for seq, inp in self.inputs.items():
+            res = label_refresh.refresh_sequence(net, inp, self.settings)
             inp.pgo, inp.sources = res.pgo, res.sources
             switched += res.switched
             total += len(res.sources)
-            tr, va, _ = sequence_samples(seq, res.states, imus[seq], weight_fns[seq], p)
+            tr, va, _ = sequence_samples(seq, res.states, self.imus[seq], self.weight_fns[seq], p)
             train_parts.append(tr)
             val_parts.append(va)
         log.info("epoch %d: labels refreshed, %d of %d switched source", epoch, switched, total)
         ctx = p.network.context
-        return (build_interval_set(train_parts, ctx, g.integration), build_interval_set(val_parts, ctx, g.integration),
-                switched / max(total, 1))
+        return (build_interval_set(train_parts, ctx, self.integration),
+                build_interval_set(val_parts, ctx, self.integration), switched / max(total, 1))
 
-    return refresh
+    def state(self) -> dict:
+        return {seq: (inp.pgo, inp.sources) for seq, inp in self.inputs.items()}
+
+    def restore(self, state: dict) -> None:
+        if set(state) != set(self.inputs):
+            raise InputError(f"checkpoint's label refresh covers sequences {sorted(state)}; this run trains on "
+                             f"{sorted(self.inputs)}")
+        for seq, (pgo, sources) in state.items():
+            self.inputs[seq].pgo, self.inputs[seq].sources = pgo, sources
 
 
 def train_params_for(params, dataset: str):
@@ -207,7 +221,7 @@ def main(params, argv):
     ckpt = out / "checkpoint.pt"
     refresher = None
     if p.refresh_every > 0:
-        refresher = make_refresher(params, imus, weight_fns)
+        refresher = LabelRefresher(params, imus, weight_fns)
     p = train_params_for(params, dataset)
     res = fit(train_set, val_set, p, checkpoint=ckpt, progress=True, refresh=refresher)
     metrics = {"dataset": dataset, "variant": variant, "sequences": counts, **res.metrics,

@@ -4,6 +4,7 @@ selection switches exactly those to PGO, and the chained states follow the truth
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from kiss_imu.graph.sequence import Solver
@@ -139,20 +140,19 @@ def _chain_positions(R0, p0, T):
     return np.array(out)
 
 
-def test_train_stage_refreshes_labels_and_records_the_switch_share(tree):
-    """stages/train.py with refresh_every = 1: the second epoch trains on refreshed labels
-    and curves.csv records the share of labels that switched (the corrupted ICP edges)."""
+def _refresh_tree(tree, **train):
+    """The tree fixture with scans, ICP edges (corrupted on `bad`) and PGO nodes for a label refresh:
+    (params with refresh_every = 1 and the overlap rule, edge poses T, bad edges, node times t)."""
     import pandas as pd
 
     import layout
-    import train as train_stage
     from kiss_imu.io.artifacts import write_json, write_table
     from kiss_imu.io.scans import ScanWriter
     from kiss_imu.lie import matrix_to_quat
     from test_train_stage import _params
 
     _, labels, ext = tree
-    params = _params(refresh_every=1)
+    params = _params(refresh_every=1, **train)
     # The plain comparison (z = 0): these ICP edges are exact off the corrupted ones, so with a
     # margin every tie would go to PGO and the count below would not tell the corrupted edges apart.
     params = params.model_copy(update={"labels": params.labels.model_copy(update={"source": "select", "selection_z": 0.0})})
@@ -182,6 +182,20 @@ def test_train_stage_refreshes_labels_and_records_the_switch_share(tree):
     write_table(pd.DataFrame({"node": np.arange(len(t), dtype=np.int32), "t_ns": t, "x": p[:, 0], "y": p[:, 1],
                               "z": p[:, 2], "qx": qn[:, 0], "qy": qn[:, 1], "qz": qn[:, 2], "qw": qn[:, 3],
                               "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2]}), layout.refined_pgo_path(params, "s1"))
+    return params, T, bad, t
+
+
+def test_train_stage_refreshes_labels_and_records_the_switch_share(tree):
+    """stages/train.py with refresh_every = 1: the second epoch trains on refreshed labels
+    and curves.csv records the share of labels that switched (the corrupted ICP edges)."""
+    import pandas as pd
+
+    import layout
+    import train as train_stage
+    from kiss_imu.io.artifacts import write_table
+
+    params, T, bad, t = _refresh_tree(tree)
+    ext = tree[2]
     train_stage.main(params, ["d", "plain"])
     curves = pd.read_csv(layout.model_dir("d", "plain") / "curves.csv")
     assert curves["refreshed"].tolist() == [False, True]
@@ -211,3 +225,41 @@ def test_train_stage_refreshes_labels_and_records_the_switch_share(tree):
     np.testing.assert_array_equal(inp.s_icp, sel["s_icp"].to_numpy())
     rel = np.linalg.inv(inp.pgo.poses()[:-1]) @ inp.pgo.poses()[1:]
     np.testing.assert_allclose([inp.score(k, rel[k])[0] for k in range(len(rel))], sel["s_pgo"], atol=1e-12)
+
+
+class _Interrupt(Exception):
+    pass
+
+
+def test_a_run_interrupted_after_a_refresh_resumes_to_the_same_outputs(tree, monkeypatch):
+    """Three epochs, refreshed at epochs 2 and 3, interrupted after epoch 2: the resumed run's second
+    refresh starts from the first one's PGO solution and sources, as the uninterrupted run's does.
+    Before, it started from the select stage's PGO solution and counted switches against its sources."""
+    import layout
+    import train as train_stage
+
+    params, *_ = _refresh_tree(tree, epochs=3)
+    out = layout.model_dir("d", "plain")
+    train_stage.main(params, ["d", "plain"])
+    fresh = {n: (out / n).read_bytes() for n in ("model.pt", "metrics.json", "curves.csv")}
+    for n in fresh:
+        (out / n).unlink()
+    fit = train_stage.fit
+
+    def interrupted(*a, **kw):
+        def stop(epoch):
+            if epoch == 2:
+                raise _Interrupt
+        return fit(*a, **kw, on_epoch_end=stop)
+
+    monkeypatch.setattr(train_stage, "fit", interrupted)
+    with pytest.raises(_Interrupt):
+        train_stage.main(params, ["d", "plain"])
+    assert (out / "checkpoint.pt").exists() and not (out / "model.pt").exists()
+    monkeypatch.setattr(train_stage, "fit", fit)
+    train_stage.main(params, ["d", "plain"])
+    import pandas as pd
+    curves = pd.read_csv(out / "curves.csv")
+    assert curves["refreshed"].tolist() == [False, True, True]
+    assert {n: (out / n).read_bytes() for n in fresh} == fresh
+    assert not (out / "checkpoint.pt").exists()

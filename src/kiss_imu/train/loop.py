@@ -137,6 +137,9 @@ def _load_checkpoint(path: Path | None, fingerprint: str) -> dict | None:
 
 
 Refresher = Callable[[ImuNet, int], tuple[IntervalSet, IntervalSet, float]]
+# A refresher that carries state from one refresh to the next (the previous PGO solution as warm
+# start, the sources in use) also has state() -> picklable and restore(state): the checkpoint keeps
+# it, so a resumed run refreshes from where the interrupted one was, not from the select stage.
 
 
 def fit(train_set: IntervalSet, val_set: IntervalSet, params: TrainParams, *, checkpoint: Path | None = None,
@@ -169,6 +172,8 @@ def fit(train_set: IntervalSet, val_set: IntervalSet, params: TrainParams, *, ch
         start_epoch = state["epoch"]
         if state.get("train_set") is not None:
             train_set, val_set = state["train_set"], state["val_set"]
+        if state.get("refresh_state") is not None and hasattr(refresh, "restore"):
+            refresh.restore(state["refresh_state"])
         log.info("resuming from %s after epoch %d", checkpoint, start_epoch)
 
     skipped_total = sum(c["skipped_batches"] for c in curves)
@@ -234,7 +239,8 @@ def fit(train_set: IntervalSet, val_set: IntervalSet, params: TrainParams, *, ch
                 "format": CHECKPOINT_FORMAT, "fingerprint": fingerprint, "epoch": epoch + 1,
                 "net": net.state_dict(), "opt": opt.state_dict(), "curves": curves, "nonfinite": nonfinite,
                 "best": best, "train_set": train_set if state_has_refresh(curves) else None,
-                "val_set": val_set if state_has_refresh(curves) else None})
+                "val_set": val_set if state_has_refresh(curves) else None,
+                "refresh_state": refresh.state() if state_has_refresh(curves) and hasattr(refresh, "state") else None})
         if on_epoch_end is not None:
             on_epoch_end(epoch + 1)
 
