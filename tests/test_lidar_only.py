@@ -129,3 +129,44 @@ def test_inputs_are_checked():
         lidar_only(ti, t[1:], rel, np.ones(5, bool), np.eye(3))
     with pytest.raises(InputError, match=r"expected \(E,4,4\)"):
         chain_poses(rel[:, :3])
+
+
+def test_evaluate_chains_only_the_edges_the_graphs_keep(tmp_path):
+    """An IMU that starts 0.15 s after the first scan and ends 0.25 s before the last: the graphs
+    trim the uncovered edges, and the reference is scored over the same poses (trims counted)."""
+    from kiss_imu.config import validate_params
+    from kiss_imu.eval.fusion import Edges, Solver, Weights, fuse
+    from kiss_imu.eval.variants import lidar_only_entry
+    from kiss_imu.information import ImuNoise
+    from kiss_imu.io.tum import read_tum
+
+    seq = {"dataset": "d", "role": "test", "root": "data/raw/s", "bag": "recording",
+           "lidar": {"topic": "/points"}, "imu": {"topic": "/imu"}}
+    params = validate_params({"sequences": {"s": seq, "r": dict(seq, role="train")},
+                              "datasets": {"d": {"platform": "wheeled"}},
+                              "dataset_names": ["d"]})
+    t_nodes, T = _truth(40)
+    rel = _relative(T)
+    rate = 100
+    t_imu = np.arange(t_nodes[0], t_nodes[-1] + 1, 10**9 // rate, dtype=np.int64)
+    keep = (t_imu >= t_nodes[0] + 150_000_000) & (t_imu <= t_nodes[-1] - 250_000_000)
+    t_imu = t_imu[keep]
+    imu = np.tile([0.0, 0.0, 0.0, 0.0, 0.0, G], (len(t_imu), 1))  # level and still: only the start attitude
+    edges = Edges(t_nodes[:-1], t_nodes[1:], rel, np.full(len(rel), 0.8), np.ones(len(rel), bool))
+    entry = lidar_only_entry(tmp_path, t_imu, imu, edges, np.zeros(len(rel), bool), np.zeros((0, 2), np.int64),
+                             None, params)
+    assert entry["repairs"] == {"edges_trimmed_start": 2, "edges_trimmed_end": 3}
+    t_lo, p_lo, q_lo = read_tum(tmp_path / "lidar_only.tum")
+    graph = fuse(t_imu, imu[:, :3], imu[:, 3:], edges, ImuNoise.from_params(params.datasets["d"].imu_noise),
+                 Weights("fixed"),
+                 solver=Solver(variance_estimation=0))
+    np.testing.assert_array_equal(t_lo, graph.t_ns)
+    np.testing.assert_array_equal(t_lo, t_nodes[2:-3])
+    # and it is the chain of the kept edges: relative poses as the ICP edges say
+    R_lo = Rotation.from_quat(q_lo).as_matrix()
+    for k in (0, 10, len(t_lo) - 2):
+        dR = R_lo[k].T @ R_lo[k + 1]
+        dp = R_lo[k].T @ (p_lo[k + 1] - p_lo[k])
+        np.testing.assert_allclose(dR, rel[k + 2, :3, :3], atol=1e-6)
+        np.testing.assert_allclose(dp, rel[k + 2, :3, 3], atol=1e-6)
+    assert entry["counts"]["nodes"] == len(t_nodes) - 5

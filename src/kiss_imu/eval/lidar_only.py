@@ -1,9 +1,10 @@
 """The LiDAR-only reference trajectory (`lidar_only` variant): the ICP edges chained, no IMU.
 
-Every ICP edge (relative pose of IMU frame j in IMU frame i) is composed from the first
-node, including edges with ok = False: their stored pose is the backend's estimate or its
+Every ICP edge it is given (relative pose of IMU frame j in IMU frame i) is composed from the
+first node, including edges with ok = False: their stored pose is the backend's estimate or its
 constant-velocity prediction (docs/icp.md), which is what a LiDAR-only odometry would
-report there; they are counted. The chain is a prefix product of 4x4 matrices, computed
+report there; they are counted. The evaluate stage gives it the edges the graphs keep (inside
+the IMU stream: kiss_imu.eval.variants.lidar_only_entry). The chain is a prefix product of 4x4 matrices, computed
 as a parallel (Hillis-Steele) scan: log2(E) batched matrix products instead of E
 sequential ones.
 

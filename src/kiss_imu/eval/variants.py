@@ -19,6 +19,7 @@ from kiss_imu.eval.evo_check import evo_ape
 from kiss_imu.eval.fusion import Edges, Solver, Weights, fuse
 from kiss_imu.eval.lidar_only import lidar_only, start_attitude
 from kiss_imu.eval.metrics import Trajectory, ape_errors, interval_errors
+from kiss_imu.imu import covered_span
 from kiss_imu.eval.outages import in_outage_ape, outage_drift
 from kiss_imu.io.tum import read_tum, write_tum
 
@@ -87,11 +88,19 @@ def _runs(withheld: np.ndarray, spans: np.ndarray) -> list[tuple[str, np.ndarray
 
 
 def lidar_only_entry(out: Path, t_imu, imu, edges: Edges, withheld, spans, gt, params) -> dict:
-    """lidar_only: every ICP edge chained from the graph's initial pose; the outage run bridges the
-    withheld edges at constant velocity (kiss_imu.eval.lidar_only)."""
+    """lidar_only: the ICP edges chained from the graph's initial pose; the outage run bridges the
+    withheld edges at constant velocity (kiss_imu.eval.lidar_only).
+
+    Only the edges the graphs keep are chained: every graph trims the edges outside the IMU stream
+    (an IMU that starts after the first scan), so the reference is scored over the same poses and
+    aligned at the same first pose as every other row (trimmed edges counted)."""
     e = params.evaluate
+    span = covered_span(t_imu, edges.t_i_ns, edges.t_j_ns, "lidar_only")
+    trimmed = {"edges_trimmed_start": span.start, "edges_trimmed_end": len(edges) - span.stop}
+    edges, withheld = edges.subset(span), np.asarray(withheld, bool)[span]
     entry = {"status": "ok", "network": "none", "weights": "none",
-             "imu": "start attitude only (kiss_imu.graph.initial_states); APE aligns the first pose"}
+             "imu": "start attitude only (kiss_imu.graph.initial_states); APE aligns the first pose",
+             "repairs": trimmed}
     for name, mask in _runs(withheld, spans):
         usable = edges.in_graph if mask is None else edges.in_graph & ~mask
         g = params.pgo
