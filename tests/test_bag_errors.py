@@ -106,6 +106,59 @@ def test_truncated_or_corrupt_bag_fails_with_file_and_position(tmp_path, fmt, mo
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out.")] == []
 
 
+def _mcap_chunks(data: bytes):
+    """[(offset of the chunk's crc field, offset and length of its records, compression)] of an MCAP file."""
+    import struct
+    out, k = [], 8  # past the leading magic
+    while k + 9 <= len(data):
+        op, n = data[k], struct.unpack_from("<Q", data, k + 1)[0]
+        body = k + 9
+        if op == 0x06:  # chunk: start, end, uncompressed size (3 x u64), crc (u32), compression, records
+            crc_at = body + 24
+            c_len = struct.unpack_from("<I", data, crc_at + 4)[0]
+            compression = data[crc_at + 8: crc_at + 8 + c_len].decode()
+            rec_len_at = crc_at + 8 + c_len
+            rec_len = struct.unpack_from("<Q", data, rec_len_at)[0]
+            out.append((crc_at, rec_len_at + 8, rec_len, compression))
+        if op == 0x02:  # footer
+            break
+        k = body + n
+    return out
+
+
+def test_mcap_chunk_checksums_are_verified(tmp_path):
+    """ROS1 and sqlite3 bags carry no checksum, so damage inside a message that still decodes cannot
+    be seen (docs/extraction.md). MCAP chunks can carry a CRC-32 of their records (the mcap library's
+    writer sets it; rosbags' and so the simulator's leave it 0, 'not available'): with it, damage
+    anywhere in a chunk is an error naming the file, and the good copy still extracts."""
+    import struct
+    import zlib
+    rec = bf.simple_recording(tmp_path, "mcap", n_scans=6)
+    data_file = next(p for p in rec.path.iterdir() if p.suffix == ".mcap")
+    data = bytearray(data_file.read_bytes())
+    chunks = _mcap_chunks(bytes(data))
+    assert chunks and all(c[3] == "" for c in chunks)  # uncompressed: the records are the CRC's input
+    for crc_at, rec_at, rec_len, _ in chunks:
+        assert struct.unpack_from("<I", data, crc_at)[0] == 0  # as written: no CRC
+        struct.pack_into("<I", data, crc_at, zlib.crc32(bytes(data[rec_at: rec_at + rec_len])))
+    data_file.write_bytes(bytes(data))
+    out = tmp_path / "out"
+    extract_sequence(rec.path, bf.sequence_params(), out)  # with the right CRCs it reads as before
+    _, rec_at, rec_len, _ = max(chunks, key=lambda c: c[2])
+    k = rec_at + rec_len // 2  # inside a message's payload: it would still decode
+    data[k: k + 64] = bytes(64)
+    data_file.write_bytes(bytes(data))
+    with pytest.raises(InputError) as e:
+        extract_sequence(rec.path, bf.sequence_params(), tmp_path / "out2")
+    assert str(rec.path) in str(e.value) and "truncated or corrupt" in str(e.value)
+    assert "checksum" in str(e.value)
+    # the same damage without the CRCs decodes: what the format cannot check is not seen
+    for crc_at, *_ in chunks:
+        struct.pack_into("<I", data, crc_at, 0)
+    data_file.write_bytes(bytes(data))
+    extract_sequence(rec.path, bf.sequence_params(), tmp_path / "out3")
+
+
 def test_inspect_lists_topics_rates_and_fields(tmp_path):
     rec = bf.simple_recording(tmp_path, "ros1-lz4", "velodyne", n_scans=5)
     text = inspect_bag(rec.path)
