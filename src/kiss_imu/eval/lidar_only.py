@@ -4,9 +4,9 @@ Every ICP edge it is given (relative pose of IMU frame j in IMU frame i) is comp
 first node, including edges with ok = False: their stored pose is the backend's estimate or its
 constant-velocity prediction (docs/icp.md), which is what a LiDAR-only odometry would
 report there; they are counted. The evaluate stage gives it the edges the graphs keep (inside
-the IMU stream: kiss_imu.eval.variants.lidar_only_entry). The chain is a prefix product of 4x4 matrices, computed
-as a parallel (Hillis-Steele) scan: log2(E) batched matrix products instead of E
-sequential ones.
+the IMU stream: kiss_imu.eval.variants.lidar_only_entry). The chain is a prefix product of 4x4
+matrices, computed as a parallel (Hillis-Steele) scan: log2(E) batched matrix products instead
+of E sequential ones.
 
 The start pose is identity position and the attitude from gravity that the pose graph's
 initialisation gives (`kiss_imu.graph.initial_states` with the raw IMU), so the LiDAR-only

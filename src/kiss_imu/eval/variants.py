@@ -19,8 +19,8 @@ from kiss_imu.eval.evo_check import evo_ape
 from kiss_imu.eval.fusion import Edges, Solver, Weights, fuse
 from kiss_imu.eval.lidar_only import lidar_only, start_attitude
 from kiss_imu.eval.metrics import Trajectory, ape_errors, interval_errors
-from kiss_imu.imu import covered_span
 from kiss_imu.eval.outages import in_outage_ape, outage_drift
+from kiss_imu.imu import covered_span
 from kiss_imu.io.tum import read_tum, write_tum
 
 __all__ = ["VARIANTS", "solver_for", "weights_for", "trajectory_metrics", "imu_only_metrics", "lidar_only_entry",

@@ -310,8 +310,9 @@ def build_interval_set(sequences: list[SequenceSamples], context: int, integrati
 
     Samples whose span is not covered by IMU samples, or that contain an IMU gap, are
     dropped and counted (reasons in `dropped`). integration: the IMU step the loss integrates
-    with, the graph's (`pgo.integration`, whose default is the default here): with "midpoint" the set keeps each step's midpoint
-    fraction and every window one sample more, the next sample a last step interpolates towards.
+    with, the graph's (`pgo.integration`, whose default is the default here): with "midpoint" the
+    set keeps each step's midpoint fraction and every window one sample more, the next sample a
+    last step interpolates towards.
     """
     if integration not in imu_math.INTEGRATIONS:
         raise InputError(f"build_interval_set: integration = {integration!r}; expected one of "
