@@ -235,6 +235,8 @@ def test_a_run_interrupted_after_a_refresh_resumes_to_the_same_outputs(tree, mon
     """Three epochs, refreshed at epochs 2 and 3, interrupted after epoch 2: the resumed run's second
     refresh starts from the first one's PGO solution and sources, as the uninterrupted run's does.
     Before, it started from the select stage's PGO solution and counted switches against its sources."""
+    import pandas as pd
+
     import layout
     import train as train_stage
 
@@ -258,7 +260,6 @@ def test_a_run_interrupted_after_a_refresh_resumes_to_the_same_outputs(tree, mon
     assert (out / "checkpoint.pt").exists() and not (out / "model.pt").exists()
     monkeypatch.setattr(train_stage, "fit", fit)
     train_stage.main(params, ["d", "plain"])
-    import pandas as pd
     curves = pd.read_csv(out / "curves.csv")
     assert curves["refreshed"].tolist() == [False, True, True]
     assert {n: (out / n).read_bytes() for n in fresh} == fresh
