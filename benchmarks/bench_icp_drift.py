@@ -132,8 +132,11 @@ def _solve_and_chain(params, seq, t_imu, imu, edges, noise, w_rot: float | None 
     from kiss_imu.eval.variants import solver_for, weights_for
     from kiss_imu.graph.sequence import solve_sequence
 
+    from kiss_imu.imu import covered_span
+
     g = params.pgo
     w = weights_for("fixed", params)
+    edges = edges.subset(covered_span(t_imu, edges.t_i_ns, edges.t_j_ns, seq))  # as the graphs and evaluate trim
     res = solve_sequence(t_imu, imu[:, :3], imu[:, 3:], edges, noise, w if w_rot is None else replace(w, w_rot=w_rot),
                          solver=solver_for(params), source=seq)
     R0 = start_attitude(t_imu, imu[:, :3], imu[:, 3:], edges.t_i_ns, edges.t_j_ns, edges.T, edges.in_graph,

@@ -170,3 +170,6 @@ def test_evaluate_chains_only_the_edges_the_graphs_keep(tmp_path):
         np.testing.assert_allclose(dR, rel[k + 2, :3, :3], atol=1e-6)
         np.testing.assert_allclose(dp, rel[k + 2, :3, 3], atol=1e-6)
     assert entry["counts"]["nodes"] == len(t_nodes) - 5
+    # the start attitude takes only such edges: an untrimmed set is refused, not guessed at
+    with pytest.raises(InputError, match="2 edges at the start and 3 at the end lie outside the IMU stream"):
+        start_attitude(t_imu, imu[:, :3], imu[:, 3:], edges.t_i_ns, edges.t_j_ns, rel, edges.ok, G, 1.0)

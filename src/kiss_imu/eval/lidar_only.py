@@ -109,20 +109,19 @@ def start_attitude(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, t_i_
                    integration: str = "midpoint") -> np.ndarray:
     """The pose graph's initial attitude R_w0 (kiss_imu.graph.initial_states) from these IMU samples.
 
-    Static start: the mean specific force; otherwise the first `duration` seconds of ICP + IMU. An
-    IMU that starts after the first scan gives the attitude at the first edge it covers, carried
-    back to node 0 along the ICP rotations (as the graph, which trims such edges, cannot).
+    Static start: the mean specific force; otherwise the first `duration` seconds of ICP + IMU.
+    The edges must lie inside the IMU stream, as the graphs' do (trim them with
+    kiss_imu.imu.covered_span first, as kiss_imu.eval.variants.lidar_only_entry does).
     """
     t_i, t_j = np.asarray(t_i_ns, np.int64), np.asarray(t_j_ns, np.int64)
     span = covered_span(t_imu_ns, t_i, t_j, "lidar_only")
-    pre = preintegrate_stream(t_imu_ns, gyro, acc, t_i[span], t_j[span], integration=integration, jacobians=False)
-    t_nodes = np.concatenate([t_i[span][:1], t_j[span]])
-    init = initial_states(t_nodes, T[span], np.asarray(usable, bool)[span], pre, (0.0, 0.0, -gravity), duration,
-                          static_speed, static_rate)
-    R = init.R[0]
-    for k in range(span.start - 1, -1, -1):  # node k = node k+1 seen back through edge k
-        R = R @ T[k, :3, :3].T
-    return R
+    if span != slice(0, len(t_i)):
+        raise InputError(f"start_attitude: {span.start} edges at the start and {len(t_i) - span.stop} at the end lie "
+                         "outside the IMU stream; expected the edges the graphs keep (kiss_imu.imu.covered_span)")
+    pre = preintegrate_stream(t_imu_ns, gyro, acc, t_i, t_j, integration=integration, jacobians=False)
+    init = initial_states(np.concatenate([t_i[:1], t_j]), T, np.asarray(usable, bool), pre, (0.0, 0.0, -gravity),
+                          duration, static_speed, static_rate)
+    return init.R[0]
 
 
 def lidar_only(t_i_ns: np.ndarray, t_j_ns: np.ndarray, T: np.ndarray, ok: np.ndarray, R_start: np.ndarray,
