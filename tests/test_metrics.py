@@ -145,8 +145,48 @@ def test_cut_intervals_lengths_gaps_and_tail():
     assert iv.skipped_gap == 1
     lengths = (t[iv.end] - t[iv.start]) * 1e-9
     np.testing.assert_allclose(lengths, 0.2, atol=1e-12)
-    assert len(iv.start) == 4  # 5 full intervals, one skipped; the 0.04 s tail dropped
+    assert len(iv.start) == 4  # 5 full intervals, one skipped; the 0.04 s after the last one left out
+    assert (iv.skipped_short, iv.skipped_coverage) == (0, 0)
     assert np.all(iv.start[1:] >= iv.end[:-1])
+
+
+def test_cut_intervals_counts_the_short_piece_at_a_gap_edge():
+    t = np.arange(0, 121, dtype=np.int64) * 10_000_000  # 100 Hz, 1.2 s
+    t = np.delete(t, np.arange(46, 75))  # no samples in (0.45, 0.75) s: the 0.6 s boundary lands on 0.45 s
+    iv = cut_intervals(t, 0.2, 0.05)
+    lengths = np.round((t[iv.end] - t[iv.start]) * 1e-9, 9).tolist()
+    assert lengths == [0.2, 0.2, 0.2, 0.2] and (t[iv.start] * 1e-9).round(9).tolist() == [0, 0.2, 0.8, 1.0]
+    assert (iv.skipped_gap, iv.skipped_short) == (1, 1)  # 0.45-0.8 spans the gap, 0.4-0.45 is a piece
+    assert iv.counts() == {"used": 4, "skipped_gap": 1, "skipped_short": 1, "skipped_coverage": 0}
+
+
+@pytest.mark.parametrize("rate_hz, jitter_ns", [(398.7, 0), (333.0, 0), (400.0, 300_000), (100.0, 0)])
+def test_cut_intervals_keeps_every_whole_interval_at_any_rate(rate_hz, jitter_ns):
+    # A rate that does not divide the interval rounds some boundaries down a sample: those are
+    # whole intervals all the same (they once were dropped unseen, biasing RPE to the longer ones).
+    period = int(round(1e9 / rate_hz))
+    t = np.arange(0, 20 * 10**9 + 1, period, dtype=np.int64)
+    if jitter_ns:
+        t = np.sort(t + np.random.default_rng(3).integers(-jitter_ns, jitter_ns + 1, len(t)))
+    iv = cut_intervals(t, 0.2, 0.05)
+    assert len(iv.start) == (t[-1] - t[0]) // 200_000_000
+    assert iv.skipped_gap == iv.skipped_short == 0
+    np.testing.assert_array_equal(iv.start[1:], iv.end[:-1])
+    lengths = t[iv.end] - t[iv.start]
+    assert np.abs(lengths - 200_000_000).max() <= period + 2 * jitter_ns
+
+
+def test_rpe_at_a_rate_that_does_not_divide_the_interval_is_the_closed_form():
+    # Static IMU with an accelerometer bias b: each interval's error is |b| L^2 / 2, L its length.
+    t = np.arange(0, 60 * 10**9 + 1, int(round(1e9 / 398.7)), dtype=np.int64)
+    n, b = len(t), np.array([0.05, 0.0, 0.0])
+    gt = Trajectory(t, np.zeros((n, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)), "static")
+    res = interval_errors(t, np.zeros((n, 3)), np.tile([0.0, 0.0, G], (n, 1)) + b, gt, 0.2, G, 0.05)
+    targets = np.arange(t[0], t[-1] + 1, 200_000_000)
+    bounds = np.unique(np.abs(t[None, :] - targets[:, None]).argmin(axis=1))  # nearest sample, brute force
+    L = np.diff(t[bounds]) * 1e-9
+    assert len(res.errors) == len(L) == 299
+    np.testing.assert_allclose(res.mean, np.mean(0.05 * L**2 / 2), rtol=1e-9)
 
 
 def test_interval_errors_skips_intervals_outside_ground_truth():

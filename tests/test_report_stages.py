@@ -118,6 +118,7 @@ def test_evaluate_and_report_stages(project):
     assert m["variants"]["supervised"] == {"status": "skipped",
                                            "reason": "network 'supervised' is not in trained_variants"}
     nets = {"baseline": "none", "plain": "plain", "gmm": "gmm", "adaptive": "plain", "full": "gmm"}
+    imu_t = pd.read_parquet(root / "data" / "extract" / "sim" / "train" / "circ" / "imu.parquet").t_ns.to_numpy()
     for v in nets:
         e = m["variants"][v]
         assert e["network"] == nets[v]
@@ -128,6 +129,11 @@ def test_evaluate_and_report_stages(project):
         assert e["metrics"]["ape_m"] < 0.1
         assert e["outage"]["icp_edges_withheld"] == 21  # the 20 scans of [9, 11) s break 21 edges
         assert np.isfinite(e["metrics"]["rpe_m"]) and e["metrics"]["drift_10s_m"] > e["metrics"]["drift_1s_m"]
+        # every RPE / drift mean says what it averaged: the whole intervals inside the ground truth
+        for key, h in (("rpe_m", 0.2), ("drift_1s_m", 1.0), ("drift_10s_m", 10.0)):
+            c = e["imu_intervals"][key]
+            assert c["skipped_gap"] == c["skipped_short"] == 0 and c["used"] > 0
+            assert c["used"] + c["skipped_coverage"] == (imu_t[-1] - imu_t[0]) // int(h * 1e9)
     # The raw IMU is exact here: the RPE protocol gives (almost) no error for the baseline,
     # and networks sharing a model share RPE (paper: Ours-dagger and Ours share RPE values).
     assert m["variants"]["baseline"]["metrics"]["rpe_m"] < 1e-3

@@ -169,14 +169,22 @@ class Intervals:
     end: np.ndarray
     skipped_gap: int
     skipped_coverage: int = 0
+    skipped_short: int = 0
+
+    def counts(self) -> dict[str, int]:
+        """The intervals a metric was averaged over and those it left out, by reason."""
+        return {"used": len(self.start), "skipped_gap": self.skipped_gap, "skipped_short": self.skipped_short,
+                "skipped_coverage": self.skipped_coverage}
 
 
 def cut_intervals(t_ns: np.ndarray, interval_s: float, max_gap_s: float) -> Intervals:
     """Consecutive, non-overlapping intervals of interval_s on the IMU time grid.
 
-    Boundaries are the samples nearest to t0 + m * interval_s; a trailing piece shorter than
-    interval_s (less half a sample) is dropped; intervals containing a gap > max_gap_s are
-    skipped and counted.
+    Boundaries are the samples nearest to t0 + m * interval_s (the samples after the last whole
+    interval are left out). Each boundary is within half a period of its target, so a whole
+    interval is within one period of interval_s, or a little more with stamp jitter: at any rate,
+    not only at one that divides interval_s. Shorter pieces (next to an IMU gap, where boundaries
+    collapse onto its edges) and intervals containing a gap > max_gap_s are skipped and counted.
     """
     t = np.asarray(t_ns, dtype=np.int64)
     if len(t) < 2:
@@ -188,16 +196,17 @@ def cut_intervals(t_ns: np.ndarray, interval_s: float, max_gap_s: float) -> Inte
     bounds = np.where(np.abs(t[lb] - targets) <= np.abs(t[ub] - targets), lb, ub)
     bounds = np.unique(bounds)
     start, end = bounds[:-1], bounds[1:]
-    half_dt = int(np.median(np.diff(t))) // 2
-    full = (t[end] - t[start]) >= step - half_dt
+    period = int(np.median(np.diff(t)))
+    full = (t[end] - t[start]) >= step - (3 * period) // 2  # one period of rounding, half of jitter
+    n_short = int((~full).sum())
     start, end = start[full], end[full]
     gaps = np.diff(t)
     big = np.concatenate([[0], np.cumsum(gaps > int(round(max_gap_s * 1e9)))])
     has_gap = big[end] - big[start] > 0
-    if has_gap.any():
-        log.info("skipped %d of %d intervals of %.3g s that span an IMU gap > %.3g s",
-                 int(has_gap.sum()), len(start), interval_s, max_gap_s)
-    return Intervals(start[~has_gap], end[~has_gap], int(has_gap.sum()))
+    if has_gap.any() or n_short:
+        log.info("skipped %d of %d intervals of %.3g s that span an IMU gap > %.3g s, and %d shorter pieces",
+                 int(has_gap.sum()), len(start), interval_s, max_gap_s, n_short)
+    return Intervals(start[~has_gap], end[~has_gap], int(has_gap.sum()), skipped_short=n_short)
 
 
 @dataclass(frozen=True)
@@ -270,7 +279,7 @@ def interval_errors(t_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, gt: Tra
     n_out = int((~inside).sum())
     if n_out:
         log.info("skipped %d intervals of %.3g s outside the ground truth's time span", n_out, interval_s)
-    iv = Intervals(iv.start[inside], iv.end[inside], iv.skipped_gap, n_out)
+    iv = Intervals(iv.start[inside], iv.end[inside], iv.skipped_gap, n_out, iv.skipped_short)
     if len(iv.start) == 0:
         return IntervalErrors(np.zeros(0, np.int64), np.zeros(0), iv, interval_s)
     s0 = ground_truth_states(gt, t[iv.start], gt_velocity)

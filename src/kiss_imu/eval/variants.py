@@ -62,15 +62,15 @@ def trajectory_metrics(gt_tum, est_tum, gt: Trajectory, e, imu_metrics: dict[str
 
 
 def imu_only_metrics(gt: Trajectory, gyro, acc, t_imu, e, gravity: float, integration: str = "midpoint"
-                     ) -> dict[str, float]:
+                     ) -> tuple[dict[str, float], dict[str, dict[str, int]]]:
     """RPE (paper protocol) and drift: they depend on the network only, not on the PGO weights.
-    integration: the IMU step (the graph's, pgo.integration)."""
-    def mean(h):
-        return interval_errors(t_imu, gyro, acc, gt, h, gravity, e.max_imu_gap_s, integration=integration).mean
-    out = {"rpe_m": mean(e.rpe_interval_s)}
-    for h in e.drift_horizons_s:
-        out[f"drift_{h:g}s_m"] = mean(h)
-    return out
+    integration: the IMU step (the graph's, pgo.integration). Also returns, per metric, the intervals
+    it was averaged over and those it left out (metrics.json `imu_intervals`: nothing dropped unseen)."""
+    metrics, intervals = {}, {}
+    for key, h in [("rpe_m", e.rpe_interval_s)] + [(f"drift_{h:g}s_m", h) for h in e.drift_horizons_s]:
+        r = interval_errors(t_imu, gyro, acc, gt, h, gravity, e.max_imu_gap_s, integration=integration)
+        metrics[key], intervals[key] = r.mean, r.intervals.counts()
+    return metrics, intervals
 
 
 def _outage_metrics(gt: Trajectory, path: Path, spans: np.ndarray, e) -> dict[str, float]:
@@ -133,8 +133,9 @@ def lidar_only_entry(out: Path, t_imu, imu, edges: Edges, withheld, spans, gt, p
 def fused_entry(out: Path, seq: str, variant: str, gyro, acc, eta, t_imu, edges: Edges, withheld, spans, gt,
                 noise, params, imu_metrics) -> dict:
     """A fused variant's entry: its graph solved on the (corrected) IMU, then, with spans, without the
-    ICP edges in them. imu_metrics() gives the variant's IMU-only metrics (they depend on its network
-    only, so the caller caches them); it is called only where there is ground truth."""
+    ICP edges in them. imu_metrics() gives the variant's IMU-only metrics and their interval counts
+    (they depend on its network only, so the caller caches them); it is called only where there is
+    ground truth."""
     network, mode = VARIANTS[variant]
     e = params.evaluate
     w, solver = weights_for(mode, params), solver_for(params)
@@ -154,7 +155,9 @@ def fused_entry(out: Path, seq: str, variant: str, gyro, acc, eta, t_imu, edges:
                                 if k.startswith("variance_scale_") or k in ("repreintegrated", "static_start_s",
                                                                              "icp_degenerate_used")})
             if gt is not None:
-                entry["metrics"] = trajectory_metrics(out / "gt.tum", path, gt, e, imu_metrics())
+                imu, intervals = imu_metrics()
+                entry["metrics"] = trajectory_metrics(out / "gt.tum", path, gt, e, imu)
+                entry["imu_intervals"] = intervals
         else:
             o = {"icp_edges_withheld": fused.icp_withheld, "counts": counts}
             if gt is not None:
