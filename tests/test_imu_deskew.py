@@ -80,7 +80,8 @@ def test_gyro_deskew_is_exact_for_a_constant_rate_and_velocity():
     xyz, dt, truth = _sweep(m, t_start[2], t_end[2])
     d = GyroDeskew(m.imu(-0.15, 0.25, bias_g=bias), _ns(t_start), _ns(t_end), T_IL, 0.05, 0.05, 0.02)
     d.bias = bias  # as a static start would have measured it
-    # The previous edge (scan 1 -> 2) as the odometry gives it, in the IMU frame.
+    # The edge ending at this scan (1 -> 2), in the IMU frame: with it the constant world velocity is
+    # exact in this frame. (The odometry passes the previous edge, 0 -> 1: the next test.)
     T = np.tile(np.eye(4), (3, 1, 1))
     T[:, :3, :3], T[:, :3, 3] = m.rot(t_end), m.pos(t_end)
     out = d(2, xyz, dt, invert(T[1]) @ T[2])
@@ -90,6 +91,24 @@ def test_gyro_deskew_is_exact_for_a_constant_rate_and_velocity():
     assert np.abs(out - truth).max() < 1e-6
     d.bias = np.zeros(3)  # the same sweep without the bias: a measurable error (the test can fail)
     assert np.abs(d(2, xyz, dt, invert(T[1]) @ T[2]) - truth).max() > 1e-3
+
+
+def test_gyro_deskew_takes_the_previous_edges_velocity_over_its_own_period():
+    # Scan times 0, 0.1, 0.3 s (the scan at 0.2 s dropped): the odometry gives scan 2 the edge 0 -> 1,
+    # 0.1 s long, while scan 2 is 0.2 s after scan 1. Straight constant velocity, no rotation: exact.
+    R0 = Rotation.from_euler("zyx", [40, 5, -8], degrees=True).as_matrix()
+    v = np.array([1.2, 0.4, 0.1])
+    m = Motion(lambda t: np.broadcast_to(R0, (len(np.atleast_1d(t)), 3, 3)), lambda t: np.outer(t, v))
+    t_end = np.array([0.0, 0.1, 0.3])
+    t_start = t_end - 0.1
+    xyz, dt, truth = _sweep(m, t_start[2], t_end[2])
+    d = GyroDeskew(m.imu(-0.15, 0.35), _ns(t_start), _ns(t_end), T_IL, 0.05, 0.05, 0.02)
+    d.bias = np.zeros(3)
+    T = np.tile(np.eye(4), (3, 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = m.rot(t_end), m.pos(t_end)
+    out = d(2, xyz, dt, invert(T[0]) @ T[1])
+    assert np.linalg.norm(xyz - truth, axis=1).max() > 0.1
+    assert np.abs(out - truth).max() < 1e-6  # divided by the 0.2 s gap instead: off by 6 cm
 
 
 def _swaying():

@@ -110,8 +110,11 @@ class GyroDeskew:
             return None
         t_s, gyro, _ = win
         v = np.zeros(3)
-        if T_prev_imu is not None and i > 0:  # the previous interval's mean velocity, in this scan's frame
-            dt = (self.t_end_ns[i] - self.t_end_ns[i - 1]) * 1e-9
+        if T_prev_imu is not None and i > 1:
+            # The previous edge (scan i - 2 -> i - 1, what the odometry passes): its mean velocity in
+            # its end frame, carried over unrotated (a constant body-frame velocity, KISS-ICP's own
+            # model). Over that edge's own time: scan gaps (a dropped scan) make the periods differ.
+            dt = (self.t_end_ns[i - 1] - self.t_end_ns[i - 2]) * 1e-9
             v = T_prev_imu[:3, :3].T @ T_prev_imu[:3, 3] / dt
         tau = (self.t_start_ns[i] - t_ref) * 1e-9 + dt_s
         return gyro_motion(t_s, gyro, self.bias, float(tau.min()), v).apply(xyz, tau, self.T_imu_lidar)
