@@ -13,7 +13,7 @@ from kiss_imu.errors import InputError, ParamsError
 from kiss_imu.io.artifacts import write_table
 from kiss_imu.lidar.accuracy import edge_errors, summarise
 from kiss_imu.lidar.degeneracy import degeneracy, fast_normals, normals
-from kiss_imu.lidar.odometry import run_odometry
+from kiss_imu.lidar.odometry import make_backend, run_odometry
 from kiss_imu.lidar.transforms import deskew, invert, matrix_to_pose, pose_to_matrix
 from test_icp_scene import sequence
 
@@ -161,6 +161,30 @@ def test_too_few_points_is_flagged_and_bridged_by_constant_velocity(rich):
     err = edge_errors(edges, _gt_imu(t_end[:10], T_true[:10]))
     assert err.loc[[4, 5], "trans_err_m"].max() < 0.05  # bridged by the prediction, still flagged
     assert res.summary()["failed"] == 2
+
+
+@pytest.mark.parametrize("icp", [IcpParams(), IcpParams(backend="small_gicp", gicp_type="GICP")],
+                         ids=["kiss_icp", "small_gicp-GICP"])
+def test_a_skipped_scan_leaves_the_motion_model_at_one_period(rich, icp):
+    # After scan 5 (too few points) is skipped, scan 6 registers across two periods. The backend's
+    # constant-velocity model must still predict one period ahead: it seeds scan 7's registration
+    # and its deskewing. Without the skip it predicted two (3-4x the error of a run without a gap).
+    scans, t_end, T_true = rich
+    T7 = invert(T_true[0]) @ T_true[7]  # the true pose of the next scan in the first scan's frame
+
+    def prediction_error(thin_scan_5):
+        s = list(scans[:7])
+        if thin_scan_5:
+            s[5] = (s[5][0][:10], s[5][1][:10])
+        backend = make_backend(icp)
+        res = run_odometry(((i, xyz, dt) for i, (xyz, dt) in enumerate(s)), np.round(t_end[:7] * 1e9).astype(np.int64),
+                           T_IL, icp, OverlapParams(), backend=backend)
+        assert res.failures == ({"too_few_points": 2} if thin_scan_5 else {})
+        return np.linalg.norm(backend.predict()[:3, 3] - T7[:3, 3])
+
+    plain = prediction_error(False)
+    assert plain < 0.1  # the robot moves 15 cm per scan; the constant-velocity guess is good to ~5 cm
+    assert prediction_error(True) < 1.5 * plain
 
 
 def test_motion_faster_than_the_platform_is_flagged(rich):

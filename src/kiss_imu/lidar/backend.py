@@ -32,3 +32,8 @@ class Backend(Protocol):
 
     def predict(self) -> np.ndarray:
         """Constant-velocity pose of a scan that is skipped (not registered)."""
+
+    def skip(self, pose: np.ndarray) -> None:
+        """The scan just given (or not given) to register was not registered and is placed at `pose`:
+        carry the constant-velocity model over it, so that the next scan's guess and its motion for
+        deskewing span one scan period, not two."""

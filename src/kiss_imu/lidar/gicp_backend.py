@@ -14,6 +14,7 @@ import numpy as np
 from kiss_imu.config.icp import IcpParams
 from kiss_imu.lidar.backend import Registration
 from kiss_imu.lidar.transforms import deskew
+from kiss_imu.lie import se3_exp, se3_log
 
 log = logging.getLogger(__name__)
 
@@ -27,6 +28,7 @@ class SmallGicpBackend:
         self._pose = np.eye(4)
         self._delta = np.eye(4)
         self._target = None  # (cloud, tree) or a GaussianVoxelMap for VGICP
+        self._periods = 1  # scan periods between the target and the next scan (skipped scans add one)
 
     def register(self, xyz: np.ndarray, dt_s: np.ndarray | None) -> Registration:
         p, sg = self._p, self._sg
@@ -42,7 +44,8 @@ class SmallGicpBackend:
                                            num_neighbors=p.gicp_neighbors, num_threads=p.num_threads)
         iterations, converged = 0, True
         if self._target is not None:
-            common = dict(init_T_target_source=self._delta, max_correspondence_distance=p.gicp_max_correspondence,
+            guess = np.linalg.matrix_power(self._delta, self._periods)
+            common = dict(init_T_target_source=guess, max_correspondence_distance=p.gicp_max_correspondence,
                           num_threads=p.num_threads, max_iterations=p.gicp_max_iterations)
             if p.gicp_type == "VGICP":
                 res = sg.align(self._target, cloud, **common)
@@ -51,10 +54,11 @@ class SmallGicpBackend:
             T = np.array(res.T_target_source)
             iterations, converged = int(res.iterations), bool(res.converged)
             if np.isfinite(T).all():
-                self._delta = T
-                self._pose = self._pose @ T
+                self._delta = T if self._periods == 1 else se3_exp(se3_log(T) / self._periods)
+                self._pose = self._target_pose @ T
             else:  # keep the motion model: a NaN pose would poison every later prediction
                 converged = False
+        self._target_pose, self._periods = self._pose.copy(), 1
         if p.gicp_type == "VGICP":
             vmap = sg.GaussianVoxelMap(p.gicp_voxel_resolution)
             vmap.insert(cloud)
@@ -66,3 +70,9 @@ class SmallGicpBackend:
 
     def predict(self) -> np.ndarray:
         return self._pose @ self._delta
+
+    def skip(self, pose: np.ndarray) -> None:
+        # Scan-to-scan: the next scan still aligns to the last registered one, now a period further
+        # back; its result is spread back over the periods for the motion model.
+        self._pose = np.array(pose, dtype=np.float64)
+        self._periods += 1

@@ -48,6 +48,7 @@ class KissIcpBackend:
         self._plain = Preprocessor(params.max_range, params.min_range, False, params.num_threads)
 
     def register(self, xyz: np.ndarray, dt_s: np.ndarray | None) -> Registration:
+        before = np.array(self._odom.last_pose), np.array(self._odom.last_delta)
         if dt_s is None:
             self._odom.preprocessor = self._plain
             dt_s = np.zeros(len(xyz))
@@ -56,8 +57,17 @@ class KissIcpBackend:
                                                       np.ascontiguousarray(dt_s, dtype=np.float64))
         finally:
             self._odom.preprocessor = self._deskewing
-        return Registration(pose=np.array(self._odom.last_pose), points=np.asarray(frame),
-                            n_points=len(source), iterations=-1, converged=True)
+        pose = np.array(self._odom.last_pose)
+        if not np.isfinite(pose).all():  # diverged: keep the motion model for predict() and skip()
+            self._odom.last_pose, self._odom.last_delta = before
+        return Registration(pose=pose, points=np.asarray(frame), n_points=len(source), iterations=-1,
+                            converged=True)
 
     def predict(self) -> np.ndarray:
         return self._odom.last_pose @ self._odom.last_delta
+
+    def skip(self, pose: np.ndarray) -> None:
+        # KISS-ICP guesses last_pose @ last_delta and sets last_delta = last_pose^-1 @ new pose:
+        # without this the scan after a skipped one starts a period behind, and its delta (the next
+        # guess and the next sweep's deskew motion) spans two periods.
+        self._odom.last_pose = np.array(pose, dtype=np.float64)

@@ -127,6 +127,7 @@ def run_odometry(scans: Iterable[tuple[int, np.ndarray, np.ndarray]], t_ns: np.n
             if n_in_range < icp.min_points:
                 scan_reasons.append(TOO_FEW_POINTS)
                 pose = backend.predict() if prev_pose is not None else np.eye(4)
+                backend.skip(pose)
                 points, n_used, iterations = np.empty((0, 3)), n_in_range, 0
             else:
                 pts, times = xyz, dt_s
@@ -148,6 +149,7 @@ def run_odometry(scans: Iterable[tuple[int, np.ndarray, np.ndarray]], t_ns: np.n
                     pose = backend.predict() if prev_pose is not None else np.eye(4)
                     if not np.isfinite(pose).all():
                         pose = prev_pose if prev_pose is not None else np.eye(4)
+                    backend.skip(pose)
             out.times.append(time.perf_counter() - start)  # registration only (extras run beside it)
             T_l = None if prev_pose is None else invert(prev_pose) @ pose
             prev_T_imu = None if T_l is None else lidar_to_imu(T_l, T_imu_lidar)
