@@ -33,6 +33,7 @@ def test_minimal_params_validate_with_defaults():
     (lambda d: d["sequences"].update({"bad key": d["sequences"]["s1"]}), "key 'bad key'"),
     (lambda d: d["sequences"]["s1"].update(role="test"), "datasets.d: expected at least one sequence with role 'train'"),
     (lambda d: d.update(variants=["baseline", "magic"]), "variants: 'magic' is not one of"),
+    (lambda d: d.update(train={"gravity": 9.80665}), "train.gravity = 9.80665 and pgo.gravity = 9.81: expected"),
 ])
 def test_bad_values_are_named(mutate, expect):
     d = copy.deepcopy(_minimal())

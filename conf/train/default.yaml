@@ -12,7 +12,7 @@ data_ratio: 1.0           # share of each training sequence's labels used (paper
 val_fraction: 0.2         # tail share of each training sequence held out for validation
 min_intervals: 8          # fewest usable training samples accepted
 refresh_every: 0          # re-run PGO + selection with the network every N epochs (0 = keep select's labels)
-gravity: 9.81             # gravity magnitude [m/s^2], world z up
+gravity: 9.81             # gravity magnitude [m/s^2], world z up; must equal pgo.gravity
 learned_bias_prior_scale: 1.0  # residual-bias prior of graphs on a learned correction (refresh, learned variants) = turn-on spread x this (docs/math.md)
 seed: 0                   # weight init and batch order
 threads: 1                # torch CPU threads

@@ -71,6 +71,11 @@ class Params(Section):
         for v in self.variants:
             if v not in ALL_VARIANTS:
                 errors.append(f"variants: {v!r} is not one of {list(ALL_VARIANTS)}")
+        if self.train.gravity != self.pgo.gravity:
+            # The labels are states in the pgo graph's world, solved with pgo.gravity; a loss that
+            # integrates them with another value trains the networks to explain the difference.
+            errors.append(f"train.gravity = {self.train.gravity} and pgo.gravity = {self.pgo.gravity}: expected "
+                          "the same value (the loss integrates the pgo graph's states)")
         if errors:
             raise ValueError("; ".join(errors))
         return self
