@@ -67,6 +67,14 @@ def test_plan_explicit_spans_override_the_rule_and_only_test_sequences_get_it():
     assert plan_outages(e, "b", "test", [], *args) == OutagePlan([], "explicit")
     assert plan_outages(e, "a", "train", a, *args) == OutagePlan([(3.0, 1.5)], "explicit")
     assert plan_outages(e, "c", "train", None, *args) == OutagePlan([], "none")
+    # ICP edges that begin 2.5 s after the IMU move the gravity window, and the earliest span, with them
+    late = (T0, T0 + 5 * S // 2, T0 + 40 * S, 1.0)
+    assert plan_outages(e, "a", "test", [OutageSpan(start_s=3.5, duration_s=1.0)], *late).spans_s == [(3.5, 1.0)]
+    with pytest.raises(ParamsError) as exc:
+        plan_outages(e, "a", "test", a, *late)
+    assert str(exc.value) == ("sequences.a.outages: span start_s = 3.0 s; expected >= 3.500 s: the ICP edges start "
+                              "2.500 s after the first IMU sample, and the gravity window needs their first "
+                              "pgo.init_duration = 1 s")
     plan = plan_outages(e, "c", "test", None, *args)
     assert plan == OutagePlan(auto_spans("c", *args, 2, 5.0), "auto") and len(plan.spans_s) == 2
     off = EvaluateParams(auto_outages={"spans": 0})

@@ -86,6 +86,14 @@ def plan_outages(e, key: str, role: str, explicit, t0_ns: int, lo_ns: int, hi_ns
     """One sequence's outages: its explicit spans (sequences.<key>.outages, [] for none) win; a test
     (unseen) sequence without them (explicit None) gets the evaluate params e's auto_outages rule."""
     if explicit is not None:
+        # Times count from the first IMU sample, the gravity window from where ICP edges begin too.
+        first = (lo_ns - t0_ns) * 1e-9 + init_s
+        for s in explicit:
+            if s.start_s < first - 1e-9:
+                raise ParamsError(
+                    f"sequences.{key}.outages: span start_s = {s.start_s} s; expected >= {first:.3f} s: the ICP "
+                    f"edges start {(lo_ns - t0_ns) * 1e-9:.3f} s after the first IMU sample, and the gravity "
+                    f"window needs their first pgo.init_duration = {init_s:g} s")
         return OutagePlan([(s.start_s, s.duration_s) for s in explicit], "explicit")
     if role != "test" or e.auto_outages.spans == 0:
         return OutagePlan([], "none")
