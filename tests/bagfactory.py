@@ -120,15 +120,17 @@ def header(ts, t_ns: int, frame_id: str):
     return T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
 
 
-def imu_msg(ts, t_ns: int, gyro, acc, frame_id: str = "imu"):
+def imu_msg(ts, t_ns: int, gyro, acc, frame_id: str = "imu", gyro_cov0: float = 0.0):
     T = ts.types
     v3 = T["geometry_msgs/msg/Vector3"]
+    gyro_cov = np.zeros(9)
+    gyro_cov[0] = gyro_cov0
     return T["sensor_msgs/msg/Imu"](
         header=header(ts, t_ns, frame_id),
         orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
         orientation_covariance=np.zeros(9), angular_velocity=v3(x=float(gyro[0]), y=float(gyro[1]),
                                                                 z=float(gyro[2])),
-        angular_velocity_covariance=np.zeros(9),
+        angular_velocity_covariance=gyro_cov,
         linear_acceleration=v3(x=float(acc[0]), y=float(acc[1]), z=float(acc[2])),
         linear_acceleration_covariance=np.zeros(9))
 

@@ -77,6 +77,43 @@ def test_imu_out_of_order_duplicates_and_gaps_are_repaired_and_counted(tmp_path)
     assert rep["imu_gap"]["gap_s"] == [pytest.approx(0.105)]
 
 
+def test_an_imu_stamp_off_its_clock_is_dropped_and_counted(tmp_path):
+    # An unset stamp (0) received in order: sorted in, it would start the stream 1.7e9 s early.
+    t = T0 + np.arange(120, dtype=np.int64) * 5_000_000
+    t[40] = 0
+    rec = bf.simple_recording(tmp_path, "mcap", imu_t=t, imu_vals=_static_imu(120, np.random.default_rng(5)))
+    s = extract_sequence(rec.path, bf.sequence_params(), tmp_path / "out")
+    np.testing.assert_array_equal(read_imu(tmp_path / "out").t_ns.to_numpy(), np.delete(t, 40))
+    rep = {r["kind"]: r for r in s["repairs"]}
+    assert rep["imu_stamp_off_clock_dropped"]["count"] == 1 and rep["imu_stamp_off_clock_dropped"]["times_ns"] == [0]
+    assert not any(k.startswith("imu_") and k != "imu_stamp_off_clock_dropped" for k in rep)  # no gap, no sort
+    assert s["time_span"]["imu_start_ns"] == T0
+
+
+def test_imu_stamps_that_jump_back_are_refused_not_sorted_in(tmp_path):
+    t = T0 + np.arange(120, dtype=np.int64) * 5_000_000
+    t[60:] -= 500_000_000  # a clock reset halfway: sorted, two motions would interleave
+    rec = bf.simple_recording(tmp_path, "ros1", imu_t=t, imu_vals=_static_imu(120, np.random.default_rng(6)))
+    with pytest.raises(InputError) as exc:
+        extract_sequence(rec.path, bf.sequence_params(), tmp_path / "out")
+    assert (f"topic /imu: the stamps jump back by 0.495000 s at sample 60 ({t[60]} ns, after {t[59]} ns); "
+            "expected increasing stamps, or reordering within imu.gap_warn_s = 0.05 s") in str(exc.value)
+    assert str(rec.path) in str(exc.value) and not (tmp_path / "out").exists()
+
+
+def test_imu_messages_without_rate_estimates_are_refused(tmp_path):
+    t = T0 + np.arange(120, dtype=np.int64) * 5_000_000
+    bad = int(t[50]) + 2_500_000
+    extra = [("/imu", "sensor_msgs/msg/Imu", bad,
+              lambda ts: bf.imu_msg(ts, bad, [0.0, 0.0, 0.0], [0.0, 0.0, 9.81], gyro_cov0=-1.0))]
+    rec = bf.simple_recording(tmp_path, "sqlite3", imu_t=t, imu_vals=_static_imu(120, np.random.default_rng(7)),
+                              extra=extra)
+    with pytest.raises(InputError) as exc:
+        extract_sequence(rec.path, bf.sequence_params(), tmp_path / "out")
+    assert (f"topic /imu: the message stamped {bad} ns has angular_velocity_covariance[0] = -1, which "
+            "sensor_msgs/Imu defines as 'no estimate of this field'") in str(exc.value)
+
+
 def test_extrinsic_params_forms_and_rigidity_check():
     q = Rotation.from_euler("xyz", [0.1, -0.2, 0.3]).as_quat()
     T = extrinsic_matrix([1, 2, 3, *q])

@@ -81,22 +81,52 @@ class _Repairs:
 
 
 class _ImuBuffer:
-    def __init__(self) -> None:
+    def __init__(self, where: str = "IMU") -> None:
+        self.where = where
         self.t = array("q")
+        self.bag_t = array("q")  # receive (bag) times: what an unset or reset stamp is checked against
         self.v = [array("d") for _ in range(6)]
         self.frame = ""
 
-    def add(self, msg: Any) -> None:
+    def add(self, msg: Any, bag_t_ns: int) -> None:
         if not self.frame:
             self.frame = msg.header.frame_id.lstrip("/")
-        self.t.append(stamp_ns(msg.header))
+        t = stamp_ns(msg.header)
+        # sensor_msgs/Imu: -1 in a covariance's element 0 means the field holds no estimate.
+        for field in ("angular_velocity_covariance", "linear_acceleration_covariance"):
+            cov = getattr(msg, field, None)
+            if cov is not None and len(cov) and float(cov[0]) == -1.0:
+                raise InputError(f"{self.where}: the message stamped {t} ns has {field}[0] = -1, which "
+                                 f"sensor_msgs/Imu defines as 'no estimate of this field'; expected measured "
+                                 f"rates and specific forces (is this an orientation-only topic?)")
+        self.t.append(t)
+        self.bag_t.append(int(bag_t_ns))
         w, a = msg.angular_velocity, msg.linear_acceleration
         for col, x in zip(self.v, (w.x, w.y, w.z, a.x, a.y, a.z)):
             col.append(float(x))
 
 
-def repair_imu(t_ns: np.ndarray, values: np.ndarray, gap_s: float, repairs: _Repairs):
-    """Drop non-finite samples, sort, drop duplicate stamps, report gaps. Counts go to `repairs`."""
+OFF_CLOCK_S = 1.0  # a stamp this far from its neighbours' stamp-to-receive offset is not on their clock
+_OFF_CLOCK_BLOCK = 1000  # samples per block whose median offset is the reference (clock drift is slow)
+
+
+def off_clock(t_ns: np.ndarray, bag_t_ns: np.ndarray) -> np.ndarray:
+    """Bool mask of samples whose header stamp is off the stream's clock (an unset stamp of 0, a
+    reset): stamp minus receive time more than OFF_CLOCK_S from its block's median. The median is
+    per block of samples, so a constant offset (another machine's clock) or a slow drift passes."""
+    off = np.asarray(t_ns, np.int64) - np.asarray(bag_t_ns, np.int64)
+    bad = np.zeros(len(off), dtype=bool)
+    n = _OFF_CLOCK_BLOCK
+    for a in range(0, len(off), n):
+        ref = off[max(0, min(a, len(off) - n)):a + n]  # the last, short block is judged with a full one
+        bad[a:a + n] = np.abs(off[a:a + n] - np.median(ref)) > OFF_CLOCK_S * 1e9
+    return bad
+
+
+def repair_imu(t_ns: np.ndarray, values: np.ndarray, gap_s: float, repairs: _Repairs, where: str = "IMU"):
+    """Drop non-finite samples, sort, drop duplicate stamps, report gaps. Counts go to `repairs`.
+    Stamps that jump back by more than `gap_s` are no receive-order jitter (a clock reset, two
+    streams on one topic): an InputError, since sorting them in would interleave two motions."""
     finite = np.isfinite(values).all(axis=1)
     if finite.all() and np.all(t_ns[1:] > t_ns[:-1]):
         # The usual case: nothing to repair, so no copies of an hour-long stream.
@@ -108,6 +138,14 @@ def repair_imu(t_ns: np.ndarray, values: np.ndarray, gap_s: float, repairs: _Rep
     running = np.maximum.accumulate(t_ns) if len(t_ns) else t_ns
     late = np.zeros(len(t_ns), dtype=bool)
     late[1:] = t_ns[1:] < running[:-1]
+    if late.any():
+        back = np.zeros(len(t_ns), dtype=np.int64)
+        back[1:] = running[:-1] - t_ns[1:]
+        k = int(np.argmax(back))
+        if back[k] > gap_s * 1e9:
+            raise InputError(f"{where}: the stamps jump back by {back[k] * 1e-9:.6f} s at sample {k} ({t_ns[k]} ns, "
+                             f"after {running[k - 1]} ns); expected increasing stamps, or reordering within "
+                             f"imu.gap_warn_s = {gap_s:g} s (receive-order jitter, which is sorted and counted)")
     for t in t_ns[late]:
         repairs.add("imu_out_of_order_sorted", t)
     order = np.argsort(t_ns, kind="stable")
@@ -214,17 +252,17 @@ def extract_sequence(bag: str | Path, seq: SequenceParams, out_dir: str | Path, 
         with atomic_dir(out_dir) as tmp:
             writer = ScanWriter(tmp)
             sink = ScanSink(writer, seq.lidar, bag, key, repairs)
-            imu = _ImuBuffer()
+            imu = _ImuBuffer(f"recording {bag}, topic {seq.imu.topic}")
             tf_edges: list = []
             gt_rows: list = []
             total = sum(int(c.msgcount) for c in conns)
-            for done, (conn, _, msg) in enumerate(iter_messages(reader, bag, conns), 1):
+            for done, (conn, bag_t, msg) in enumerate(iter_messages(reader, bag, conns), 1):
                 if progress is not None and (done % 100 == 0 or done == total):
                     progress(done, total)
                 if conn.id in lidar_ids:
                     sink.add(msg)
                 elif conn.id in imu_ids:
-                    imu.add(msg)
+                    imu.add(msg, bag_t)
                 elif conn.id in tf_ids:
                     tf_edges += _tf_edges(msg)
                 else:
@@ -287,11 +325,19 @@ def _imu_table(imu: _ImuBuffer, seq: SequenceParams, repairs: _Repairs):
     t = np.frombuffer(imu.t, dtype=np.int64).copy()
     vals = np.stack([np.frombuffer(c, dtype=np.float64) for c in imu.v], axis=1)
     imu.v = []  # the packed buffers are copied into `vals`: free them before any repair copies
+    bad = off_clock(t, np.frombuffer(imu.bag_t, dtype=np.int64))
+    if bad.any():
+        for t_bad in t[bad]:
+            repairs.add("imu_stamp_off_clock_dropped", t_bad)
+        log.warning("%s: %d IMU sample(s) stamped more than %g s off the stream's stamp-to-receive offset "
+                    "(an unset or reset stamp; the first at %d ns) dropped", imu.where, int(bad.sum()), OFF_CLOCK_S,
+                    int(t[bad][0]))
+        t, vals = t[~bad], vals[~bad]
     if seq.imu.gyro_unit == "deg/s":
         vals[:, :3] = np.deg2rad(vals[:, :3])
     if seq.imu.accel_unit == "g":
         vals[:, 3:] *= STANDARD_GRAVITY
-    return repair_imu(t, vals, seq.imu.gap_warn_s, repairs)
+    return repair_imu(t, vals, seq.imu.gap_warn_s, repairs, imu.where)
 
 
 def _extrinsic(seq: SequenceParams, key: str, bag: Path, edges: list, imu_frame: str, lidar_frame: str):
