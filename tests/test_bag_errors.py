@@ -61,9 +61,21 @@ def test_missing_recording_names_the_path(tmp_path):
     with pytest.raises(InputError, match=r"recording .*nope.bag does not exist .*root and .bag"):
         extract_sequence(tmp_path / "nope.bag", bf.sequence_params(), tmp_path / "out")
     (tmp_path / "empty").mkdir()
-    with pytest.raises(InputError, match="neither a ROS2 metadata.yaml nor ROS1 .bag files"):
+    with pytest.raises(InputError, match="neither a ROS2 metadata.yaml, ROS1 .bag files nor a single .mcap / .db3"):
         extract_sequence(tmp_path / "empty", bf.sequence_params(), tmp_path / "out")
     _nothing_left(tmp_path, tmp_path / "out")
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "sqlite3"])
+def test_a_ros2_storage_file_without_its_metadata_is_read(tmp_path, fmt):
+    rec = bf.simple_recording(tmp_path / "rec", fmt)
+    whole = extract_sequence(rec.path, bf.sequence_params(), tmp_path / "a")
+    (rec.path / "metadata.yaml").unlink()  # copied off a robot without it
+    bare = extract_sequence(rec.path, bf.sequence_params(), tmp_path / "b")
+    assert (bare["lidar"]["scans_kept"], bare["imu"]["samples_kept"]) == (whole["lidar"]["scans_kept"],
+                                                                          whole["imu"]["samples_kept"]) != (0, 0)
+    for name in ("points.parquet", "imu.parquet", "scans.parquet"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
 
 
 def _damaged_copy(rec, tmp_path, mode):

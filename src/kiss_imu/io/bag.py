@@ -43,9 +43,14 @@ def bag_paths(path: str | Path) -> list[Path]:
     parts = sorted(p for p in path.iterdir() if p.suffix == ".bag")
     if parts:
         return parts
+    # A ROS2 storage file copied without its metadata.yaml: rosbags opens the file itself. Only
+    # one, since without the metadata the order of several split files is not known.
+    storage = sorted(p for p in path.iterdir() if p.is_file() and p.suffix in (".mcap", ".db3"))
+    if len(storage) == 1:
+        return storage
     found = sorted(p.name for p in path.iterdir())[:20]
-    raise InputError(f"recording {path} is a directory with neither a ROS2 metadata.yaml nor ROS1 "
-                     f".bag files; it holds {found}")
+    raise InputError(f"recording {path} is a directory with neither a ROS2 metadata.yaml, ROS1 .bag files nor "
+                     f"a single .mcap / .db3 file; it holds {found}")
 
 
 @contextlib.contextmanager
