@@ -368,42 +368,38 @@ def _pose_errors(e):
     return PoseErrors(t, np.asarray(e, float), len(e), len(e), t)
 
 
-def test_paired_ttest_on_block_means_matches_textbook_formula():
+def test_paired_ttest_on_batch_means_matches_textbook_formula():
     rng = np.random.default_rng(5)
-    n = 600
+    n = 601  # not a multiple of the batch count: every pose still counts
     common = rng.normal(0, 0.1, n).cumsum()  # both variants share a drifting error
     a = common + rng.normal(0.02, 0.05, n)  # a is 2 cm worse, with white noise
     b = common + rng.normal(0.0, 0.05, n)
     t = paired_ttest({"a": _pose_errors(a), "b": _pose_errors(b)}, "a", "b")
     d = a - b
-    x = d - d.mean()  # autocorrelation by its definition, O(n^2): an independent implementation
-    acf = np.array([(x[: n - k] * x[k:]).sum() for k in range(n)])
-    L = int(np.flatnonzero(acf <= 0)[0])
-    k = n // L
-    m = d[: k * L].reshape(k, L).mean(1)
-    tstat = m.mean() / (m.std(ddof=1) / np.sqrt(k))
-    assert (t.block, t.blocks, t.n) == (L, k, n) and L < 5  # white differences: short correlation
+    m = np.array([d[:201].mean(), d[201:401].mean(), d[401:].mean()])  # 3 consecutive batches, by hand
+    tstat = m.mean() / (m.std(ddof=1) / np.sqrt(3))
+    assert (t.block, t.blocks, t.n) == (200, 3, n)
     assert t.mean_diff == pytest.approx(d.mean(), rel=1e-12)
-    assert t.p_value == pytest.approx(2 * stats.t.sf(abs(tstat), k - 1), rel=1e-9)
-    assert t.p_value < 1e-6
+    assert t.p_value == pytest.approx(2 * stats.t.sf(abs(tstat), 2), rel=1e-9)
+    assert t.p_value < 0.01
 
 
-def test_paired_ttest_keeps_its_level_on_autocorrelated_differences():
-    """Zero-mean AR(1) differences (phi 0.95, as APE along a trajectory): a per-pose ttest_rel
-    rejects most of the time at 5 %; the block test about as often as it should."""
+@pytest.mark.parametrize("phi, level", [(0.9, 0.085), (0.95, 0.09)])
+def test_paired_ttest_keeps_its_level_on_autocorrelated_differences(phi, level):
+    """Zero-mean AR(1) differences at the report's 400 poses (APE along a trajectory): a per-pose
+    ttest_rel rejects most of the time at 5 %; the batch test about as often as it should. (Batches
+    one correlation length long, read from the same data, rejected 12 % at phi 0.95.)"""
+    from scipy.signal import lfilter
     rng = np.random.default_rng(6)
-    n, trials, rej_block, rej_pose = 1500, 300, 0, 0
+    n, trials, rej_batch, rej_pose = 400, 400, 0, 0
     for _ in range(trials):
-        e = np.zeros(n)
-        w = rng.normal(0, 0.01, n)
-        for i in range(1, n):
-            e[i] = 0.95 * e[i - 1] + w[i]
+        e = lfilter([1.0], [1.0, -phi], rng.normal(0, 0.01, n))
         base = rng.normal(1.0, 0.1, n)
         t = paired_ttest({"a": _pose_errors(base + e), "b": _pose_errors(base)}, "a", "b")
-        rej_block += bool(t.p_value < 0.05)
+        rej_batch += bool(t.p_value < 0.05)
         rej_pose += bool(stats.ttest_rel(base + e, base).pvalue < 0.05)
     assert rej_pose / trials > 0.5
-    assert rej_block / trials < 0.12
+    assert rej_batch / trials < level
 
 
 def test_label_errors_recover_the_known_offset(synthetic):

@@ -45,49 +45,38 @@ class PairedTest:
     a: str
     b: str
     n: int  # poses both variants have
-    mean_diff: float  # mean(err_a - err_b)
-    p_value: float  # t-test on block means; NaN with fewer than MIN_BLOCKS blocks
-    block: int = 1  # poses per block: the difference's correlation length
+    mean_diff: float  # mean(err_a - err_b), over every pose the test covers (all n)
+    p_value: float  # t-test on the BATCHES batch means; NaN with fewer than 3 common poses
+    block: int = 1  # poses per batch (the shortest; batches differ by at most one)
     blocks: int = 0
 
 
-MIN_BLOCKS = 3
-
-
-def correlation_length(d: np.ndarray) -> int:
-    """Lags until the sample autocorrelation of d first drops to zero or below (at least 1):
-    APE differences along a trajectory drift, so neighbouring poses are far from independent."""
-    x = np.asarray(d, np.float64) - np.mean(d)
-    n = len(x)
-    if n < 2 or not np.any(x):
-        return 1
-    f = np.fft.rfft(x, 2 * n)
-    acf = np.fft.irfft(f * np.conj(f))[:n]
-    below = np.flatnonzero(acf <= 0)
-    return int(below[0]) if len(below) else n
+BATCHES = 3
 
 
 def paired_ttest(errors: dict[str, PoseErrors], a: str, b: str) -> PairedTest | None:
     """Paired test of the APE of poses both variants have (paired by time) that respects their
-    autocorrelation: the differences are averaged over consecutive blocks of one correlation
-    length, and the block means, about independent, get a one-sample t-test (scipy). A per-pose
-    ttest_rel treated thousands of correlated poses as independent (p ~ 1e-160)."""
+    autocorrelation: the differences are averaged over BATCHES consecutive batches that cover
+    every pose, and the batch means get a one-sample t-test (scipy, BATCHES - 1 degrees of freedom).
+
+    The batch count is fixed in advance. Choosing the batch length from the same data's
+    autocorrelation (as before 2026-12-24) made the less correlated-looking series get more
+    blocks and smaller p: at 400 poses it rejected a true null 12-28 % of the time at 5 %. Three
+    fixed batches: 4.9 / 5.3 / 10 % for AR(1) differences with phi 0.9 / 0.95 / 0.99 (the real
+    data look like 0.99: APE differences drift), tests/test_report.py. A per-pose ttest_rel treated
+    thousands of correlated poses as independent (p ~ 1e-160)."""
     if a not in errors or b not in errors:
         return None
     ea, eb = errors[a], errors[b]
     common, ia, ib = np.intersect1d(ea.t_ns, eb.t_ns, return_indices=True)
-    if len(common) < 3:
+    if len(common) < BATCHES:
         return PairedTest(a, b, len(common), float("nan"), float("nan"))
     d = ea.errors[ia] - eb.errors[ib]
     if np.allclose(d, 0.0, atol=1e-15):
-        return PairedTest(a, b, len(common), 0.0, 1.0, 1, len(common))
-    L = correlation_length(d)
-    k = len(d) // L
-    if k < MIN_BLOCKS:
-        return PairedTest(a, b, len(common), float(d.mean()), float("nan"), L, k)
-    means = d[: k * L].reshape(k, L).mean(axis=1)
+        return PairedTest(a, b, len(common), 0.0, 1.0, len(d) // BATCHES, BATCHES)
+    means = np.array([part.mean() for part in np.array_split(d, BATCHES)])
     res = stats.ttest_1samp(means, 0.0)
-    return PairedTest(a, b, len(common), float(d.mean()), float(res.pvalue), L, k)
+    return PairedTest(a, b, len(common), float(d.mean()), float(res.pvalue), len(d) // BATCHES, BATCHES)
 
 
 def holm_adjust(p_values) -> np.ndarray:

@@ -17,7 +17,7 @@ import numpy as np
 from kiss_imu.config.evaluate import ReportParams
 from kiss_imu.eval.metrics import aligned_positions
 from kiss_imu.report import svg
-from kiss_imu.report.analysis import (MIN_BLOCKS, PAPER_NAMES, REFERENCE, check_claims, holm_adjust, metric,
+from kiss_imu.report.analysis import (BATCHES, PAPER_NAMES, REFERENCE, check_claims, holm_adjust, metric,
                                       outage_metric, paired_ttest, per_pose_ape)
 from kiss_imu.report.biases import bias_rows, bias_section
 from kiss_imu.report.guard import guard
@@ -253,10 +253,12 @@ def sequence_section(s: SequenceInputs, variants: list[str], params: ReportParam
                     f"p, Holm over the report's {m} tests", f"Holm p < {params.significance}"], rows) if rows else \
             '<p class="note">no variant pair of ttest_pairs is present</p>'
         if rows:
-            tt += ('<p class="note">Blocks are one correlation length of the APE difference (its autocorrelation'
-                   f's first zero); p is empty with fewer than {MIN_BLOCKS} blocks: the difference drifts too slowly '
-                   'for this sequence alone to test it. Significance reads the Holm-adjusted p: with this many '
-                   'tests an unadjusted level would find differences by chance alone.</p>')
+            tt += (f'<p class="note">The poses are cut into {BATCHES} consecutive batches (a count fixed in advance, '
+                   'not read from the data), and their mean APE differences are t-tested: neighbouring poses are far '
+                   'from independent. The test holds its 5 % level for short correlations and rejects a true null '
+                   'about 10 % of the time when the difference drifts as slowly as it does along these '
+                   'trajectories (docs/report.md). Significance reads the Holm-adjusted p: with this many tests an '
+                   'unadjusted level would find differences by chance alone.</p>')
         return fig + tt
     figs.append(guard(f"APE box plot of {s.key}", box))
     parts.append('<div class="figures">' + "".join(figs) + "</div>")
