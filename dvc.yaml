@@ -8,8 +8,12 @@ stages:
       cmd: python stages/simulate.py ${key}
       deps:
         - stages/simulate.py
+        - stages/_stage.py  # every stage: how it runs and writes (tests/test_dvc_lock.py checks imports)
+        - stages/layout.py
         - src/kiss_imu/config/sim.py  # the defaults of the params it reads
         - src/kiss_imu/sim
+        - src/kiss_imu/io
+        - src/kiss_imu/information
       params:
         - simulation.sequences.${key}
         - simulation.scenes.${item.scene}
@@ -25,8 +29,11 @@ stages:
       cmd: python stages/extract.py ${key}
       deps:
         - stages/extract.py
+        - stages/_stage.py
+        - stages/layout.py
         - src/kiss_imu/config/sequence.py  # the defaults of the params it reads
         - src/kiss_imu/io
+        - src/kiss_imu/information
         - ${item.root}
       params:
         - sequences.${key}
@@ -39,7 +46,11 @@ stages:
       cmd: python stages/icp.py ${key}
       deps:
         - stages/icp.py
+        - stages/_stage.py
+        - stages/layout.py
         - src/kiss_imu/config/icp.py  # the defaults of the params it reads
+        - src/kiss_imu/lie.py
+        - src/kiss_imu/io
         - src/kiss_imu/lidar
         - src/kiss_imu/information
         - data/extract/${item.dataset}/${item.role}/${key}
@@ -56,9 +67,11 @@ stages:
       deps:
         - stages/pgo.py
         - stages/_stage.py  # its imu_noise: the dataset's noise model
+        - stages/layout.py
         - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
         - src/kiss_imu/config/pgo.py
         - src/kiss_imu/lie.py
+        - src/kiss_imu/io
         - src/kiss_imu/imu
         - src/kiss_imu/graph
         - src/kiss_imu/information
@@ -77,10 +90,12 @@ stages:
       deps:
         - stages/refine.py
         - stages/_stage.py  # its imu_noise: the dataset's noise model
+        - stages/layout.py
         - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
         - src/kiss_imu/config/icp.py
         - src/kiss_imu/config/pgo.py
         - src/kiss_imu/lie.py
+        - src/kiss_imu/io
         - src/kiss_imu/lidar
         - src/kiss_imu/imu
         - src/kiss_imu/graph
@@ -104,11 +119,16 @@ stages:
       cmd: python stages/select_labels.py ${key}
       deps:
         - stages/select_labels.py
+        - stages/_stage.py
+        - stages/layout.py
         - src/kiss_imu/config/icp.py  # the defaults of the params it reads
         - src/kiss_imu/config/labels.py
         - src/kiss_imu/labels
         - src/kiss_imu/lidar
         - src/kiss_imu/graph
+        - src/kiss_imu/imu
+        - src/kiss_imu/information
+        - src/kiss_imu/io
         - src/kiss_imu/lie.py
         - data/extract/${item.dataset}/${item.role}/${key}
         - data/refine/icp/${item.dataset}/${item.role}/${key}.parquet
@@ -125,8 +145,12 @@ stages:
       cmd: python stages/gmm.py ${key}
       deps:
         - stages/gmm.py
+        - stages/_stage.py
+        - stages/layout.py
         - src/kiss_imu/config/gmm.py  # the defaults of the params it reads
         - src/kiss_imu/motion
+        - src/kiss_imu/io
+        - src/kiss_imu/information
         - data/extract/${key}/train
       params:
         - gmm
@@ -139,8 +163,12 @@ stages:
       cmd: python stages/motion.py ${key}
       deps:
         - stages/motion.py
+        - stages/_stage.py
+        - stages/layout.py
         - src/kiss_imu/config/gmm.py  # the defaults of the params it reads
         - src/kiss_imu/motion
+        - src/kiss_imu/io
+        - src/kiss_imu/information
         - data/extract/${key}
         - data/gmm/${key}
       params:
@@ -156,6 +184,7 @@ stages:
     deps:
       - stages/train.py
       - stages/_stage.py  # its imu_noise: the dataset's noise model
+      - stages/layout.py
       - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
       - src/kiss_imu/config/icp.py
       - src/kiss_imu/config/labels.py
@@ -167,6 +196,10 @@ stages:
       - src/kiss_imu/information
       - src/kiss_imu/model
       - src/kiss_imu/train
+      - src/kiss_imu/motion  # the GMM window weights
+      - src/kiss_imu/labels  # the label refresh
+      - src/kiss_imu/lidar
+      - src/kiss_imu/io
       - data/extract/${item.dataset}/train
       - data/refine/icp/${item.dataset}/train
       - data/refine/pgo/${item.dataset}/train
@@ -194,6 +227,7 @@ stages:
       deps:
         - stages/evaluate.py
         - stages/_stage.py  # its imu_noise: the dataset's noise model
+        - stages/layout.py
         - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
         - src/kiss_imu/config/evaluate.py
         - src/kiss_imu/config/params.py
@@ -205,6 +239,8 @@ stages:
         - src/kiss_imu/imu
         - src/kiss_imu/information
         - src/kiss_imu/model
+        - src/kiss_imu/io  # the TUM trajectories it writes and reads
+        - src/kiss_imu/lie.py
         - models/${item.dataset}
         - data/extract/${item.dataset}/${item.role}/${key}
         - data/refine/icp/${item.dataset}/${item.role}/${key}.parquet
@@ -224,6 +260,8 @@ stages:
     cmd: python stages/report.py
     deps:
       - stages/report.py
+      - stages/_stage.py
+      - stages/layout.py
       - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
       - src/kiss_imu/config/evaluate.py
       - src/kiss_imu/config/labels.py
@@ -231,6 +269,13 @@ stages:
       - src/kiss_imu/config/sequence.py
       - src/kiss_imu/report
       - src/kiss_imu/eval
+      - src/kiss_imu/labels  # label_errors.csv and the label tables
+      - src/kiss_imu/io  # every trajectory and ground-truth read
+      - src/kiss_imu/lie.py
+      - src/kiss_imu/graph  # imported with the information table (what a change there may alter)
+      - src/kiss_imu/imu
+      - src/kiss_imu/information
+      - src/kiss_imu/lidar
       - data/eval
       - data/extract  # the simulator's true biases (bias_truth.parquet)
       - data/gmm

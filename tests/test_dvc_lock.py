@@ -6,6 +6,7 @@ the pipeline, but what a lock can fall behind on cheaply is checked here: the st
 commands, dependency and output paths, and every params value it recorded.
 """
 
+import ast
 from pathlib import Path
 
 import pytest
@@ -149,3 +150,54 @@ def test_a_stage_depends_on_the_code_that_gives_its_params_their_defaults(graph)
     for name, st in stages.items():
         need = {modules[p.split(".")[0]] for p in st["params"] if p.split(".")[0] in modules}
         assert need <= set(st["deps"]), (name, sorted(need - set(st["deps"])))
+
+
+def _imported_files(script: Path) -> set[str]:
+    """Project files a stage script runs: its `kiss_imu` and stage-module imports, function-local ones
+    included, followed transitively (package `__init__`s with them). Not followed into config/ and
+    errors.py: validation and defaults, where a stage's params are tracked by `params:` and their
+    defaults by the test above."""
+    src, stages_dir = ROOT / "src", ROOT / "stages"
+
+    def files(name: str) -> list[Path]:
+        parts = name.split(".")
+        base = src if parts[0] == "kiss_imu" else stages_dir
+        found = []
+        for k in range(1, len(parts) + 1):  # every package on the way runs its __init__
+            stem = base.joinpath(*parts[:k])
+            for f in (stem / "__init__.py", stem.with_suffix(".py")):
+                if f.is_file():
+                    found.append(f)
+        return found
+
+    seen: set[str] = set()
+    todo = [script]
+    while todo:
+        f = todo.pop()
+        rel = f.relative_to(ROOT).as_posix()
+        if rel in seen or rel.startswith("src/kiss_imu/config/") or rel == "src/kiss_imu/errors.py":
+            continue
+        seen.add(rel)
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            else:
+                continue
+            for name in names:
+                if name.split(".")[0] == "kiss_imu" or (stages_dir / f"{name.split('.')[0]}.py").is_file():
+                    todo += files(name)
+    return seen - {"src/kiss_imu/__init__.py"}
+
+
+def test_every_stage_depends_on_the_project_code_it_runs(graph):
+    """A stage whose deps miss a module it imports keeps its cached outputs when that code changes:
+    `dvc status` clean over stale artifacts (the report stage read labels/metrics.py and io/tum.py
+    without depending on them, a review found)."""
+    _, stages = graph
+    for name, st in stages.items():
+        script = ROOT / next(w for w in st["cmd"].split() if w.startswith("stages/"))
+        covered = lambda rel: any(rel == d or rel.startswith(d.rstrip("/") + "/") for d in st["deps"])  # noqa: E731
+        missing = sorted(f for f in _imported_files(script) if not covered(f))
+        assert not missing, (name, missing)
