@@ -157,13 +157,13 @@ def pose_msg(ts, t_ns: int, p, q, frame_id: str = "world"):
     return T["geometry_msgs/msg/PoseStamped"](header=header(ts, t_ns, frame_id), pose=pose)
 
 
-def odom_msg(ts, t_ns: int, p, q, frame_id: str = "world"):
+def odom_msg(ts, t_ns: int, p, q, frame_id: str = "world", child: str = "base"):
     T = ts.types
     ps = pose_msg(ts, t_ns, p, q, frame_id)
     twist = T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
                                          angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0))
     return T["nav_msgs/msg/Odometry"](
-        header=ps.header, child_frame_id="base",
+        header=ps.header, child_frame_id=child,
         pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=ps.pose, covariance=np.zeros(36)),
         twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36)))
 

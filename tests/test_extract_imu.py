@@ -228,6 +228,27 @@ def test_ground_truth_pose_topic(tmp_path, fmt, msgtype):
     _check_gt(tmp_path / "out", t, xyz, R)
 
 
+@pytest.mark.parametrize("declared, child, ok", [("imu", "lidar", False), ("lidar", "imu", False),
+                                                  ("imu", "imu", True), ("lidar", "lidar", True)])
+def test_an_odometry_ground_truth_of_the_other_sensor_is_refused(tmp_path, declared, child, ok):
+    t, xyz, R = _gt_truth()
+    q = R.as_quat()
+    extra = [("/gt", "nav_msgs/msg/Odometry", int(ti),
+              (lambda ti, p, qq: (lambda ts: bf.odom_msg(ts, int(ti), p, qq, child=child)))(ti, p, qq))
+             for ti, p, qq in zip(t, xyz, q)]
+    rec = bf.simple_recording(tmp_path, "mcap", t0_ns=T0, extra=extra)
+    p = bf.sequence_params(ground_truth={"format": "topic", "topic": "/gt", "frame": declared})
+    if ok:
+        assert extract_sequence(rec.path, p, tmp_path / "out")["ground_truth"]["poses"] == len(t)
+        return
+    with pytest.raises(InputError) as exc:
+        extract_sequence(rec.path, p, tmp_path / "out", key="k")
+    right = "lidar" if declared == "imu" else "imu"
+    assert (f"ground-truth topic /gt gives poses of frame {child!r} (its child_frame_id)" in str(exc.value)
+            and f"but sequences.k.ground_truth.frame = {declared!r}; expected frame: {right}" in str(exc.value))
+    assert not (tmp_path / "out").exists()
+
+
 def test_csv_missing_column_names_file_and_columns(tmp_path):
     (tmp_path / "gt.csv").write_text("time,x,y,z,qx,qy,qz,qw\n1.0,0,0,0,0,0,0,1\n")
     rec = bf.simple_recording(tmp_path, "ros1")

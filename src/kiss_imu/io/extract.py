@@ -255,6 +255,7 @@ def extract_sequence(bag: str | Path, seq: SequenceParams, out_dir: str | Path, 
             imu = _ImuBuffer(f"recording {bag}, topic {seq.imu.topic}")
             tf_edges: list = []
             gt_rows: list = []
+            gt_child = ""  # an Odometry's child_frame_id: which frame its poses are of
             total = sum(int(c.msgcount) for c in conns)
             for done, (conn, bag_t, msg) in enumerate(iter_messages(reader, bag, conns), 1):
                 if progress is not None and (done % 100 == 0 or done == total):
@@ -267,6 +268,7 @@ def extract_sequence(bag: str | Path, seq: SequenceParams, out_dir: str | Path, 
                     tf_edges += _tf_edges(msg)
                 else:
                     gt_rows.append(pose_from_msg(msg))
+                    gt_child = gt_child or str(getattr(msg, "child_frame_id", "")).lstrip("/")
             sink.finish()
             if writer.n == 0:
                 raise InputError(f"recording {bag}, topic {seq.lidar.topic}: no scan kept out of "
@@ -290,6 +292,7 @@ def extract_sequence(bag: str | Path, seq: SequenceParams, out_dir: str | Path, 
             T, source = _extrinsic(seq, key, bag, tf_edges, imu.frame, sink.frame)
             n_gt = 0
             if gt is not None:
+                _check_gt_frame(gt, gt_child, imu.frame, sink.frame, bag, key)
                 n_gt = _write_gt(gt, gt_rows, root, T, tmp, repairs, bag)
             n_bias = write_bias_truth(root, tmp)  # simulator recordings only
             scans = _scan_index_summary(writer)
@@ -350,6 +353,19 @@ def _extrinsic(seq: SequenceParams, key: str, bag: Path, edges: list, imu_frame:
                          f"frame {lidar_frame!r}; frames found: {frames}; set sequences.{key}.extrinsic."
                          f"T_imu_lidar and from_tf_static: false")
     return T, "tf_static"
+
+
+def _check_gt_frame(gt: Any, child: str, imu_frame: str, lidar_frame: str, bag: Path, key: str) -> None:
+    """An Odometry ground truth names the frame its poses are of (child_frame_id). Where that is the
+    other sensor's frame, `ground_truth.frame` is wrong: mapped as the declared one, every pose would
+    be off by the extrinsic (0.3 m and 90 deg in the review's recording)."""
+    other = {"imu": lidar_frame, "lidar": imu_frame}[gt.frame]
+    own = {"imu": imu_frame, "lidar": lidar_frame}[gt.frame]
+    if child and other and child == other and child != own:
+        right = "lidar" if gt.frame == "imu" else "imu"
+        raise InputError(f"recording {bag}: ground-truth topic {gt.topic} gives poses of frame {child!r} (its "
+                         f"child_frame_id), the {right.upper() if right == 'imu' else 'LiDAR'}'s frame, but "
+                         f"sequences.{key}.ground_truth.frame = {gt.frame!r}; expected frame: {right}")
 
 
 def _write_gt(gt: Any, rows: list, root: Path, T: np.ndarray, out: Path, repairs: _Repairs, bag: Path) -> int:
