@@ -94,6 +94,35 @@ def test_velodyne_stamp_conventions(tmp_path, stamp_mode):
         assert np.abs(got - sweep.t_ns[sweep.keep] - shift).max() < 1000
 
 
+def test_end_stamped_positive_offsets_keep_their_times_when_a_sweeps_tail_has_no_returns(tmp_path):
+    """A driver that drops no-return points sends a sweep that ends on open sky without its last
+    points: its own latest offset is short of the sweep, which shifted all its point times later by
+    the missing part (25 ms here). The topic's recent sweeps give the length instead."""
+    fmt, t0 = "ros1", 1_700_000_000_123_456_789
+    ts, rng = bf.typestore(fmt), np.random.default_rng(3)
+    imu_t = t0 + np.arange(0, 7 * bf.SWEEP_NS, 5_000_000, dtype=np.int64)
+    msgs = [("/imu", "sensor_msgs/msg/Imu", int(t), bf.imu_msg(ts, int(t), [0.0, 0.0, 0.0], [0.0, 0.0, 9.81]))
+            for t in imu_t]
+    sweeps = []
+    for k in range(6):
+        sw = bf.make_sweep(rng, t0 + k * bf.SWEEP_NS, nan_fraction=0.0)
+        if k == 3:  # the last quarter of the sweep saw nothing
+            m = sw.t_ns - sw.stamp_ns < 3 * bf.SWEEP_NS // 4
+            sw = bf.Sweep(sw.stamp_ns, sw.xyz[m], sw.t_ns[m], sw.ring[m], sw.intensity[m])
+        sweeps.append(sw)
+        msgs.append(("/points", "sensor_msgs/msg/PointCloud2", sw.stamp_ns + bf.SWEEP_NS,
+                     bf.cloud_msg(ts, sw, "velodyne", "end_positive", organised=False)))
+    msgs.sort(key=lambda m: m[2])
+    path = bf.write_bag(bf.bag_path(tmp_path, fmt), fmt, msgs)
+    extract_sequence(path, bf.sequence_params("velodyne", stamp="end"), tmp_path / "out")
+    reader = ScanReader(tmp_path / "out")
+    assert reader.n == 6
+    for (i, xyz, dt_s), sweep in zip(reader, sweeps):
+        got = reader.index.t_start_ns[i] + np.rint(dt_s * 1e9).astype(np.int64)
+        # every sweep, the short one too, one firing step late (see the test above), within float32
+        assert np.abs(got - sweep.t_ns - bf.SWEEP_NS // 64).max() < 1000, i
+
+
 def test_big_endian_and_row_padded_clouds(tmp_path):
     rec = bf.simple_recording(tmp_path, "mcap", "ouster", big_endian=True, row_pad=24)
     extract_sequence(rec.path, bf.sequence_params("ouster"), tmp_path / "out")

@@ -9,6 +9,7 @@ scan back lets the next stamp show which of the two is wrong.
 from __future__ import annotations
 
 import logging
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,7 @@ OPTIONAL_FIELDS = ("ring", "intensity")  # written when the first cloud has them
 MAX_DROPPED_SHARE = 0.1
 MAX_DROPPED_GLITCHES = 3
 FLAT_SPAN_SHARE = 0.01  # sweeps spanning under this share of the scan period are not deskewable
+SWEEP_WINDOW = 51  # messages whose median latest offset is an end-stamped sweep's length
 
 
 def stamp_ns(header: Any) -> int:
@@ -44,6 +46,9 @@ class ScanSink:
         self.n_dropped_order = 0
         self.last_written: int | None = None
         self.pending: tuple[int, DecodedCloud] | None = None
+        # End-stamped positive offsets: the latest offsets of recent messages, whose median is the
+        # sweep's length (a message that lost its last points to open sky reads short).
+        self.recent_last: deque[int] = deque(maxlen=SWEEP_WINDOW)
 
     def _where(self, stamp: int | None = None) -> str:
         at = f", cloud at {stamp} ns" if stamp is not None else ""
@@ -71,9 +76,12 @@ class ScanSink:
             self._drop_out_of_order(stamp)
             return
         try:
-            cloud = decode_cloud(msg, self.layout, stamp, self.lidar.drop_zero_points)
+            sweep = int(np.median(self.recent_last)) if self.recent_last else None
+            cloud = decode_cloud(msg, self.layout, stamp, self.lidar.drop_zero_points, sweep)
         except InputError as exc:
             raise InputError(f"{self._where(stamp)}: {exc}") from None
+        if cloud.last_offset_ns > 0 and self.layout.stamp == "end":
+            self.recent_last.append(cloud.last_offset_ns)
         if cloud.n_nonfinite:
             self.repairs.add("nonfinite_points_dropped", stamp, cloud.n_nonfinite)
         if cloud.n_zero:
