@@ -49,7 +49,7 @@ class DecodedCloud:
     intensity: np.ndarray | None   # (N,) float32
     n_nonfinite: int = 0           # points dropped for NaN/inf coordinates or times
     n_zero: int = 0                # points dropped at exactly (0, 0, 0)
-    last_offset_ns: int = 0        # latest relative point time in the message (end-stamped positive offsets)
+    last_offset_ns: int = 0        # latest offset of an end-stamped sweep with positive offsets, else 0
 
 
 def cloud_dtype(fields: Any, point_step: int, is_bigendian: bool) -> np.dtype:
@@ -150,13 +150,24 @@ def _to_ns(values: np.ndarray, unit_ns: int) -> np.ndarray:
     return out
 
 
-def last_offset_ns(values: np.ndarray | None, layout: TimeLayout) -> int:
-    """The latest relative point time of a message (0 for other layouts or none)."""
-    if layout.reference != "relative" or values is None or not len(values):
-        return 0
+def _times(values: np.ndarray | None, stamp_ns: int, layout: TimeLayout, n: int,
+           sweep_ns: int | None) -> tuple[np.ndarray, int]:
+    """(absolute point times, the message's latest relative offset where the stamp is its end, else 0)."""
+    if layout.reference == "none" or values is None:
+        return np.full(n, stamp_ns, dtype=np.int64), 0
     t = _to_ns(values, layout.unit_ns)
-    finite = t[np.isfinite(values)] if values.dtype.kind == "f" else t
-    return int(finite.max()) if finite.size else 0
+    if layout.reference == "absolute":
+        return t, 0
+    if layout.stamp == "end":
+        finite = t[np.isfinite(values)] if values.dtype.kind == "f" else t
+        last = int(finite.max()) if finite.size else 0
+        # Offsets <= 0 count back from the stamp (Velodyne); positive offsets count from a
+        # sweep start that the stamp follows by the sweep's length. A driver that drops the points
+        # without a return leaves a message whose own latest offset falls short of that length
+        # when the sweep ends on open sky: its own maximum would shift every point time.
+        if last > 0:
+            return stamp_ns + t - (last if sweep_ns is None else max(sweep_ns, last)), last
+    return stamp_ns + t, 0
 
 
 def point_times_ns(values: np.ndarray | None, stamp_ns: int, layout: TimeLayout, n: int,
@@ -165,20 +176,7 @@ def point_times_ns(values: np.ndarray | None, stamp_ns: int, layout: TimeLayout,
 
     sweep_ns: for end-stamped positive offsets, the sweep's length on this topic (the caller's
     median over recent messages); None takes this message's latest offset."""
-    if layout.reference == "none" or values is None:
-        return np.full(n, stamp_ns, dtype=np.int64)
-    t = _to_ns(values, layout.unit_ns)
-    if layout.reference == "absolute":
-        return t
-    if layout.stamp == "end":
-        last = last_offset_ns(values, layout)
-        # Offsets <= 0 count back from the stamp (Velodyne); positive offsets count from a
-        # sweep start that the stamp follows by the sweep's length. A driver that drops the points
-        # without a return leaves a message whose own latest offset falls short of that length
-        # when the sweep ends on open sky: its own maximum would shift every point time.
-        if last > 0:
-            return stamp_ns + t - (last if sweep_ns is None else max(sweep_ns, last))
-    return stamp_ns + t
+    return _times(values, stamp_ns, layout, n, sweep_ns)[0]
 
 
 def _ring(values: np.ndarray) -> np.ndarray:
@@ -209,7 +207,7 @@ def decode_cloud(msg: Any, layout: TimeLayout, stamp_ns: int, drop_zero: bool = 
     raw_t = arr[layout.field] if layout.field is not None else None
     if raw_t is not None and raw_t.ndim > 1:
         raise InputError(f"time field {layout.field!r} has count > 1; expected one value per point")
-    t_ns = point_times_ns(raw_t, stamp_ns, layout, len(arr), sweep_ns)
+    t_ns, last = _times(raw_t, stamp_ns, layout, len(arr), sweep_ns)
     keep = np.isfinite(xyz64).all(axis=1)
     if raw_t is not None and raw_t.dtype.kind == "f":
         keep &= np.isfinite(raw_t)
@@ -225,5 +223,4 @@ def decode_cloud(msg: Any, layout: TimeLayout, stamp_ns: int, drop_zero: bool = 
     ring = _ring(arr["ring"][keep]) if "ring" in names else None
     intensity = arr["intensity"][keep].astype(np.float32) if "intensity" in names else None
     return DecodedCloud(xyz=xyz64[keep].astype(np.float32), t_ns=t_ns[keep], ring=ring,
-                        intensity=intensity, n_nonfinite=n_nonfinite, n_zero=n_zero,
-                        last_offset_ns=last_offset_ns(raw_t, layout))
+                        intensity=intensity, n_nonfinite=n_nonfinite, n_zero=n_zero, last_offset_ns=last)

@@ -80,7 +80,7 @@ class ScanSink:
             cloud = decode_cloud(msg, self.layout, stamp, self.lidar.drop_zero_points, sweep)
         except InputError as exc:
             raise InputError(f"{self._where(stamp)}: {exc}") from None
-        if cloud.last_offset_ns > 0 and self.layout.stamp == "end":
+        if cloud.last_offset_ns > 0:
             self.recent_last.append(cloud.last_offset_ns)
         if cloud.n_nonfinite:
             self.repairs.add("nonfinite_points_dropped", stamp, cloud.n_nonfinite)
