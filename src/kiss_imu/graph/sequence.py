@@ -228,19 +228,18 @@ def _positive_definite(info: np.ndarray) -> np.ndarray:
     return out
 
 
-def start_attitude_information(R0: np.ndarray, prior_rot: float) -> np.ndarray:
+def start_attitude_information(R0: np.ndarray, prior_rot: float, gravity: float, accel_bias_sigma: float) -> np.ndarray:
     """3x3 prior information on the first node's attitude (body-frame tangent, Log(R0^T R)).
 
-    Yaw is the gauge: `prior_rot` about world z. Roll and pitch get no prior of their own: the IMU
-    factors see the tilt only with the accelerometer bias, as R0^T g + b_a, so the bias prior (the
-    unit's turn-on spread) already holds the tilt to sigma_b / g. A tilt prior from the same mean
-    specific force counted that twice: the graph claimed 1.7-1.8x less tilt variance than a Monte
-    Carlo of static starts showed (tests/test_pgo_sequence.py), and the start tilt was held harder
-    than the data allow (docs/math.md). The 1e-6 floor keeps the block definite where no IMU factor
-    reaches the first node."""
+    Yaw is the gauge: `prior_rot` about world z. Roll and pitch come from gravity, which the
+    accelerometer measures only up to its bias: a horizontal bias b reads as a tilt of b / g, and
+    only later rotations tell the two apart. So the tilt's information is (g / sigma_b)^2 from the
+    unit's turn-on spread (at most prior_rot); pinning it tighter at a start estimate that carries
+    the bias held the whole graph at a wrong tilt (docs/math.md)."""
     u = np.asarray(R0, np.float64).T @ np.array([0.0, 0.0, 1.0])
     uu = np.outer(u, u)
-    return prior_rot * uu + 1e-6 * (np.eye(3) - uu)
+    tilt = min(prior_rot, (gravity / accel_bias_sigma) ** 2)
+    return prior_rot * uu + tilt * (np.eye(3) - uu)
 
 
 def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edges: Edges, noise: ImuNoise,
@@ -346,7 +345,8 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
     if n_still:  # the static start measured the gyro bias: its sigma is the noise averaged over it
         gyro_sigma = float(np.hypot(noise.gyro_noise_density / np.sqrt(T_static), noise.gyro_random_walk * np.sqrt(T_static)))
     prior_info = np.diag([solver.prior_rot] * 3 + [solver.prior_vel] * 3 + [solver.prior_pos] * 3)
-    prior_info[:3, :3] = start_attitude_information(init.R[0], solver.prior_rot)
+    prior_info[:3, :3] = start_attitude_information(init.R[0], solver.prior_rot, solver.gravity,
+                                                    noise.accel_bias_sigma * bias_prior_scale)
     prior = Prior(init.R[0].copy(), init.p[0].copy(), init.v[0].copy(), prior_info, 0,
                   b0, noise.bias_prior_information(gyro_sigma, bias_prior_scale))
     repre = Repreintegration(lambda k, b: integrate(imu_edges[k], b, False), solver.repreintegrate_gyro,
