@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -319,3 +321,46 @@ def test_small_gicp_deskew_normalises_times_over_the_whole_sweep():
         reg = backend.register(xyz, dt)
         assert np.isfinite(reg.points).all() and len(reg.points) == len(near)
     assert np.isfinite(reg.pose).all() and reg.n_points > 100
+
+
+def test_a_non_finite_small_gicp_alignment_is_a_diverged_scan(rich):
+    # small_gicp can return a non-finite transform. The scan is then not registered: it must be
+    # flagged diverged and bridged by the prediction like a scan with too few points. Before, it
+    # was placed at the previous pose (a zero-motion edge) and became the next scan's target there.
+    import small_gicp
+
+    scans, t_end, T_true = rich
+    icp = IcpParams(backend="small_gicp", gicp_type="GICP")
+    T7 = invert(T_true[0]) @ T_true[7]
+
+    class NanAt:  # small_gicp, but the n-th alignment (scan n; scan 0 has no target) is non-finite
+        def __init__(self, n):
+            self.n, self.calls = n, 0
+
+        def __getattr__(self, name):
+            return getattr(small_gicp, name)
+
+        def align(self, *a, **k):
+            res = small_gicp.align(*a, **k)
+            self.calls += 1
+            if self.calls != self.n:
+                return res
+            return SimpleNamespace(T_target_source=np.full((4, 4), np.nan), iterations=res.iterations,
+                                   converged=res.converged)
+
+    def run(nan_at):
+        backend = make_backend(icp)
+        backend._sg = NanAt(nan_at)
+        res = run_odometry(((i, xyz, dt) for i, (xyz, dt) in enumerate(scans[:7])),
+                           np.round(t_end[:7] * 1e9).astype(np.int64), T_IL, icp, OverlapParams(), backend=backend)
+        return res, np.linalg.norm(backend.predict()[:3, 3] - T7[:3, 3])
+
+    plain_res, plain = run(None)
+    assert plain_res.failures == {} and plain < 0.1
+    res, err = run(5)
+    edges = res.edges.to_pandas()
+    assert edges.loc[[4, 5], "fail_reason"].str.contains("diverged").all() and not edges.loc[[4, 5], "ok"].any()
+    assert edges.drop(index=[4, 5])["ok"].all()
+    errors = edge_errors(edges, _gt_imu(t_end[:7], T_true[:7]))
+    assert errors.loc[[4, 5], "trans_err_m"].max() < 0.05  # bridged by the prediction, not a zero-motion edge
+    assert err < 1.5 * plain

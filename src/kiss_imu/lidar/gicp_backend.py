@@ -53,11 +53,15 @@ class SmallGicpBackend:
                 res = sg.align(self._target[0], cloud, self._target[1], registration_type="GICP", **common)
             T = np.array(res.T_target_source)
             iterations, converged = int(res.iterations), bool(res.converged)
-            if np.isfinite(T).all():
-                self._delta = T if self._periods == 1 else se3_exp(se3_log(T) / self._periods)
-                self._pose = self._target_pose @ T
-            else:  # keep the motion model: a NaN pose would poison every later prediction
-                converged = False
+            if not np.isfinite(T).all():
+                # Not registered: the odometry flags it diverged, predicts its pose and calls skip().
+                # The target stays the last registered scan and the motion model is kept, as after
+                # a scan with too few points (placing this scan at the old pose would put the next
+                # scan's target, and the edge, one period behind).
+                return Registration(pose=np.full((4, 4), np.nan), points=pts, n_points=cloud.size(),
+                                    iterations=iterations, converged=False)
+            self._delta = T if self._periods == 1 else se3_exp(se3_log(T) / self._periods)
+            self._pose = self._target_pose @ T
         self._target_pose, self._periods = self._pose.copy(), 1
         if p.gicp_type == "VGICP":
             vmap = sg.GaussianVoxelMap(p.gicp_voxel_resolution)
