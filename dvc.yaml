@@ -259,6 +259,7 @@ stages:
   report:
     cmd: python stages/report.py
     deps:
+      - params.yaml  # the page shows it verbatim: any edit (a section no stage here reads, a comment) rebuilds it
       - stages/report.py
       - stages/_stage.py
       - stages/layout.py

@@ -104,6 +104,14 @@ def test_a_param_reruns_only_the_stages_that_read_it(graph, key, readers):
     assert direct == readers, key
 
 
+def test_the_report_page_follows_every_edit_of_params_yaml(graph):
+    """index.html shows params.yaml verbatim, so the report must rerun on any edit of it, also of a
+    section it does not read (scaling.*) or of a comment; its declared params sections alone miss those."""
+    _, stages = graph
+    assert "params.yaml" in stages["report"]["deps"]
+    assert not any(_covers(stages["report"]["params"], k) for k in ("scaling.default.cpus", "pgo.w_icp"))
+
+
 def test_a_sequences_outage_spans_rerun_only_that_sequences_evaluation(graph):
     """Explicit outage spans live in sequences.<key>: editing one sequence's marks its extract (whose
     outputs do not change, so nothing between reruns), its evaluate and the report, not the other
