@@ -12,7 +12,8 @@ import numpy as np
 class Registration:
     """One registered scan.
 
-    pose: the scan's LiDAR pose (at its last point) in the first scan's frame, 4x4.
+    pose: the scan's LiDAR pose (at its last point) in the first scan's frame, 4x4; non-finite when
+        the registration diverged (the driver then flags it, places it at predict() and calls skip()).
     points: the scan as registered: range-cropped and deskewed into the frame of its last point.
     n_points: points the registration used (after the backend's downsampling).
     iterations: optimiser iterations, -1 where the backend does not report them (KISS-ICP).
