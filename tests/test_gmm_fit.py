@@ -8,7 +8,7 @@ from sklearn.mixture import GaussianMixture
 
 from kiss_imu.config.gmm import GmmParams
 from kiss_imu.errors import ArtifactError, InputError
-from kiss_imu.motion.gmm import MotionModel, fit_gmm, fit_motion_model, fit_scaler, responsibilities
+from kiss_imu.motion.gmm import MotionModel, component_parameters, fit_gmm, fit_motion_model, fit_scaler, responsibilities
 from kiss_imu.motion.weights import window_weights
 
 NAMES = ("f0", "f1", "f2")
@@ -37,12 +37,30 @@ def test_min_component_share_rejects_a_k_that_isolates_a_few_outliers():
     x, _ = clusters(rng, (500, 500), CENTRES[:2])
     x = np.concatenate([x, CENTRES[2] + 0.1 * rng.normal(size=(4, 3))])  # 4 of 1004 windows
     z = fit_scaler(x, NAMES).transform(x)
-    free = fit_gmm(z, range(1, 5), np.random.default_rng(0), n_init=1)
     guarded = fit_gmm(z, range(1, 5), np.random.default_rng(0), n_init=1, min_component_share=0.01)
-    assert free.k >= 3 and guarded.k == 2
     rows = {r["k"]: r for r in guarded.bic}
-    assert not rows[free.k]["eligible"] and 3 / 1004 < rows[free.k]["min_component_share"] < 0.01
+    free = min(rows, key=lambda k: rows[k]["bic"])  # what BIC alone would choose
+    assert free >= 3 and guarded.k == 2
+    assert not rows[free]["eligible"] and 3 / 1004 < rows[free]["min_component_share"] < 0.01
     assert rows[1]["eligible"] and rows[2]["eligible"]
+
+
+def test_a_component_needs_at_least_as_many_windows_as_it_has_parameters():
+    # 3 features, full covariance: a component has 3 + 6 = 9 parameters. A tight group of 7 windows
+    # passes a floor of 5 windows and a 0.5 % share, but a Gaussian on 7 points in 3-D is
+    # near-singular: BIC alone would take it as a motion class.
+    assert component_parameters(3) == 9 and component_parameters(5) == 20 and component_parameters(5, "diag") == 10
+    rng = np.random.default_rng(3)
+    x, _ = clusters(rng, (500, 500), CENTRES[:2])
+    x = np.concatenate([x, CENTRES[2] + 0.1 * rng.normal(size=(7, 3))])  # 7 of 1007 windows
+    z = fit_scaler(x, NAMES).transform(x)
+    guarded = fit_gmm(z, range(1, 5), np.random.default_rng(0), n_init=1, min_component_share=0.005,
+                      min_component_windows=5)
+    rows = {r["k"]: r for r in guarded.bic}
+    free = min(rows, key=lambda k: rows[k]["bic"])  # what BIC alone would choose
+    assert free >= 3 and 5 <= rows[free]["min_component_windows"] < 9 and rows[free]["min_component_share"] > 0.005
+    assert guarded.k == 2 and not rows[free]["eligible"] and rows[2]["eligible"]
+    assert all(r["required_windows"] == 9 for r in guarded.bic)
 
 
 def test_components_sorted_by_weight_and_match_true_clusters():

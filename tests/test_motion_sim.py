@@ -56,7 +56,10 @@ def test_wheeled_sharp_turns_weigh_above_one_and_straight_below(simulated, fits)
     turn, straight = fit.weights[label == "turn"], fit.weights[label == "straight"]
     assert len(turn) >= 20 and len(straight) >= 150
     assert np.mean(turn > 1.0) >= 0.9, np.sort(turn)
-    assert np.mean(straight < 1.0) >= 0.95, np.sort(straight)
+    # K = 3 (a component needs at least its 20 parameters' worth of windows): the straight windows
+    # of the start-up acceleration and of the rougher stretch at 20-26 s (acc_lin_norm_std 0.10
+    # against 0.06) form a rarer class of their own, 16 % of the straight ones, weighted 1.1.
+    assert np.mean(straight < 1.0) >= 0.8, np.sort(straight)
     assert np.median(turn) > 2.0 * np.median(straight)
     assert fit.model.class_weights.mean() == pytest.approx(1.0, abs=1e-12)
 
@@ -104,5 +107,5 @@ def test_gmm_and_motion_stages_on_the_default_wheeled_data(simulated, tmp_path, 
     label = simulated[train][1]
     assert set(weights["sequence"]) == {train} and len(weights) == len(label)
     w = weights["weight"].to_numpy()
-    assert np.mean(w[label == "turn"] > 1) >= 0.9 and np.mean(w[label == "straight"] < 1) >= 0.95
+    assert np.mean(w[label == "turn"] > 1) >= 0.9 and np.mean(w[label == "straight"] < 1) >= 0.8  # as above
     assert read_json_checked(layout.motion_path("wheeled"))["most_different_test"] == "wheeled_turns"

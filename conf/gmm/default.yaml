@@ -12,7 +12,7 @@ k_min: 1                    # BIC range of the number of components
 k_max: 10
 fixed_k: null               # an integer skips BIC
 min_component_share: 0.01  # BIC skips K whose smallest component holds < 1% of windows
-min_component_windows: 10  # ... or fewer than 10 windows (2 s): outliers, not a motion class
+min_component_windows: 10  # ... or fewer than 10 windows (2 s), and never fewer than a component's parameters (20 here)
 covariance_type: full       # full | diag
 reg_covar: 1.0e-06          # covariance regularisation (standardised units)
 n_init: 3                   # EM restarts per K

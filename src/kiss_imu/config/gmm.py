@@ -24,7 +24,8 @@ class GmmParams(Section):
     min_component_share: float = Field(0.01, ge=0.0, lt=0.5,
                                        description="BIC skips K whose smallest component holds a smaller share")
     min_component_windows: int = Field(10, ge=0, le=100000,
-                                       description="BIC skips K whose smallest component holds fewer windows")
+                                       description="BIC skips K whose smallest component holds fewer windows "
+                                                   "(at least a component's parameter count: 20 for 5 features, full)")
     covariance_type: Literal["full", "diag"] = Field("full", description="GMM covariance form")
     reg_covar: float = Field(1e-6, gt=0.0, lt=1.0, description="added to covariance diagonals (standardised units)")
     n_init: int = Field(3, ge=1, le=50, description="EM restarts per K (best likelihood kept)")

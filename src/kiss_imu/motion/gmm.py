@@ -140,19 +140,31 @@ class GmmFit:
     k: int
 
 
+def component_parameters(n_features: int, covariance_type: str = "full") -> int:
+    """Free parameters of one Gaussian component: its mean and its covariance (full: D(D+1)/2
+    entries, diag: D)."""
+    d = int(n_features)
+    if covariance_type == "full":
+        return d + d * (d + 1) // 2
+    if covariance_type == "diag":
+        return 2 * d
+    raise ValueError(f"covariance_type {covariance_type!r}; expected 'full' or 'diag'")
+
+
 def fit_gmm(z: np.ndarray, k_values: Sequence[int], rng: np.random.Generator, *,
             covariance_type: str = "full", reg_covar: float = 1e-6, n_init: int = 3,
             max_iter: int = 200, tol: float = 1e-4, min_component_share: float = 0.0,
             min_component_windows: float = 0.0) -> GmmFit:
     """Fit one sklearn GaussianMixture per K; keep the lowest BIC (ties -> smaller K).
 
-    A K whose smallest component holds fewer than `min_component_windows` windows or less
-    than `min_component_share` of them (soft counts) is not eligible when several K are
-    tried: a Gaussian fitted to fewer windows than it has parameters is near-singular (its
-    likelihood, hence BIC, is spuriously high), such a component is a handful of outlier
-    windows rather than a motion class, and inverse-frequency weights would let it
-    dominate both the loss and the mean-1 normalisation. K = k_min is always eligible as
-    a fallback, so selection never fails.
+    A K whose smallest component holds fewer windows than one component has parameters
+    (`component_parameters`: 20 for 5 features with full covariance), or than
+    `min_component_windows`, or less than `min_component_share` of them (soft counts), is not
+    eligible when several K are tried: a Gaussian fitted to fewer windows than it has
+    parameters is near-singular (its likelihood, hence BIC, is spuriously high), such a
+    component is a handful of outlier windows rather than a motion class, and inverse-frequency
+    weights would let it dominate both the loss and the mean-1 normalisation. K = k_min is
+    always eligible as a fallback, so selection never fails.
 
     Components are sorted by decreasing mixture weight so artifacts list the dominant
     motion first and do not depend on EM's arbitrary labelling.
@@ -168,6 +180,7 @@ def fit_gmm(z: np.ndarray, k_values: Sequence[int], rng: np.random.Generator, *,
                          "expected at least K windows (more data, or lower gmm.k_max / gmm.fixed_k)")
     # One seed drawn from the caller's generator; K is added so each K gets its own stream.
     base_seed = int(rng.integers(0, 2**31 - 1 - max(k_values)))
+    min_windows = max(float(min_component_windows), float(component_parameters(z.shape[1], covariance_type)))
     rows, best = [], None
     for k in k_values:
         gm = GaussianMixture(n_components=k, covariance_type=covariance_type, reg_covar=reg_covar,
@@ -179,9 +192,10 @@ def fit_gmm(z: np.ndarray, k_values: Sequence[int], rng: np.random.Generator, *,
         min_count = float(gm.predict_proba(z).sum(axis=0).min())
         min_share = min_count / len(z)
         eligible = len(k_values) == 1 or k == k_values[0] or (
-            min_share >= min_component_share and min_count >= min_component_windows)
+            min_share >= min_component_share and min_count >= min_windows)
         rows.append({"k": k, "bic": bic, "log_likelihood": float(gm.score(z) * len(z)),
                      "min_component_windows": min_count, "min_component_share": min_share,
+                     "required_windows": min_windows,
                      "eligible": bool(eligible),
                      "converged": bool(gm.converged_), "n_iter": int(gm.n_iter_)})
         if not gm.converged_:
