@@ -100,8 +100,9 @@ def test_refine_param_dirties_only_refine_and_what_reads_it(project):
         status = yaml.safe_load(run(["dvc", "status", "--json"], project) or "{}") or {}
     finally:
         params_path.write_text(original)
-    # Changed directly: the refine stage of every sequence, not icp or pgo (its own params section).
-    assert {name.split("@")[0] for name in status} == {"refine"}, sorted(status)
+    # Changed directly: the refine stage of every sequence, not icp or pgo (its own params section),
+    # and the report, which shows params.yaml verbatim and so follows every edit of it.
+    assert {name.split("@")[0] for name in status} == {"refine", "report"}, sorted(status)
     assert sum(name.startswith("refine@") for name in status) == len(params["sequences"])
     # Downstream, the stages that read refine's outputs (and so rerun after it): select, train,
     # evaluate, report; icp and pgo do not.
