@@ -9,6 +9,7 @@ stages:
       deps:
         - stages/simulate.py
         - stages/_stage.py  # every stage: how it runs and writes (tests/test_dvc_lock.py checks imports)
+        - src/kiss_imu/cpu_paths.py  # every stage: the numeric libraries' pinned CPU paths
         - stages/layout.py
         - src/kiss_imu/config/sim.py  # the defaults of the params it reads
         - src/kiss_imu/sim
@@ -30,6 +31,7 @@ stages:
       deps:
         - stages/extract.py
         - stages/_stage.py
+        - src/kiss_imu/cpu_paths.py
         - stages/layout.py
         - src/kiss_imu/config/sequence.py  # the defaults of the params it reads
         - src/kiss_imu/io
@@ -47,6 +49,7 @@ stages:
       deps:
         - stages/icp.py
         - stages/_stage.py
+        - src/kiss_imu/cpu_paths.py
         - stages/layout.py
         - src/kiss_imu/config/icp.py  # the defaults of the params it reads
         - src/kiss_imu/lie.py
@@ -67,6 +70,7 @@ stages:
       deps:
         - stages/pgo.py
         - stages/_stage.py  # its imu_noise: the dataset's noise model
+        - src/kiss_imu/cpu_paths.py
         - stages/layout.py
         - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
         - src/kiss_imu/config/pgo.py
@@ -90,6 +94,7 @@ stages:
       deps:
         - stages/refine.py
         - stages/_stage.py  # its imu_noise: the dataset's noise model
+        - src/kiss_imu/cpu_paths.py
         - stages/layout.py
         - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
         - src/kiss_imu/config/icp.py
@@ -120,6 +125,7 @@ stages:
       deps:
         - stages/select_labels.py
         - stages/_stage.py
+        - src/kiss_imu/cpu_paths.py
         - stages/layout.py
         - src/kiss_imu/config/icp.py  # the defaults of the params it reads
         - src/kiss_imu/config/labels.py
@@ -146,6 +152,7 @@ stages:
       deps:
         - stages/gmm.py
         - stages/_stage.py
+        - src/kiss_imu/cpu_paths.py
         - stages/layout.py
         - src/kiss_imu/config/gmm.py  # the defaults of the params it reads
         - src/kiss_imu/motion
@@ -164,6 +171,7 @@ stages:
       deps:
         - stages/motion.py
         - stages/_stage.py
+        - src/kiss_imu/cpu_paths.py
         - stages/layout.py
         - src/kiss_imu/config/gmm.py  # the defaults of the params it reads
         - src/kiss_imu/motion
@@ -184,6 +192,7 @@ stages:
     deps:
       - stages/train.py
       - stages/_stage.py  # its imu_noise: the dataset's noise model
+      - src/kiss_imu/cpu_paths.py
       - stages/layout.py
       - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
       - src/kiss_imu/config/icp.py
@@ -227,6 +236,7 @@ stages:
       deps:
         - stages/evaluate.py
         - stages/_stage.py  # its imu_noise: the dataset's noise model
+        - src/kiss_imu/cpu_paths.py
         - stages/layout.py
         - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
         - src/kiss_imu/config/evaluate.py
@@ -262,6 +272,7 @@ stages:
       - params.yaml  # the page shows it verbatim: any edit (a section no stage here reads, a comment) rebuilds it
       - stages/report.py
       - stages/_stage.py
+      - src/kiss_imu/cpu_paths.py
       - stages/layout.py
       - src/kiss_imu/config/dataset.py  # the defaults of the params it reads
       - src/kiss_imu/config/evaluate.py

@@ -8,6 +8,12 @@ import sys
 import time
 from collections.abc import Callable
 
+from kiss_imu.cpu_paths import pin_cpu_paths
+
+# Before numpy, scipy or torch loads (every stage script imports this module first): the same
+# SIMD kernels on every x86 machine, so the same bytes (kiss_imu/cpu_paths.py).
+PINNED = pin_cpu_paths()
+
 from kiss_imu.config import Params, load_params
 from kiss_imu.errors import KissImuError, ParamsError
 from kiss_imu.io.artifacts import write_json

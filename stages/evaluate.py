@@ -11,11 +11,12 @@ Writes layout.eval_dir(params, seq)/: <variant>.tum, outage/<variant>.tum, gt.tu
 
 from __future__ import annotations
 
+import _stage  # first: it pins the numeric libraries' CPU paths before they load
+
 import logging
 
 import numpy as np
 
-import _stage
 import layout
 from kiss_imu.errors import ParamsError
 from kiss_imu.eval.fusion import Edges

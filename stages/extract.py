@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import _stage  # first: it pins the numeric libraries' CPU paths before they load
+
 from tqdm import tqdm
 
-import _stage
 import layout
 from kiss_imu.config import Params
 from kiss_imu.io.extract import extract_sequence

@@ -7,10 +7,11 @@ Fig. 6: component shares before and after balancing) and summary.json.
 
 from __future__ import annotations
 
+import _stage  # first: it pins the numeric libraries' CPU paths before they load
+
 import numpy as np
 import pandas as pd
 
-import _stage
 import layout
 from kiss_imu.io.artifacts import atomic_dir, write_json, write_table, write_text
 from kiss_imu.motion.descriptors import imu_file_descriptors

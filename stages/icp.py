@@ -6,9 +6,10 @@ counts and registration times under reports/icp/ (untracked, like reports/timing
 
 from __future__ import annotations
 
+import _stage  # first: it pins the numeric libraries' CPU paths before they load
+
 from tqdm import tqdm
 
-import _stage
 import layout
 from kiss_imu.config import Params
 from kiss_imu.io.artifacts import write_json, write_table

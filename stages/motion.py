@@ -8,9 +8,10 @@ and overall, and its mean GMM responsibilities; plus per-feature histograms (sha
 
 from __future__ import annotations
 
+import _stage  # first: it pins the numeric libraries' CPU paths before they load
+
 import numpy as np
 
-import _stage
 import layout
 from kiss_imu.io.artifacts import read_json_checked, write_json
 from kiss_imu.motion.descriptors import imu_file_descriptors

@@ -7,7 +7,8 @@ iterations, trimmed edges, variance factors) goes under reports/pgo/ (untracked,
 
 from __future__ import annotations
 
-import _stage
+import _stage  # first: it pins the numeric libraries' CPU paths before they load
+
 import layout
 from kiss_imu.config import Params
 from kiss_imu.graph.sequence import EDGE_COLUMNS, run_pgo

@@ -8,9 +8,10 @@ icp and pgo stages' artifacts unchanged, so the graph downstream stays one shape
 
 from __future__ import annotations
 
+import _stage  # first: it pins the numeric libraries' CPU paths before they load
+
 from tqdm import tqdm
 
-import _stage
 import layout
 from kiss_imu.config import Params
 from kiss_imu.graph.sequence import NODE_COLUMNS, run_pgo

@@ -11,9 +11,10 @@ reports/timings/*.json).
 
 from __future__ import annotations
 
+import _stage  # first: it pins the numeric libraries' CPU paths before they load
+
 import os
 
-import _stage
 import layout
 from kiss_imu.config.evaluate import ReportParams
 from kiss_imu.config.params import TRAINED_VARIANTS

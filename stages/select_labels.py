@@ -6,9 +6,10 @@ Reads no ground truth. A side summary goes under reports/select/ (untracked).
 
 from __future__ import annotations
 
+import _stage  # first: it pins the numeric libraries' CPU paths before they load
+
 from tqdm import tqdm
 
-import _stage
 import layout
 from kiss_imu.config import Params
 from kiss_imu.graph.sequence import EDGE_COLUMNS, NODE_COLUMNS

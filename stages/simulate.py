@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-import _stage
+import _stage  # first: it pins the numeric libraries' CPU paths before they load
+
 import layout
 from tqdm import tqdm
 

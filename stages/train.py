@@ -16,13 +16,14 @@ ICP edges, their overlap scores and the scans' KD-trees are prepared once here.
 
 from __future__ import annotations
 
+import _stage  # first: it pins the numeric libraries' CPU paths before they load
+
 import logging
 
 import numpy as np
 import pandas as pd
 import torch
 
-import _stage
 import layout
 from kiss_imu.config.params import TRAINED_VARIANTS
 from kiss_imu.graph.sequence import Solver
