@@ -294,9 +294,11 @@ gmm:
   beta: 0.999
   hist_bins: 40
 train:
-  epochs: 10
-  batch_size: 64
+  epochs: 8
+  batch_size: 16
   lr: 0.003
+  lr_schedule: constant
+  lr_final_ratio: 0.0
   weight_decay: 0.0
   grad_clip: 1.0
   epsilon: 0.001

@@ -8,7 +8,8 @@ adds `gmm`), the train stage's own code (stages/train.py: sequence_states, seque
 kiss_imu.train: build_interval_set, fit) trains one network per (lr, segment_intervals) for
 `--epochs` epochs on DIR's pseudo-labels; everything else is DIR's train params. No ground truth is
 read. A run's weights after epoch e equal those of an e-epoch run (constant lr, epoch e's batch order
-from (seed, e)), so one run gives the whole curve.
+from (seed, e)), so one run gives the whole curve. Under `--schedule cosine` the lr of every step
+depends on the run's length, so each of `--budgets` is a run of its own.
 
 Validation losses at different segment lengths are not comparable (a longer segment integrates
 more IMU error and more covariance). So after every epoch each network is also scored on fixed
@@ -18,7 +19,7 @@ segments of `--eval-segments` intervals. Every model is then compared on the sam
 same loss, whatever it was trained on.
 
 Writes reports/learning_curve.md and .csv (one row per run), reports/learning_curve_epochs.csv
-(one row per run and epoch) and reports/learning_curve_recipes.csv (per run and epochs = 8, 12, 16,
+(one row per run and epoch) and reports/learning_curve_recipes.csv (per run and epochs = 8, 10, 12, 14, 16,
 20, 30, 40 and --epochs: the checkpoint the train stage would keep with that many epochs, its fixed-protocol
 losses and its training time). DIR's data/ and models/ are only read: models go to a temporary
 directory.
@@ -85,14 +86,14 @@ def load_sets(params, dataset: str, variant: str, lengths: list[int]):
 
 
 def run_one(params, dataset: str, lr: float, L: int, epochs: int, sets: dict, eval_lengths: list[int],
-            tmp: Path) -> tuple[dict, list[dict]]:
+            tmp: Path, schedule: str = "constant") -> tuple[dict, list[dict]]:
     import train as train_stage
     from kiss_imu.model.device import pick_device
     from kiss_imu.model.network import build_network
     from kiss_imu.train.loop import evaluate, fit
 
     p = train_stage.train_params_for(params, dataset).model_copy(
-        update={"lr": lr, "segment_intervals": L, "epochs": epochs})
+        update={"lr": lr, "segment_intervals": L, "epochs": epochs, "lr_schedule": schedule})
     train_set, val_set = sets[L]
     ckpt = tmp / f"{dataset}-{lr:g}-{L}.pt"
     ckpt.unlink(missing_ok=True)
@@ -116,12 +117,14 @@ def run_one(params, dataset: str, lr: float, L: int, epochs: int, sets: dict, ev
     steps_per_epoch = math.ceil(len(train_set) / p.batch_size)
     curve = []
     for row, c in zip(res.curves, common):
-        curve.append({"dataset": dataset, "lr": lr, "segment_intervals": L, "epoch": row["epoch"],
+        curve.append({"dataset": dataset, "lr": lr, "segment_intervals": L, "schedule": schedule,
+                      "run_epochs": epochs, "epoch": row["epoch"],
                       "train_loss": row["train_loss"], "val_loss": row["val_loss"], **c,
                       "adam_steps": row["epoch"] * steps_per_epoch - sum(r["skipped_batches"] for r in
                                                                          res.curves[:row["epoch"]])})
     best = res.metrics["best_epoch"]
-    summary = {"dataset": dataset, "lr": lr, "segment_intervals": L, "n_train": len(train_set),
+    summary = {"dataset": dataset, "lr": lr, "segment_intervals": L, "schedule": schedule, "run_epochs": epochs,
+               "n_train": len(train_set),
                "n_val": len(val_set), "best_epoch": best, "best_val_loss": res.metrics["best_val_loss"],
                "adam_steps_to_best": curve[best - 1]["adam_steps"], "adam_steps": curve[-1]["adam_steps"],
                "train_wall_s": wall, "cpu_s": cpu, "s_per_epoch": wall / epochs}
@@ -141,10 +144,15 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=40)
     ap.add_argument("--lrs", type=float, nargs="+", default=[1e-3, 3e-3])
     ap.add_argument("--segments", type=int, nargs="+", default=[1, 5, 10])
+    ap.add_argument("--schedule", choices=["constant", "cosine"], default="constant",
+                    help="train.lr_schedule of every run")
+    ap.add_argument("--budgets", type=int, nargs="+", default=None,
+                    help="cosine: the epoch counts, one run each (default: 8 10 12 14 16 up to --epochs)")
     ap.add_argument("--eval-segments", type=int, nargs="+", default=[1, 10])
     ap.add_argument("--gmm", action="store_true", help="also the gmm variant")
     ap.add_argument("--datasets", nargs="+", default=None)
     ap.add_argument("--seed", type=int, default=None, help="train.seed (default: the project's)")
+    ap.add_argument("--batch-size", type=int, default=None, help="train.batch_size (default: the project's)")
     ap.add_argument("--out", type=Path, default=ROOT / "reports", help="where the tables go")
     ap.add_argument("--from-csv", action="store_true", help="re-render the tables from --out's CSVs, no training")
     a = ap.parse_args()
@@ -158,8 +166,9 @@ def main() -> None:
         return
     layout.DATA, layout.REPORTS = project / "data", project / "reports"  # read-only here
     params = load_params(project / "params.yaml")
-    if a.seed is not None:
-        params = params.model_copy(update={"train": params.train.model_copy(update={"seed": a.seed})})
+    over = {k: v for k, v in (("seed", a.seed), ("batch_size", a.batch_size)) if v is not None}
+    if over:
+        params = params.model_copy(update={"train": params.train.model_copy(update=over)})
     torch.set_num_threads(params.train.threads)
     datasets = a.datasets or list(params.dataset_names)
     variants = ["plain"] + (["gmm"] if a.gmm else [])
@@ -170,15 +179,14 @@ def main() -> None:
         for dataset in datasets:
             for variant in variants:
                 sets = load_sets(params, dataset, variant, sorted(set(a.segments) | set(a.eval_segments)))
-                for L in a.segments:
-                    for lr in a.lrs:
-                        s, c = run_one(params, dataset, lr, L, a.epochs, sets, a.eval_segments, Path(tmp))
+                for L, lr, n in [(L, lr, n) for L in a.segments for lr in a.lrs for n in run_lengths(a)]:
+                        s, c = run_one(params, dataset, lr, L, n, sets, a.eval_segments, Path(tmp), a.schedule)
                         s, c = {"variant": variant, **s}, [{"variant": variant, **r} for r in c]
                         rows.append(s)
                         curves += c
                         ev = ", ".join(f"val{E} {s[f'val{E}_loss_at_best']:.4g} (min {s[f'val{E}_loss_min']:.4g} "
                                        f"@{s[f'val{E}_loss_min_epoch']})" for E in a.eval_segments)
-                        print(f"{dataset}/{variant} lr {lr:g} seg {L}: best epoch {s['best_epoch']}, own val "
+                        print(f"{dataset}/{variant} lr {lr:g} seg {L} {a.schedule} x{n}: best epoch {s['best_epoch']}, own val "
                               f"{s['best_val_loss']:.4g}; {ev}; {s['train_wall_s']:.0f} s "
                               f"({time.perf_counter() - t_start:.0f} s so far)", flush=True)
     df = pd.DataFrame(rows)
@@ -188,19 +196,32 @@ def main() -> None:
     render(df, ep, a, project, f"Total {time.perf_counter() - t_start:.0f} s. ")
 
 
+def run_lengths(a) -> list[int]:
+    """The epochs of each run: one run of --epochs under a constant lr (it holds every shorter run),
+    one run per budget under a schedule."""
+    if a.schedule == "constant":
+        return [a.epochs]
+    return sorted(set(a.budgets or [n for n in (8, 10, 12, 14, 16) if n <= a.epochs] or [a.epochs]))
+
+
+RUN_KEY = ["dataset", "variant", "lr", "segment_intervals", "schedule", "run_epochs"]
+
+
 def recipes(ep: pd.DataFrame, df: pd.DataFrame, budgets: list[int], eval_lengths: list[int]) -> pd.DataFrame:
-    """Each (lr, segment_intervals, epochs = N): the checkpoint the train stage keeps with N epochs (lowest
-    own validation loss among epochs 1..N; the first of equals), its fixed-protocol losses and its time."""
+    """Each (lr, segment_intervals, schedule, epochs = N): the checkpoint the train stage keeps with N epochs
+    (lowest own validation loss among epochs 1..N; the first of equals), its fixed-protocol losses and its
+    time. A constant-lr run gives every N up to its length; a scheduled run only its own."""
     out = []
-    for key, g in ep.groupby(["dataset", "variant", "lr", "segment_intervals"], sort=False):
+    for key, g in ep.groupby(RUN_KEY, sort=False):
         g = g.sort_values("epoch")
-        run = df.set_index(["dataset", "variant", "lr", "segment_intervals"]).loc[key]
-        for n in budgets:
+        run = df.set_index(RUN_KEY).loc[key]
+        schedule, run_epochs = key[4], int(key[5])
+        for n in (budgets if schedule == "constant" else [run_epochs]):
             h = g[g["epoch"] <= n]
             if len(h) < n:
                 continue
             kept = h.iloc[int(np.nanargmin(h["val_loss"].to_numpy()))]
-            row = dict(zip(("dataset", "variant", "lr", "segment_intervals"), key))
+            row = dict(zip(RUN_KEY[:5], key[:5]))
             row.update({"epochs": n, "kept_epoch": int(kept["epoch"])})
             row.update({f"val{E}_loss": float(kept[f"val{E}_loss"]) for E in eval_lengths})
             row.update({"adam_steps": int(h["adam_steps"].iloc[-1]), "train_s": float(run["s_per_epoch"]) * n})
@@ -212,7 +233,7 @@ def side_by_side(rec: pd.DataFrame, eval_lengths: list[int], models_per_dataset:
     """One row per recipe: every dataset's fixed-protocol losses, and the fit time of the default
     pipeline's models (`models_per_dataset` per dataset: plain, gmm, supervised train on the same
     samples, so each costs what plain does)."""
-    key = ["variant", "lr", "segment_intervals", "epochs"]
+    key = ["variant", "lr", "segment_intervals", "schedule", "epochs"]
     wide = rec.pivot_table(index=key, columns="dataset", values=[f"val{E}_loss" for E in eval_lengths], sort=False)
     wide.columns = [f"{d}_{v}" for v, d in wide.columns]
     wide = wide[[f"{d}_val{E}_loss" for d in rec["dataset"].unique() for E in eval_lengths]]
@@ -223,11 +244,15 @@ def side_by_side(rec: pd.DataFrame, eval_lengths: list[int], models_per_dataset:
 def render(df: pd.DataFrame, ep: pd.DataFrame, a, project: Path, total: str = "") -> None:
     from kiss_imu.io.artifacts import write_text
 
-    cols = ["dataset", "variant", "lr", "segment_intervals", "best_epoch", "best_val_loss"]
+    cols = ["dataset", "variant", "lr", "segment_intervals", "schedule", "run_epochs", "best_epoch", "best_val_loss"]
     for E in a.eval_segments:
         cols += [f"val{E}_loss_at_best", f"val{E}_loss_min", f"val{E}_loss_min_epoch"]
     cols += ["adam_steps", "train_wall_s", "s_per_epoch"]
-    rec = recipes(ep, df, sorted({n for n in (8, 12, 16, 20, 30, 40) if n <= a.epochs} | {a.epochs}), a.eval_segments)
+    for d in (df, ep):  # CSVs written before the schedule option: constant lr, one run of --epochs
+        if "schedule" not in d:
+            d["schedule"], d["run_epochs"] = "constant", a.epochs
+    rec = recipes(ep, df, sorted({n for n in (8, 10, 12, 14, 16, 20, 30, 40) if n <= a.epochs} | {a.epochs}),
+                  a.eval_segments)
     md = [f"# Learning curves ({a.epochs} epochs, project {project})", "",
           df[cols].to_markdown(index=False, floatfmt=".4g"), "",
           "best_epoch / best_val_loss: the epoch the train stage would keep (lowest validation loss at the "
@@ -248,7 +273,10 @@ def render(df: pd.DataFrame, ep: pd.DataFrame, a, project: Path, total: str = ""
           f"{total}Reproduce: `.venv/bin/python benchmarks/learning_curve.py"
           f" --project {project} --epochs {a.epochs} --lrs {' '.join(f'{x:g}' for x in a.lrs)} --segments "
           f"{' '.join(map(str, a.segments))}{' --gmm' if a.gmm else ''}"
-          f"{f' --seed {a.seed}' if a.seed is not None else ''}` "
+          f"{f' --schedule {a.schedule}' if a.schedule != 'constant' else ''}"
+          f"{f' --budgets {chr(32).join(map(str, a.budgets))}' if a.budgets else ''}"
+          f"{f' --seed {a.seed}' if a.seed is not None else ''}"
+          f"{f' --batch-size {a.batch_size}' if a.batch_size is not None else ''}` "
           "(`--from-csv` re-renders these tables from the CSVs without training)"]
     text = "\n".join(md) + "\n"
     print(text)

@@ -13,7 +13,7 @@ from kiss_imu.config.train import NetworkParams, TrainParams
 from kiss_imu.errors import InputError
 from kiss_imu.model.network import build_network, infer_stream, save_model
 from kiss_imu.train.dataset import build_interval_set, split_indices
-from kiss_imu.train.loop import fit, forward_batch, train_step
+from kiss_imu.train.loop import fit, forward_batch, lr_at, train_step
 from test_train_sim import simulate
 
 torch.set_num_threads(1)
@@ -202,9 +202,10 @@ class _Interrupt(Exception):
     pass
 
 
-def test_an_interrupted_run_resumes_to_the_same_result(tmp_path):
+@pytest.mark.parametrize("schedule", ["constant", "cosine"])
+def test_an_interrupted_run_resumes_to_the_same_result(tmp_path, schedule):
     ds, _, _ = _small_set()
-    p = _params(epochs=3)
+    p = _params(epochs=3, lr_schedule=schedule)
     fresh = fit(*_split(ds, p), p)
     ckpt = tmp_path / "checkpoint.pt"
 
@@ -223,9 +224,42 @@ def test_an_interrupted_run_resumes_to_the_same_result(tmp_path):
     assert fresh.curves == resumed.curves
 
     # A checkpoint of other params is not resumed: the run equals a fresh one with them.
-    other = _params(epochs=3, lr=1e-2)
+    other = _params(epochs=3, lr=1e-2, lr_schedule=schedule)
     epochs_run.clear()
     res = fit(*_split(ds, other), other, checkpoint=ckpt, on_epoch_end=epochs_run.append)
     assert epochs_run == [1, 2, 3]
     ref = fit(*_split(ds, other), other)
     assert all(torch.equal(v, ref.net.state_dict()[k]) for k, v in res.net.state_dict().items())
+
+
+def test_the_cosine_schedule_anneals_from_lr_to_its_final_share():
+    p = _params(lr=4e-3, lr_schedule="cosine", lr_final_ratio=0.25)
+    assert lr_at(p, 0.0) == pytest.approx(4e-3)
+    assert lr_at(p, 0.5) == pytest.approx((4e-3 + 1e-3) / 2)
+    assert lr_at(p, 1.0) == pytest.approx(1e-3)
+    grid = [lr_at(p, x) for x in np.linspace(0, 1, 50)]
+    assert all(a > b for a, b in zip(grid, grid[1:]))
+    assert lr_at(_params(lr=4e-3), 0.7) == 4e-3  # constant: the lr everywhere
+
+
+def test_every_step_of_a_cosine_run_uses_the_scheduled_lr(monkeypatch):
+    """The lr each step sees, recorded from the optimiser, against the closed form over the
+    run's steps: half a cosine from lr towards zero, step k of n at progress k / n."""
+    import kiss_imu.train.loop as loop
+
+    ds, _, _ = _small_set()
+    p = _params(epochs=3, lr=2e-3, lr_schedule="cosine")
+    seen = []
+    real_step = loop.train_step
+
+    def spy(net, opt, batch, *a, **kw):
+        seen.append(opt.param_groups[0]["lr"])
+        return real_step(net, opt, batch, *a, **kw)
+
+    monkeypatch.setattr(loop, "train_step", spy)
+    train_set, val_set = _split(ds, p)
+    fit(train_set, val_set, p)
+    n = 3 * int(np.ceil(len(train_set) / p.batch_size))
+    expected = 2e-3 * 0.5 * (1 + np.cos(np.pi * np.arange(n) / n))
+    np.testing.assert_allclose(seen, expected, rtol=1e-12)
+    assert seen[0] == 2e-3 and all(a > b for a, b in zip(seen, seen[1:]))

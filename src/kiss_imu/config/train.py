@@ -44,9 +44,13 @@ class NetworkParams(Section):
 
 
 class TrainParams(Section):
-    epochs: int = Field(10, ge=1, le=1000, description="training epochs (paper: 30)")
-    batch_size: int = Field(64, ge=1, le=65536, description="intervals (or segments) per optimisation step")
-    lr: float = Field(3e-3, gt=0, le=1.0, description="Adam learning rate")
+    epochs: int = Field(8, ge=1, le=1000, description="training epochs (paper: 30)")
+    batch_size: int = Field(16, ge=1, le=65536, description="intervals (or segments) per optimisation step")
+    lr: float = Field(3e-3, gt=0, le=1.0, description="Adam learning rate (the peak, under a schedule)")
+    lr_schedule: Literal["constant", "cosine"] = Field(
+        "constant", description="constant = lr at every step; cosine = lr annealed over the run's steps "
+        "towards lr_final_ratio x lr (half a cosine, per step)")
+    lr_final_ratio: float = Field(0.0, ge=0, le=1.0, description="cosine: the lr the last step tends to, as a share of lr")
     weight_decay: float = Field(0.0, ge=0, le=1.0, description="Adam weight decay")
     grad_clip: float = Field(1.0, ge=0, le=1e6, description="gradient-norm clip (0 = none)")
     epsilon: float = Field(1e-3, ge=0, le=100.0,

@@ -107,6 +107,19 @@ def evaluate(net: ImuNet, data: IntervalSet, p: TrainParams, device: torch.devic
     return out
 
 
+def lr_at(p: TrainParams, progress: float) -> float:
+    """The learning rate at `progress` in [0, 1) of the run (epochs done, fractions included).
+
+    Computed from the position alone, so a resumed run continues on the same schedule with no
+    scheduler state to checkpoint. cosine: half a cosine from lr down towards lr_final_ratio x lr,
+    the first step at the full lr.
+    """
+    if p.lr_schedule == "constant":
+        return p.lr
+    low = p.lr * p.lr_final_ratio
+    return low + 0.5 * (p.lr - low) * (1.0 + math.cos(math.pi * min(max(progress, 0.0), 1.0)))
+
+
 def run_fingerprint(params: TrainParams, train_set: IntervalSet, val_set: IntervalSet) -> str:
     """What a checkpoint must match to be resumed: the params and the data."""
     h = hashlib.sha256(json.dumps(params.model_dump(), sort_keys=True).encode())
@@ -196,6 +209,8 @@ def fit(train_set: IntervalSet, val_set: IntervalSet, params: TrainParams, *, ch
         for b in bar:
             ids = order[b * p.batch_size:(b + 1) * p.batch_size]
             sub = train_set.subset(ids)
+            for group in opt.param_groups:
+                group["lr"] = lr_at(p, (epoch + b / n_batches) / p.epochs)
             step = train_step(net, opt, sub, p, device, nonfinite, epoch)
             if step is None:
                 skipped += 1
