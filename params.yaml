@@ -294,8 +294,8 @@ gmm:
   beta: 0.999
   hist_bins: 40
 train:
-  epochs: 8
-  batch_size: 16
+  epochs: 10
+  batch_size: 64
   lr: 0.003
   lr_schedule: constant
   lr_final_ratio: 0.0

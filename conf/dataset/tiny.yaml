@@ -180,4 +180,4 @@ dataset_names:
 - wheeled
 - quadruped
 train:
-  epochs: 2  # default 8 (docs/training.md); the tests check the graph's artifacts and bookkeeping, not the models
+  epochs: 2  # default 10 (docs/training.md); the tests check the graph's artifacts and bookkeeping, not the models

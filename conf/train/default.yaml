@@ -1,7 +1,7 @@
 # Training of the IMU network (docs/training.md). Sized for ~15 s per model on one CPU
 # core; the paper trains 30 epochs (epochs: 30) with data_ratio 1.0, 0.6 or 0.2.
-epochs: 8                 # training epochs (paper: 30); measured: docs/training.md, "Training recipe"
-batch_size: 16            # intervals (or segments) per optimisation step (measured, as epochs)
+epochs: 10                # training epochs (paper: 30); measured: docs/training.md, "Training recipe"
+batch_size: 64            # intervals (or segments) per optimisation step (measured, as epochs)
 lr: 0.003                 # Adam learning rate (measured, as epochs); the peak under a schedule
 lr_schedule: constant     # constant | cosine (annealed towards lr_final_ratio x lr; measured: no gain)
 lr_final_ratio: 0.0       # cosine: the share of lr the last step tends to

@@ -44,8 +44,8 @@ class NetworkParams(Section):
 
 
 class TrainParams(Section):
-    epochs: int = Field(8, ge=1, le=1000, description="training epochs (paper: 30)")
-    batch_size: int = Field(16, ge=1, le=65536, description="intervals (or segments) per optimisation step")
+    epochs: int = Field(10, ge=1, le=1000, description="training epochs (paper: 30)")
+    batch_size: int = Field(64, ge=1, le=65536, description="intervals (or segments) per optimisation step")
     lr: float = Field(3e-3, gt=0, le=1.0, description="Adam learning rate (the peak, under a schedule)")
     lr_schedule: Literal["constant", "cosine"] = Field(
         "constant", description="constant = lr at every step; cosine = lr annealed over the run's steps "
