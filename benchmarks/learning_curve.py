@@ -180,15 +180,15 @@ def main() -> None:
             for variant in variants:
                 sets = load_sets(params, dataset, variant, sorted(set(a.segments) | set(a.eval_segments)))
                 for L, lr, n in [(L, lr, n) for L in a.segments for lr in a.lrs for n in run_lengths(a)]:
-                        s, c = run_one(params, dataset, lr, L, n, sets, a.eval_segments, Path(tmp), a.schedule)
-                        s, c = {"variant": variant, **s}, [{"variant": variant, **r} for r in c]
-                        rows.append(s)
-                        curves += c
-                        ev = ", ".join(f"val{E} {s[f'val{E}_loss_at_best']:.4g} (min {s[f'val{E}_loss_min']:.4g} "
-                                       f"@{s[f'val{E}_loss_min_epoch']})" for E in a.eval_segments)
-                        print(f"{dataset}/{variant} lr {lr:g} seg {L} {a.schedule} x{n}: best epoch {s['best_epoch']}, own val "
-                              f"{s['best_val_loss']:.4g}; {ev}; {s['train_wall_s']:.0f} s "
-                              f"({time.perf_counter() - t_start:.0f} s so far)", flush=True)
+                    s, c = run_one(params, dataset, lr, L, n, sets, a.eval_segments, Path(tmp), a.schedule)
+                    s, c = {"variant": variant, **s}, [{"variant": variant, **r} for r in c]
+                    rows.append(s)
+                    curves += c
+                    ev = ", ".join(f"val{E} {s[f'val{E}_loss_at_best']:.4g} (min {s[f'val{E}_loss_min']:.4g} "
+                                   f"@{s[f'val{E}_loss_min_epoch']})" for E in a.eval_segments)
+                    print(f"{dataset}/{variant} lr {lr:g} seg {L} {a.schedule} x{n}: best epoch {s['best_epoch']}, own val "
+                          f"{s['best_val_loss']:.4g}; {ev}; {s['train_wall_s']:.0f} s "
+                          f"({time.perf_counter() - t_start:.0f} s so far)", flush=True)
     df = pd.DataFrame(rows)
     ep = pd.DataFrame(curves)
     write_text(df.to_csv(index=False, lineterminator="\n", float_format="%.6g"), a.out / "learning_curve.csv")
