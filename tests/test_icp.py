@@ -360,6 +360,8 @@ def test_a_non_finite_small_gicp_alignment_is_a_diverged_scan(rich):
     res, err = run(5)
     edges = res.edges.to_pandas()
     assert edges.loc[[4, 5], "fail_reason"].str.contains("diverged").all() and not edges.loc[[4, 5], "ok"].any()
+    # small_gicp said it converged: the edge carries the backend's own flag, not a made-up failure
+    assert not edges.loc[[4, 5], "fail_reason"].str.contains("not_converged").any(), edges.loc[[4, 5], "fail_reason"]
     assert edges.drop(index=[4, 5])["ok"].all()
     errors = edge_errors(edges, _gt_imu(t_end[:7], T_true[:7]))
     assert errors.loc[[4, 5], "trans_err_m"].max() < 0.05  # bridged by the prediction, not a zero-motion edge

@@ -57,9 +57,10 @@ class SmallGicpBackend:
                 # Not registered: the odometry flags it diverged, predicts its pose and calls skip().
                 # The target stays the last registered scan and the motion model is kept, as after
                 # a scan with too few points (placing this scan at the old pose would put the next
-                # scan's target, and the edge, one period behind).
+                # scan's target, and the edge, one period behind). Its convergence flag stays the
+                # backend's own: a diverged scan is not also a non-converged one.
                 return Registration(pose=np.full((4, 4), np.nan), points=pts, n_points=cloud.size(),
-                                    iterations=iterations, converged=False)
+                                    iterations=iterations, converged=converged)
             self._delta = T if self._periods == 1 else se3_exp(se3_log(T) / self._periods)
             self._pose = self._target_pose @ T
         self._target_pose, self._periods = self._pose.copy(), 1
