@@ -58,7 +58,8 @@ def test_every_stage_script_imports_the_pin_before_anything_else():
     assert {p.name: _first_import(p) for p in scripts} == {p.name: "_stage" for p in scripts}
     # and _stage pins before it imports anything of the project that loads numpy
     body = (STAGES / "_stage.py").read_text()
-    assert body.index("pin_cpu_paths()") < body.index("from kiss_imu.config import")
+    assert "\nPINNED = pin_cpu_paths()\n" in body
+    assert body.index("\nPINNED = pin_cpu_paths()\n") < body.index("from kiss_imu.config import")
 
 
 def test_a_stage_process_runs_numpy_and_torch_at_the_avx2_level():
