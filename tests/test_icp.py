@@ -323,6 +323,43 @@ def test_small_gicp_deskew_normalises_times_over_the_whole_sweep():
     assert np.isfinite(reg.pose).all() and reg.n_points > 100
 
 
+def test_a_non_finite_kiss_icp_alignment_is_a_diverged_scan_and_stays_out_of_the_map(rich):
+    # A non-finite KISS-ICP pose used to reach local_map.update, which aborts the whole process
+    # inside Sophus ("R is not orthogonal"). Now the scan is flagged diverged, bridged by the
+    # prediction, and neither its points nor its pose enter the map or the motion model.
+    scans, t_end, T_true = rich
+    icp = IcpParams()
+    T7 = invert(T_true[0]) @ T_true[7]
+
+    def run(nan_at):
+        backend = make_backend(icp)
+        registration = backend._odom.registration
+        calls = []
+
+        class NanAt:  # KISS-ICP's own registration, but the n-th call returns a non-finite pose
+            def align_points_to_map(self, **k):
+                calls.append(1)
+                T = registration.align_points_to_map(**k)
+                return np.full((4, 4), np.nan) if len(calls) == nan_at else T
+
+        backend._odom.registration = NanAt()
+        res = run_odometry(((i, xyz, dt) for i, (xyz, dt) in enumerate(scans[:7])),
+                           np.round(t_end[:7] * 1e9).astype(np.int64), T_IL, icp, OverlapParams(), backend=backend)
+        cloud = np.asarray(backend._odom.local_map.point_cloud())
+        return res, np.linalg.norm(backend.predict()[:3, 3] - T7[:3, 3]), cloud
+
+    plain_res, plain, plain_cloud = run(None)
+    assert plain_res.failures == {} and plain < 0.1
+    res, err, cloud = run(6)  # the 6th call registers scan 5
+    edges = res.edges.to_pandas()
+    assert edges.loc[[4, 5], "fail_reason"].str.contains("diverged").all() and not edges.loc[[4, 5], "ok"].any()
+    assert edges.drop(index=[4, 5])["ok"].all()
+    assert np.isfinite(cloud).all() and len(cloud) > 0.5 * len(plain_cloud)
+    errors = edge_errors(edges, _gt_imu(t_end[:7], T_true[:7]))
+    assert errors.loc[[4, 5], "trans_err_m"].max() < 0.05  # bridged by the prediction
+    assert err < 1.5 * plain + 0.02
+
+
 def test_a_non_finite_small_gicp_alignment_is_a_diverged_scan(rich):
     # small_gicp can return a non-finite transform. The scan is then not registered: it must be
     # flagged diverged and bridged by the prediction like a scan with too few points. Before, it

@@ -48,18 +48,27 @@ class KissIcpBackend:
         self._plain = Preprocessor(params.max_range, params.min_range, False, params.num_threads)
 
     def register(self, xyz: np.ndarray, dt_s: np.ndarray | None) -> Registration:
-        before = np.array(self._odom.last_pose), np.array(self._odom.last_delta)
-        if dt_s is None:
-            self._odom.preprocessor = self._plain
-            dt_s = np.zeros(len(xyz))
-        try:
-            frame, source = self._odom.register_frame(np.ascontiguousarray(xyz, dtype=np.float64),
-                                                      np.ascontiguousarray(dt_s, dtype=np.float64))
-        finally:
-            self._odom.preprocessor = self._deskewing
-        pose = np.array(self._odom.last_pose)
-        if not np.isfinite(pose).all():  # diverged: keep the motion model for predict() and skip()
-            self._odom.last_pose, self._odom.last_delta = before
+        # KissICP.register_frame's steps, in its order, with one change: the update step (adaptive
+        # threshold, local map, motion model) runs only for a finite pose. A non-finite pose reaching
+        # local_map.update aborts the process inside Sophus ("R is not orthogonal"), and a merged
+        # diverged scan would stay in the map. Its pose and motion model are left as they were, for
+        # predict() and skip().
+        odom = self._odom
+        pre = self._plain if dt_s is None else self._deskewing
+        dt_s = np.zeros(len(xyz)) if dt_s is None else dt_s
+        frame = pre.preprocess(np.ascontiguousarray(xyz, dtype=np.float64),
+                               np.ascontiguousarray(dt_s, dtype=np.float64), odom.last_delta)
+        source, frame_downsample = odom.voxelize(frame)
+        sigma = odom.adaptive_threshold.get_threshold()
+        guess = odom.last_pose @ odom.last_delta
+        pose = np.array(odom.registration.align_points_to_map(
+            points=source, voxel_map=odom.local_map, initial_guess=guess,
+            max_correspondance_distance=3 * sigma, kernel=sigma))
+        if np.isfinite(pose).all():
+            odom.adaptive_threshold.update_model_deviation(np.linalg.inv(guess) @ pose)
+            odom.local_map.update(frame_downsample, pose)
+            odom.last_delta = np.linalg.inv(odom.last_pose) @ pose
+            odom.last_pose = pose
         return Registration(pose=pose, points=np.asarray(frame), n_points=len(source), iterations=-1,
                             converged=True)
 
