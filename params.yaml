@@ -254,6 +254,7 @@ pgo:
   icp_fallback_sigma_trans: 0.02
   variance_estimation: 3
   icp_errors: scan
+  icp_drift: auto
   icp_rotation_groups: tilt_yaw
   imu_noise: recording
   repreintegrate_gyro: 0.001

@@ -103,6 +103,43 @@ def test_scan_aware_icp_factor_jacobians_match_finite_differences():
     assert np.abs(r0).max() > 1e-5 and np.abs(rs).max() < 1e-3 * np.abs(r0).max()
 
 
+def test_drift_aware_icp_factor_and_drift_walk_jacobians_match_finite_differences():
+    """With a persistent error d_j (n's columns 6:9) the ICP residual's translation rows lose d_j;
+    the Gauss-Markov factor d_j - rho d_i. Both against central differences on the 24-column tangent."""
+    rng = np.random.default_rng(12)
+    X = _states(rng, 2)
+    X.n = rng.normal(size=(2, 9)) * 0.3
+    Z = lie.se3_exp(rng.normal(size=(1, 6)))
+    i, j, scan, drift = np.array([0]), np.array([1]), slice(15, 21), slice(21, 24)
+
+    def f(Y):
+        return residuals.pose_between_scan(Y.R[i], Y.p[i], Y.R[j], Y.p[j], Y.n[i, :6], Y.n[j, :6], Z, False, 24,
+                                           scan, Y.n[j, 6:], drift)[0][0]
+
+    def numeric(fn, node):
+        cols = []
+        for k in range(24):
+            dx = np.zeros((2, 24))
+            dx[node, k] = EPS
+            cols.append((fn(_retract(X, dx, slice(15, 24))) - fn(_retract(X, -dx, slice(15, 24)))) / (2 * EPS))
+        return np.stack(cols, -1)
+
+    r, Ji, Jj = residuals.pose_between_scan(X.R[i], X.p[i], X.R[j], X.p[j], X.n[i, :6], X.n[j, :6], Z, True, 24,
+                                            scan, X.n[j, 6:], drift)
+    np.testing.assert_allclose(Ji[0], numeric(f, 0), atol=2e-6)
+    np.testing.assert_allclose(Jj[0], numeric(f, 1), atol=2e-6)
+    np.testing.assert_array_equal(Jj[0, 3:, 21:], -np.eye(3))
+    without = residuals.pose_between_scan(X.R[i], X.p[i], X.R[j], X.p[j], X.n[i, :6], X.n[j, :6], Z, False)[0]
+    np.testing.assert_allclose(r[0, 3:], without[0, 3:] - X.n[1, 6:], atol=1e-15)
+    np.testing.assert_array_equal(r[0, :3], without[0, :3])  # rotation rows untouched
+    rho = 0.8
+    w, Wi, Wj = residuals.drift_walk(X.n[i, 6:], X.n[j, 6:], rho)
+    np.testing.assert_allclose(w[0], X.n[1, 6:] - rho * X.n[0, 6:], atol=1e-15)
+    g = lambda Y: residuals.drift_walk(Y.n[i, 6:], Y.n[j, 6:], rho, False)[0][0]  # noqa: E731
+    np.testing.assert_allclose(Wi[0], numeric(g, 0)[:, 21:], atol=1e-8)
+    np.testing.assert_allclose(Wj[0], numeric(g, 1)[:, 21:], atol=1e-8)
+
+
 def _anisotropic(rng, n, d, scales):
     A = rng.normal(size=(n, d, d)) * 0.3 + np.eye(d)
     S = np.diag(scales)

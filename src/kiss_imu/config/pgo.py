@@ -39,6 +39,10 @@ class PgoParams(Section):
         "scan", description="error model of the ICP edges: 'scan' = each scan's registration error is a state (a "
         "scan-error factor per node) that the two edges meeting there share with opposite signs, plus each edge's "
         "own; 'edge' = independent per edge (docs/math.md, 'Scan errors')")
+    icp_drift: Literal["auto", "off"] = Field(
+        "auto", description="persistent ICP translation errors (with icp_errors: scan): 'auto' = where the "
+        "recording's residuals correlate beyond lag one, each edge's persistent part is a state, a first-order "
+        "Gauss-Markov process along the chain (docs/math.md, 'Persistent edge errors'); 'off' = none")
     icp_rotation_groups: Literal["tilt_yaw", "one"] = Field(
         "tilt_yaw", description="variance groups of the ICP rotation: 'tilt_yaw' = rotation about the IMU axis "
         "closest to the vertical (yaw) scaled apart from the other two (tilt: a sparse LiDAR's rings lock roll and "

@@ -18,11 +18,12 @@ import numpy as np
 from kiss_imu.errors import InputError
 
 __all__ = ["States", "PoseFactors", "ImuFactors", "BiasFactors", "ScanFactors", "Prior", "check_information",
-           "check_finite", "NAV_DIM", "BIAS_DIM", "SCAN_DIM"]
+           "check_finite", "NAV_DIM", "BIAS_DIM", "SCAN_DIM", "DRIFT_DIM", "DriftFactors"]
 
 NAV_DIM = 9   # [phi, p, v]
 BIAS_DIM = 6  # [b_g, b_a]
 SCAN_DIM = 6  # [rot, trans] registration error of the node's scan
+DRIFT_DIM = 3  # persistent translation error of the ICP edge that ends at the node (drift graphs)
 
 
 @dataclass
@@ -32,7 +33,9 @@ class States:
     v: np.ndarray  # (N,3) world velocity
     bg: np.ndarray | None = None  # (N,3) gyro bias [rad/s]; zeros if not given
     ba: np.ndarray | None = None  # (N,3) accelerometer bias [m/s^2]
-    n: np.ndarray | None = None  # (N,6) registration error of the node's scan [rot, trans] (scan-error graphs)
+    # (N,6) registration error of the node's scan [rot, trans] (scan-error graphs); (N,9) in drift graphs,
+    # columns 6:9 the persistent translation error of the edge ending at the node (DriftFactors)
+    n: np.ndarray | None = None
 
     def __post_init__(self):
         k = len(self)
@@ -144,6 +147,23 @@ class ScanFactors:
 
     def __len__(self) -> int:
         return int(np.asarray(self.node).shape[0])
+
+
+@dataclass
+class DriftFactors:
+    """The persistent part of the ICP edges' translation error, a first-order Gauss-Markov process
+    along the chain: d_j (3, the edge ending at node j, its frame i) with d_j - rho d_{j-1} ~ N(0, (1 - rho^2) P_j)
+    and d_0, d_1 ~ N(0, P) (stationary). info (N,3,3) = P_j^-1; rho in [0, 1).
+
+    With these, every ICP factor of the graph reads its translation error as d_j plus the scan errors
+    and its own: on open ground KISS-ICP's speed along the track is off by the same sign over many
+    scans (docs/math.md, 'Persistent edge errors'), which no white per-edge model can express."""
+
+    info: np.ndarray
+    rho: float
+
+    def __len__(self) -> int:
+        return int(np.asarray(self.info).shape[0])
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """Levenberg-Marquardt on the manifold for the LiDAR-inertial pose graph (paper eq. 6).
 
 Cost = 1/2 sum_f rho(|r_f|^2_Omega_f) over ICP between-pose factors, IMU factors, bias
-random-walk factors, scan-error factors and a prior; rho is a robust kernel on the ICP factors (Huber, Cauchy;
+random-walk factors, scan-error and drift factors and a prior; rho is a robust kernel on the ICP factors (Huber, Cauchy;
 iteratively reweighted least squares; "none" for least squares) and the identity on the
 others. Each iteration linearises every factor, builds the block-tridiagonal normal
 equations (linear.py) and retracts the step (R Exp(d_phi), p + R d_p, v + d_v, b + d_b).
@@ -20,8 +20,8 @@ import numpy as np
 from kiss_imu import lie
 from kiss_imu.errors import InputError
 from kiss_imu.graph import residuals
-from kiss_imu.graph.factors import (BIAS_DIM, NAV_DIM, SCAN_DIM, BiasFactors, ImuFactors, PoseFactors, Prior,
-                                    ScanFactors, States, check_finite, check_information)
+from kiss_imu.graph.factors import (BIAS_DIM, DRIFT_DIM, NAV_DIM, SCAN_DIM, BiasFactors, DriftFactors, ImuFactors,
+                                    PoseFactors, Prior, ScanFactors, States, check_finite, check_information)
 from kiss_imu.graph.linear import NormalEquations, SingularSystem, one_blas_thread
 from kiss_imu.graph.variance import group_statistics
 
@@ -60,13 +60,16 @@ def _rho(s, kernel, k):
 
 class _Problem:
     """One graph: its factors, the block size D of its nodes (9, 15 with bias states, + 6 with scan
-    errors) and the robust kernel (on ICP factors only: they are the ones with outliers; the IMU's
-    are not)."""
+    errors, + 3 with drift states) and the robust kernel (on ICP factors only: they are the ones with
+    outliers; the IMU's are not)."""
 
     def __init__(self, n, pose, imu_f, prior, gravity, kernel, kscale, bias=None, repre=None, imu_index=None,
-                 scan=None):
+                 scan=None, drift=None):
         self.n, self.pose, self.prior, self.bias = n, pose, prior, bias
         self.scan = scan if scan is not None and len(scan) else None
+        self.drift = drift if drift is not None and len(drift) else None
+        if self.drift is not None and self.scan is None:
+            raise InputError("pose graph: drift factors need scan factors (the drift columns follow the scan's)")
         # A private copy: re-preintegration replaces deltas in place.
         self.imu = None if imu_f is None or not len(imu_f) else ImuFactors(**{k: (None if v is None else np.array(v))
                                                                                for k, v in imu_f.__dict__.items()})
@@ -80,11 +83,22 @@ class _Problem:
             or (prior is not None and prior.bias_info is not None)
         base = NAV_DIM + BIAS_DIM if has_bias else NAV_DIM
         self.scan_cols = slice(base, base + SCAN_DIM) if self.scan is not None else None
-        self.D = base + (SCAN_DIM if self.scan is not None else 0)
+        self.drift_cols = slice(base + SCAN_DIM, base + SCAN_DIM + DRIFT_DIM) if self.drift is not None else None
+        # the columns of the state n that the retraction updates: the scan's, and the drift's after them
+        self.n_cols = None if self.scan is None else slice(base, base + SCAN_DIM + (DRIFT_DIM if self.drift else 0))
+        self.D = base + (SCAN_DIM if self.scan is not None else 0) + (DRIFT_DIM if self.drift is not None else 0)
         self.L_pose = check_information(pose.info, 6, "ICP factors") if pose is not None and len(pose) else None
         self.L_imu = check_information(self.imu.info, 9, "IMU factors") if self.imu is not None else None
         self.L_bias = check_information(bias.info, 6, "bias random-walk factors") if bias is not None and len(bias) else None
         self.L_scan = check_information(self.scan.info, 6, "scan-error factors") if self.scan is not None else None
+        self.L_drift = L_walk = None
+        if self.drift is not None:
+            if len(self.drift) != n or not 0.0 <= self.drift.rho < 1.0:
+                raise InputError(f"pose graph: {len(self.drift)} drift informations with rho {self.drift.rho}; expected "
+                                 f"one per node ({n}) and rho in [0, 1)")
+            self.L_drift = check_information(self.drift.info, DRIFT_DIM, "drift factors")
+            L_walk = self.L_drift / np.sqrt(1.0 - self.drift.rho ** 2)  # the innovation's information
+        self.L_walk = L_walk
         self.L_prior = check_information(prior.info, 9, "prior") if prior is not None else None
         self.L_bprior = check_information(prior.bias_info, 6, "bias prior") \
             if prior is not None and prior.bias_info is not None else None
@@ -106,16 +120,28 @@ class _Problem:
 
         if self.L_pose is not None and self.scan_cols is not None:
             f, full = self.pose, slice(0, D)
+            sc = self.scan_cols
+            dj = X.n[f.j, SCAN_DIM:] if self.drift is not None else None
             add("icp", self.L_pose, f.i, f.j,
-                *residuals.pose_between_scan(X.R[f.i], X.p[f.i], X.R[f.j], X.p[f.j], X.n[f.i], X.n[f.j], f.T, jac, D,
-                                             self.scan_cols), full, full)
+                *residuals.pose_between_scan(X.R[f.i], X.p[f.i], X.R[f.j], X.p[f.j], X.n[f.i, :SCAN_DIM],
+                                             X.n[f.j, :SCAN_DIM], f.T, jac, D, sc, dj, self.drift_cols), full, full)
         elif self.L_pose is not None:
             f = self.pose
             add("icp", self.L_pose, f.i, f.j,
                 *residuals.pose_between(X.R[f.i], X.p[f.i], X.R[f.j], X.p[f.j], f.T, jac, 6), pose6, pose6)
         if self.L_scan is not None:
             f = self.scan
-            add("scan", self.L_scan, f.node, None, *residuals.scan_error(X.n[f.node], jac), None, self.scan_cols, None)
+            add("scan", self.L_scan, f.node, None, *residuals.scan_error(X.n[f.node, :SCAN_DIM], jac), None,
+                self.scan_cols, None)
+        if self.L_drift is not None:
+            d, rho = X.n[:, SCAN_DIM:], self.drift.rho
+            k0 = np.arange(min(2, self.n))  # stationary at the first two nodes (node 0 ends no edge)
+            eye = np.broadcast_to(np.eye(DRIFT_DIM), (k0.size, DRIFT_DIM, DRIFT_DIM)).copy()
+            add("drift_start", self.L_drift[k0], k0, None, d[k0], eye if jac else None, None, self.drift_cols, None)
+            if self.n > 2:
+                j = np.arange(2, self.n)
+                add("drift", self.L_walk[j], j - 1, j, *residuals.drift_walk(d[j - 1], d[j], rho, jac),
+                    self.drift_cols, self.drift_cols)
         if self.L_imu is not None:
             f = self.imu
             r, Ji, Jj = residuals.imu(X.R[f.i], X.p[f.i], X.v[f.i], X.R[f.j], X.p[f.j], X.v[f.j], f.dR, f.dv, f.dp,
@@ -248,7 +274,7 @@ def _lm_loop(problem: _Problem, X: States, max_iterations: int, rel_tol: float, 
                 # shrank the step (lam > 1: less than half a Gauss-Newton step), which means giving up.
                 at_optimum = lam <= 1.0
                 break
-            Xn = _retract(X, dx, problem.scan_cols)
+            Xn = _retract(X, dx, problem.n_cols)
             terms_n, cn = problem.linearise(Xn)
             if np.isfinite(cn) and cn <= cost:
                 improved = True
@@ -278,10 +304,17 @@ def _lm_loop(problem: _Problem, X: States, max_iterations: int, rel_tol: float, 
 
 def graph_cost(states, pose_factors=None, imu_factors=None, prior=None,
                robust="none", robust_scale=1.0, gravity=(0.0, 0.0, -9.81), bias_factors=None,
-               scan_factors=None) -> tuple[float, dict]:
+               scan_factors=None, drift_factors=None) -> tuple[float, dict]:
     """The cost of given states under the factors (same definition the solver minimises)."""
     return _Problem(len(states), pose_factors, imu_factors, prior, gravity, robust, robust_scale,
-                    bias_factors, scan=scan_factors).cost(states)
+                    bias_factors, scan=scan_factors, drift=drift_factors).cost(_with_drift(states, drift_factors))
+
+
+def _with_drift(X: States, drift) -> States:
+    """X with drift columns in n (zeros where it has none yet)."""
+    if drift is None or not len(drift) or X.n.shape[1] >= SCAN_DIM + DRIFT_DIM:
+        return X
+    return States(X.R, X.p, X.v, X.bg, X.ba, np.concatenate([X.n, np.zeros((len(X), DRIFT_DIM))], axis=1))
 
 
 def _validate(t_ns, init, pose, imu_f, prior, bias_f=None, scan_f=None):
@@ -328,7 +361,7 @@ def _validate(t_ns, init, pose, imu_f, prior, bias_f=None, scan_f=None):
 def solve_chain(t_ns, init: States, pose_factors: PoseFactors | None = None,
                 imu_factors: ImuFactors | None = None, prior: Prior | None = None, *,
                 bias_factors: BiasFactors | None = None, repreintegration: Repreintegration | None = None,
-                scan_factors: ScanFactors | None = None,
+                scan_factors: ScanFactors | None = None, drift_factors: DriftFactors | None = None,
                 robust: str = "none", robust_scale: float = 1.0, gravity=(0.0, 0.0, -9.81),
                 max_iterations: int = 20, rel_tol: float = 1e-10, lambda_initial: float = 0.0,
                 window: int | None = None, window_prior_info: np.ndarray | None = None,
@@ -345,6 +378,8 @@ def solve_chain(t_ns, init: States, pose_factors: PoseFactors | None = None,
     a dict {factor name: [(group, residual rows)]} splits factor types into groups.
     scan_factors: the nodes' scan registration errors become states, and every ICP factor reads
     its edge's error as theirs plus its own (residuals.pose_between_scan).
+    drift_factors (with scan_factors only): each edge's persistent translation error becomes a state
+    too (factors.DriftFactors), columns 6:9 of the states' n.
     window: None solves the whole graph at once; an int N_node >= 2 solves consecutive
     windows of N_node nodes sharing their boundary node, each anchored by a prior at the
     previous window's estimate (information ``window_prior_info``: 9x9 on the navigation
@@ -357,14 +392,14 @@ def solve_chain(t_ns, init: States, pose_factors: PoseFactors | None = None,
     n = len(init)
     if window is None or window >= n:
         prob = _Problem(n, pose_factors, imu_factors, prior, gravity, robust, robust_scale, bias_factors,
-                        repreintegration, scan=scan_factors)
-        X, c0, c, it, conv = _lm(prob, init.copy(), max_iterations, rel_tol, lambda_initial)
+                        repreintegration, scan=scan_factors, drift=drift_factors)
+        X, c0, c, it, conv = _lm(prob, _with_drift(init, drift_factors).copy(), max_iterations, rel_tol, lambda_initial)
         return SolveResult(X, c0, c, it, conv, 1, prob.cost(X)[1], prob.repreintegrated,
                            prob.variance_statistics(X, variance if isinstance(variance, dict) else None)
                            if variance is not False else {})
     if window < 2:
         raise InputError(f"pose graph: window = {window}; expected >= 2 nodes (or None for the whole graph)")
-    if scan_factors is not None:
+    if scan_factors is not None or drift_factors is not None:
         # A window's boundary node would carry its scan factor twice, its scan error re-estimated
         # with no window prior (solve_sequence refuses the combination for the same reason).
         raise InputError(f"pose graph: window = {window} with scan factors; windowed solves do not support scan "

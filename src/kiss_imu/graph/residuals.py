@@ -9,7 +9,9 @@ tangent [d_phi, d_p, d_v, d_bg, d_ba] (see factors.py) cut to the graph's block 
   with scan errors n (graphs with scan-error factors): r + n_j - Ad(Z^-1) n_i, the first-order
   form of Log(Exp(n_j) Z^-1 Exp(-n_i) T_i^-1 T_j) (Z = P_i^-1 P_j, P = T Exp(n) the registered
   scan poses); its n columns are I and -Ad(Z^-1).
+  with a persistent error d_j as well (drift graphs): its translation rows minus d_j, d columns -I.
 - Scan error: n.
+- Drift (Gauss-Markov): d_j - rho d_{j-1}; d itself at the first two nodes.
 - IMU (eq. 6), [rot, vel, pos]:
     r_R = Log(dR^T R_i^T R_j)
     r_v = R_i^T (v_j - v_i - g dt) - dv
@@ -28,7 +30,7 @@ import numpy as np
 from kiss_imu import lie
 
 __all__ = ["pose_between", "pose_between_scan", "imu", "prior", "bias_walk", "bias_prior", "scan_error",
-           "corrected_deltas"]
+           "drift_walk", "corrected_deltas"]
 
 
 def _T(R, p):
@@ -56,19 +58,33 @@ def pose_between(Ri, pi, Rj, pj, Z, jacobians=True, D=9):
     return r, Ji, Jj
 
 
-def pose_between_scan(Ri, pi, Rj, pj, ni, nj, Z, jacobians=True, D=21, scan=slice(15, 21)):
+def pose_between_scan(Ri, pi, Rj, pj, ni, nj, Z, jacobians=True, D=21, scan=slice(15, 21), dj=None, drift=None):
     """The ICP residual with the scans' registration errors n_i, n_j (E,6): Jacobians over all D
-    tangent columns, pose columns 0:6, scan columns `scan`."""
+    tangent columns, pose columns 0:6, scan columns `scan`; with dj (E,3) also minus the persistent
+    translation error of the edge, columns `drift`."""
     r6, Ji6, Jj6 = pose_between(Ri, pi, Rj, pj, Z, jacobians, 6)
     AdZinv = lie.se3_adjoint(_inv(Z))
     r = r6 + nj - np.einsum("eab,eb->ea", AdZinv, ni)
+    if dj is not None:
+        r[:, 3:6] -= dj
     if not jacobians:
         return r, None, None
     n = r.shape[0]
     Ji, Jj = np.zeros((n, 6, D)), np.zeros((n, 6, D))
     Ji[:, :, :6], Jj[:, :, :6] = Ji6, Jj6
     Ji[:, :, scan], Jj[:, :, scan] = -AdZinv, np.eye(6)
+    if dj is not None:
+        Jj[:, 3:6, drift] = -np.eye(3)
     return r, Ji, Jj
+
+
+def drift_walk(di, dj, rho, jacobians=True):
+    """Residual d_j - rho d_i (E,3) of the persistent-error process; Jacobians over its 3 columns."""
+    r = dj - rho * di
+    if not jacobians:
+        return r, None, None
+    eye = np.broadcast_to(np.eye(3), (r.shape[0], 3, 3))
+    return r, -rho * eye, eye.copy()
 
 
 def scan_error(n, jacobians=True):

@@ -23,7 +23,11 @@ import numpy as np
 
 from kiss_imu.graph import residuals
 
-__all__ = ["scan_error_information", "split_edge_variance", "scan_error_rms", "MIN_SHARE"]
+__all__ = ["scan_error_information", "split_edge_variance", "scan_error_rms", "drift_information", "drift_split",
+           "MIN_SHARE", "DRIFT_LAGS"]
+
+# Lags the persistent component is read from: lag one also carries the scan errors' -1/2.
+DRIFT_LAGS = (2, 3, 4, 5)
 
 # The smallest share of the edge variance a component keeps: it must stay positive definite, and
 # a share this small makes it irrelevant to the solution.
@@ -77,3 +81,60 @@ def scan_error_rms(n: np.ndarray) -> dict[str, float]:
     """RMS of the estimated scan errors: rotation [rad] and translation [m] norms."""
     n = np.asarray(n, np.float64)
     return {"rot": float(np.sqrt((n[:, :3] ** 2).sum(1).mean())), "trans": float(np.sqrt((n[:, 3:] ** 2).sum(1).mean()))}
+
+
+def drift_information(icp_info: np.ndarray, has_info: np.ndarray, fallback_sigma_trans: float) -> np.ndarray:
+    """(E+1,3,3) starting information of each node's persistent translation error: the marginal
+    translation information of the edge ending at the node (edge 0's for node 0), the fallback
+    sigma where that edge has none."""
+    ok = np.asarray(has_info, bool)
+    info = np.broadcast_to(np.eye(3) * fallback_sigma_trans ** -2, (len(ok), 3, 3)).copy()
+    if ok.any():
+        info[ok] = np.linalg.inv(np.linalg.inv(icp_info[ok])[:, 3:, 3:])
+    return np.concatenate([info[:1], info], axis=0)
+
+
+def _lag_correlations(w: np.ndarray, edge_index: np.ndarray, lags) -> tuple[np.ndarray, int]:
+    """Correlation of whitened residual rows L factors apart (consecutive edges only) per lag, and
+    the smallest pair count."""
+    out, n_min = [], w.shape[0]
+    for L in lags:
+        pairs = np.flatnonzero(edge_index[L:] - edge_index[:-L] == L)
+        a, b = w[pairs], w[pairs + L]
+        out.append(float((a * b).sum() / max(0.5 * ((a * a).sum() + (b * b).sum()), 1e-300)))
+        n_min = min(n_min, a.size)
+    return np.array(out), n_min
+
+
+def drift_split(pose_factors, states, info: np.ndarray) -> tuple[float, float, float, np.ndarray]:
+    """(drift share, rho, scan share, correlations at lags 1, DRIFT_LAGS) of the translation edge variance.
+
+    Model of an edge's translation error: its own white part, the difference of two scan errors and
+    a persistent part d (first-order Gauss-Markov, d_k = rho d_k-1 + w). With shares s_w + 2 s_n + s_d = 1
+    the residual correlations are r_1 = rho s_d - s_n and r_L = s_d rho^L beyond, so s_d and rho are the
+    least-squares fit of r_L over DRIFT_LAGS (rho on a grid) and s_n = rho s_d - r_1. A fit within two
+    standard errors of zero at lag 2 is no evidence: the drift keeps MIN_SHARE."""
+    f = pose_factors
+    r, _, _ = residuals.pose_between(states.R[f.i], states.p[f.i], states.R[f.j], states.p[f.j], f.T, False)
+    idx = np.asarray(f.i)
+    w = _whitened(r, info, slice(3, 6))
+    lags = (1,) + DRIFT_LAGS
+    if idx.size < 20:
+        return MIN_SHARE, 0.0, MIN_SHARE, np.full(len(lags), np.nan)
+    acf, n_pairs = _lag_correlations(w, idx, lags)
+    se = 1.0 / np.sqrt(max(n_pairs, 1))
+    L = np.array(DRIFT_LAGS, float)
+    best = (np.inf, MIN_SHARE, 0.0)
+    for rho in np.linspace(0.0, 0.99, 100):
+        g = rho ** L
+        s_d = float(max(acf[1:] @ g / max(g @ g, 1e-300), 0.0))
+        err = float(((acf[1:] - s_d * g) ** 2).sum())
+        if err < best[0]:
+            best = (err, s_d, rho)
+    _, s_d, rho = best
+    if s_d * rho ** 2 <= 2.0 * se:
+        s_d, rho = MIN_SHARE, 0.0
+    s_n = rho * s_d - acf[0]
+    s_n = float(np.clip(s_n, MIN_SHARE, 0.5 - 2.0 * se)) if s_n > 2.0 * se else MIN_SHARE
+    s_d = float(min(s_d, 1.0 - 2.0 * s_n - MIN_SHARE))
+    return s_d, float(rho), s_n, acf

@@ -34,10 +34,11 @@ import pandas as pd
 
 from kiss_imu import lie
 from kiss_imu.errors import InputError
-from kiss_imu.graph.factors import BiasFactors, ImuFactors, PoseFactors, Prior, ScanFactors, States
+from kiss_imu.graph.factors import BiasFactors, DriftFactors, ImuFactors, PoseFactors, Prior, ScanFactors, States
 from kiss_imu.graph.init import initial_states, static_edges
 from kiss_imu.graph.lm import Repreintegration, solve_chain
-from kiss_imu.graph.scan_errors import scan_error_information, scan_error_rms, split_edge_variance
+from kiss_imu.graph.scan_errors import (MIN_SHARE, drift_information, drift_split, scan_error_information, scan_error_rms,
+                                        split_edge_variance)
 from kiss_imu.graph.variance import icp_groups, scale_vector
 from kiss_imu.imu import GAP_FACTOR, covered_span, gap_intervals, in_motion_densities, preintegrate_stream
 from kiss_imu.information import ImuNoise, Repairs, adaptive_icp_information, icp_information, imu_information
@@ -164,6 +165,7 @@ class Solver:
     imu_noise: str = "recording"
     icp_errors: str = "scan"
     icp_rotation_groups: str = "tilt_yaw"
+    icp_drift: str = "auto"
 
     @classmethod
     def from_params(cls, p) -> "Solver":
@@ -360,15 +362,19 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
     # velocity/position residuals have no redundancy (the free velocities absorb them) and its
     # rotation group absorbs ICP's correlated rotation errors (docs/math.md, measured).
     parts = icp_groups(solver.icp_rotation_groups, init.R[0])
-    groups = {"icp": [(f"icp_{a}", rows) for a, rows in parts], "scan": [(f"scan_{a}", rows) for a, rows in parts]}
+    groups = {"icp": [(f"icp_{a}", rows) for a, rows in parts], "scan": [(f"scan_{a}", rows) for a, rows in parts],
+              "drift": [("drift_trans", np.arange(3))], "drift_start": [("drift_trans", np.arange(3))]}
     iterations, rounds = 0, []
+    drift = None  # (starting information (E+1,3,3), rho) once the split finds a persistent part
 
     def solve(scales, start, with_scan):
         nonlocal iterations
         pf = replace(pose_f, info=_block_scaled(icp_info[ui], scale_vector(scales, "icp", parts)))
         sf = None if not with_scan else replace(scan_f, info=_block_scaled(scan_info, scale_vector(scales, "scan", parts)))
+        df = None if not with_scan or drift is None else DriftFactors(drift[0] / scales["drift_trans"], drift[1])
         r = solve_chain(t_nodes, start, pf if len(pf) else None, imu_f, prior,
-                        variance=groups if solver.variance_estimation > 0 else False, **{**kw, "scan_factors": sf})
+                        variance=groups if solver.variance_estimation > 0 else False,
+                        **{**kw, "scan_factors": sf, "drift_factors": df})
         iterations += r.iterations
         return r
 
@@ -398,8 +404,18 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
         # the lag-one split is read per family (rotation, translation); tilt and yaw share it
         split = split_edge_variance(pose_f, res.states, _block_scaled(icp_info[ui], scale_vector(scales, "icp", parts)))
         family = lambda a: "trans" if a == "trans" else "rot"  # noqa: E731
+        drift_summary = None
+        if solver.icp_drift == "auto":
+            # the translation's persistent part (graph/scan_errors.drift_split) replaces its lag-one split
+            s_d, rho, s_n, acf = drift_split(pose_f, res.states, _block_scaled(icp_info[ui],
+                                                                               scale_vector(scales, "icp", parts)))
+            drift_summary = {"share": s_d, "rho": rho, "scan": s_n, "acf": [float(x) for x in acf]}
+            if s_d > MIN_SHARE:
+                split["trans"] = (s_n, max(1.0 - 2.0 * s_n - s_d, MIN_SHARE), split["trans"][2])
+                drift = (drift_information(icp_info, has_info, solver.icp_fallback_sigma_trans), rho)
         scales = {**{f"icp_{a}": scales[f"icp_{a}"] * split[family(a)][1] for a, _ in parts},
-                  **{f"scan_{a}": scales[f"icp_{a}"] * split[family(a)][0] for a, _ in parts}}
+                  **{f"scan_{a}": scales[f"icp_{a}"] * split[family(a)][0] for a, _ in parts},
+                  **({} if drift is None else {"drift_trans": scales["icp_trans"] * drift_summary["share"]})}
         res, scales = estimate(solve(scales, res.states, True), scales, True)
     X = res.states
     log.info("%s: ICP %s, IMU %s: %d nodes, %d ICP factors (%d withheld, %d without information), "
@@ -416,7 +432,8 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
                "variance_rounds": rounds,
                **({} if split is None else {"scan_split": {a: {"lag1": v[2], "scan": v[0], "edge": v[1]}
                                                            for a, v in split.items()},
-                                            "scan_error_rms": scan_error_rms(X.n)}),
+                                            "scan_error_rms": scan_error_rms(X.n[:, :6]),
+                                            "drift": drift_summary}),
                "imu_noise": {"source": "model" if measured is None else "max(model, in motion)",
                              "gyro_noise_density": graph_noise.gyro_noise_density,
                              "accel_noise_density": graph_noise.accel_noise_density,

@@ -1,0 +1,108 @@
+"""Persistent ICP edge errors (pgo.icp_drift): the moment estimator against series of known
+structure, and the graph against the truth of a chain whose edges carry such an error."""
+
+import numpy as np
+import pandas as pd
+
+from kiss_imu import lie
+from kiss_imu.config.pgo import PgoParams
+from kiss_imu.graph import PoseFactors, States
+from kiss_imu.graph.scan_errors import MIN_SHARE, drift_split
+from kiss_imu.graph.sequence import run_pgo, states_from_nodes
+from test_pgo_sequence import SCAN_NS
+
+
+def _ar1(rng, n, rho, var):
+    """A stationary AR(1) series (n, 3) of variance var per axis."""
+    x = np.empty((n, 3))
+    x[0] = rng.normal(size=3) * np.sqrt(var)
+    w = rng.normal(size=(n, 3)) * np.sqrt(var * (1 - rho ** 2))
+    for k in range(1, n):
+        x[k] = rho * x[k - 1] + w[k]
+    return x
+
+
+def _split_of(errors):
+    """drift_split of residuals equal to the given translation errors (whitened: unit information)."""
+    n = len(errors)
+    nodes = States(np.tile(np.eye(3), (n + 1, 1, 1)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3)))
+    Z = lie.se3_exp(np.c_[np.zeros((n, 3)), errors])  # pure translations: Log gives them back
+    f = PoseFactors(np.arange(n), np.arange(1, n + 1), Z, np.tile(np.eye(6), (n, 1, 1)))
+    return drift_split(f, nodes, f.info)
+
+
+def test_drift_split_recovers_the_share_and_correlation_of_a_persistent_part():
+    rng = np.random.default_rng(60)
+    n, share, rho = 6000, 0.4, 0.9
+    e = rng.normal(size=(n, 3)) * np.sqrt(1 - share) + _ar1(rng, n, rho, share)
+    s_d, r, s_n, acf = _split_of(e)
+    assert abs(s_d - share) < 0.08 and abs(r - rho) < 0.04, (s_d, r)
+    np.testing.assert_allclose(acf[1:], share * rho ** np.arange(2, 6), atol=0.05)  # r_L = s_d rho^L
+    assert s_n == MIN_SHARE  # no scan errors in this series: r_1 = rho s_d
+
+
+def test_drift_split_finds_no_drift_in_white_or_scan_error_series():
+    rng = np.random.default_rng(61)
+    n = 6000
+    s_d, rho, s_n, _ = _split_of(rng.normal(size=(n, 3)))
+    assert s_d == MIN_SHARE and rho == 0.0 and s_n == MIN_SHARE
+    # scan errors: each edge carries n_j - n_i of per-scan errors (share 2 s_n = 0.6) plus its own
+    scan = rng.normal(size=(n + 1, 3)) * np.sqrt(0.3)
+    s_d, rho, s_n, acf = _split_of(rng.normal(size=(n, 3)) * np.sqrt(0.4) + np.diff(scan, axis=0))
+    assert s_d == MIN_SHARE and abs(s_n - 0.3) < 0.05 and abs(acf[0] + 0.3) < 0.05
+
+
+def _simulated_edges(rng, st, rel, rho, sigma_d):
+    """ICP-like edges from the simulator's truth: a persistent translation error (AR(1), sigma_d per
+    edge while moving), 3 mm and 1 mrad of white noise (30 times less at rest: twin scans)."""
+    moving = (st.envelope[1:] > 0)[:, None]
+    d = _ar1(rng, len(rel), rho, sigma_d ** 2) * moving
+    Z = rel.copy()
+    Z[:, :3, 3] += d + rng.normal(size=(len(rel), 3)) * 0.003 * np.where(moving, 1, 1 / 30)
+    Z = Z @ lie.se3_exp(np.c_[rng.normal(size=(len(rel), 3)) * 1e-3 * np.where(moving, 1, 1 / 30), np.zeros((len(rel), 3))])
+    return Z
+
+
+def test_drift_states_take_the_speed_from_the_imu_where_icp_drifts():
+    # The simulator's wheeled drive and its consumer IMU, raw; edges whose translation carries a
+    # persistent error (1 cm per edge, correlated over ~1 s: KISS-ICP's speed error on open ground)
+    # besides white noise. Without drift states the graph takes the persistent part as information
+    # and follows it over seconds; with them that part is left to the IMU. On white edges nothing
+    # is found and the solution is the same.
+    from kiss_imu.information import ImuNoise
+    from kiss_imu.sim.simulate import build, simulate_imu
+    from simconf import default_simulation
+
+    m = build(default_simulation(), "wheeled_train")
+    imu = simulate_imu(m)
+    meas = pd.DataFrame({"t_ns": imu.t_ns, **{f"g{a}": imu.out.gyro[:, i] for i, a in enumerate("xyz")},
+                         **{f"a{a}": imu.out.accel[:, i] for i, a in enumerate("xyz")}})
+    t_scan = np.arange(SCAN_NS, int(imu.t_ns[-1]), SCAN_NS)
+    st = m.traj.state(t_scan * 1e-9)
+    T = np.tile(np.eye(4), (len(t_scan), 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = st.rot.as_matrix(), st.p
+    rel = np.linalg.inv(T[:-1]) @ T[1:]
+    u = m.unit
+    noise = ImuNoise(u.gyro_noise_density, u.gyro_bias_walk, u.accel_noise_density, u.accel_bias_walk,
+                     np.hypot(u.gyro_bias_fixed_std, u.gyro_bias_seq_std),
+                     np.hypot(u.accel_bias_fixed_std, u.accel_bias_seq_std))
+    W = 20  # 2 s windows
+
+    def window_error(Z, mode):
+        q = lie.matrix_to_quat(Z[:, :3, :3])
+        edges = pd.DataFrame({"edge": np.arange(len(Z), dtype=np.int32), "t_i_ns": t_scan[:-1], "t_j_ns": t_scan[1:],
+                              "x": Z[:, 0, 3], "y": Z[:, 1, 3], "z": Z[:, 2, 3], "qx": q[:, 0], "qy": q[:, 1],
+                              "qz": q[:, 2], "qw": q[:, 3], "ok": np.ones(len(Z), bool)})
+        out = run_pgo(meas, edges, PgoParams(icp_drift=mode, icp_fallback_sigma_rot=1e-3,
+                                             icp_fallback_sigma_trans=0.003), noise)
+        Tn = states_from_nodes(out.nodes).poses()
+        d = (np.linalg.inv(Tn[:-W]) @ Tn[W:])[:, :3, 3] - (np.linalg.inv(T[:-W]) @ T[W:])[:, :3, 3]
+        return np.linalg.norm(d, axis=1).mean(), out.summary["drift"]
+
+    Z = _simulated_edges(np.random.default_rng(5), st, rel, 0.9, 0.01)
+    (off, _), (auto, drift) = window_error(Z, "off"), window_error(Z, "auto")
+    assert drift["share"] > 0.5 and 0.8 < drift["rho"] < 0.95, drift
+    assert auto < 0.85 * off, (auto, off)  # measured: 0.085 against 0.115 m
+    Z = _simulated_edges(np.random.default_rng(5), st, rel, 0.0, 0.0)
+    (off, _), (auto, drift) = window_error(Z, "off"), window_error(Z, "auto")
+    assert drift["share"] == MIN_SHARE and auto == off
