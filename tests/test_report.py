@@ -63,7 +63,9 @@ def write_synthetic(root, with_outage=True):
             if v == "baseline":  # as the graph summary in metrics.json: variance factors per group
                 entry["graph"] = {"variance_scale_icp_tilt": 14.5 + k, "variance_scale_icp_yaw": 4.7,
                                   "variance_scale_icp_trans": 2.3, "variance_scale_scan_trans": 7.1,
-                                  "static_start_s": 0.5, "icp_degenerate_used": 0}
+                                  "static_start_s": 0.5, "icp_degenerate_used": 0,
+                                  # drift states only where the recording showed a persistent error
+                                  **({"variance_scale_drift_trans": 3.3} if k == 0 else {})}
             if v == "lidar_only":  # as evaluate writes it: no IMU, so no RPE
                 m["rpe_m"] = None
                 entry["null_reasons"] = {"rpe_m": "not applicable: lidar_only uses no IMU"}
@@ -423,11 +425,12 @@ def test_long_csv_has_every_metric(synthetic):
     # + per sequence the selected labels' edge errors (4) and PGO share (the synthetic labels
     # carry no ICP/PGO candidate columns, so only the selected label is scored)
     # + the pgo bias rows: 6 end estimates each, seq_a (with truth) 6 true values and 5 errors more
-    # + the baseline graph's 4 variance factors per sequence
-    assert len(df) == 2 * 7 * 3 + 7 * 2 + 2 * 5 + 2 * 6 + 11 + 2 * 4
+    # + the baseline graph's 4 variance factors per sequence, and seq_a's drift factor
+    assert len(df) == 2 * 7 * 3 + 7 * 2 + 2 * 5 + 2 * 6 + 11 + 2 * 4 + 1
     vf = df[df.metric.str.startswith("variance_scale_")]
     assert set(vf.variant) == {"baseline"} and set(vf[vf.sequence == "seq_a"].metric) == {
-        "variance_scale_icp_tilt", "variance_scale_icp_yaw", "variance_scale_icp_trans", "variance_scale_scan_trans"}
+        "variance_scale_icp_tilt", "variance_scale_icp_yaw", "variance_scale_icp_trans", "variance_scale_scan_trans",
+        "variance_scale_drift_trans"}
     lo = df[df.variant == "lidar_only"]
     assert set(lo.metric) == {"ape_m", "ape_se3_m", "rpe_m", "outage_ape_m", "outage_ape_in_outage_m"}
     assert lo[lo.metric == "rpe_m"].value.isna().all() and lo[lo.metric == "ape_m"].value.notna().all()
@@ -827,10 +830,11 @@ def test_information_section_lists_each_recordings_variance_factors(synthetic):
     _, sequences, report = synthetic
     tbl = re.search(r'<table id="information-table">(.*?)</table>', report.html, re.S).group(1)
     head = re.findall(r"<th[^>]*>(.*?)</th>", tbl)
-    assert head == ["sequence", "role", "icp tilt", "icp yaw", "icp trans", "scan trans"]  # reading order, only these
+    # reading order, only these
+    assert head == ["sequence", "role", "icp tilt", "icp yaw", "icp trans", "scan trans", "drift trans"]
     rows = {r[0]: r[1:] for r in (re.findall(r"<td[^>]*>(.*?)</td>", x) for x in re.findall(r"<tr>(.*?)</tr>", tbl)) if r}
     for k, s in enumerate(sequences):
-        assert rows[s.key] == [s.role, f"{14.5 + k:.2f}", "4.70", "2.30", "7.10"]
+        assert rows[s.key] == [s.role, f"{14.5 + k:.2f}", "4.70", "2.30", "7.10", "3.30" if k == 0 else "n/a"]
     from kiss_imu.report.information import information_section
     from kiss_imu.report.inputs import SequenceInputs
     assert "cannot be drawn" in information_section([SequenceInputs("x", "d", "test", metrics={"variants": {}})])

@@ -153,7 +153,7 @@ def fused_entry(out: Path, seq: str, variant: str, gyro, acc, eta, t_imu, edges:
             entry.update(counts=counts, repairs=fused.repairs,
                          graph={k: v for k, v in fused.summary.items()
                                 if k.startswith("variance_scale_") or k in ("repreintegrated", "static_start_s",
-                                                                             "icp_degenerate_used")})
+                                                                             "icp_degenerate_used", "drift")})
             if gt is not None:
                 imu, intervals = imu_metrics()
                 entry["metrics"] = trajectory_metrics(out / "gt.tum", path, gt, e, imu)

@@ -15,7 +15,8 @@ from kiss_imu.report.inputs import SequenceInputs
 
 PREFIX = "variance_scale_"
 # Known groups in reading order (pgo.icp_rotation_groups: tilt_yaw, or one rotation group).
-GROUP_ORDER = ("icp_tilt", "icp_yaw", "icp_rot", "icp_trans", "scan_tilt", "scan_yaw", "scan_rot", "scan_trans")
+GROUP_ORDER = ("icp_tilt", "icp_yaw", "icp_rot", "icp_trans", "scan_tilt", "scan_yaw", "scan_rot", "scan_trans",
+               "drift_trans")
 VARIANT = "baseline"  # the raw IMU with the models' information: the pgo stage's graph on the refined edges
 
 
@@ -40,6 +41,8 @@ def information_section(sequences: list[SequenceInputs], variant: str = VARIANT)
             + f'<p class="note">Variance factors of the ICP information in the {variant} graph, per recording: '
             "factor s = the registration claimed s times too much information (sigmas sqrt(s) too small); 1 = "
             "consistent. icp: each edge's own error; scan: each scan's registration error, shared by its two "
-            "edges with opposite signs. tilt / yaw: rotation about the two level IMU axes / the vertical one. "
+            "edges with opposite signs. drift: the persistent part of each edge's translation error, where the "
+            "recording shows one (pgo.icp_drift; n/a: none found). tilt / yaw: rotation about the two level IMU "
+            "axes / the vertical one. "
             "Found from the graph's own residuals, no ground truth (docs/math.md, 'Information from sensor "
             "models').</p>")
