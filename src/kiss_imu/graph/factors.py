@@ -152,7 +152,7 @@ class ScanFactors:
 @dataclass
 class DriftFactors:
     """The persistent part of the ICP edges' translation error, a first-order Gauss-Markov process
-    along the chain: d_j (3, the edge ending at node j, its frame i) with d_j - rho d_{j-1} ~ N(0, (1 - rho^2) P_j)
+    along the chain: d_j (3, of the edge ending at node j, in its residual's frame) with d_j - rho d_{j-1} ~ N(0, (1 - rho^2) P_j)
     and d_0, d_1 ~ N(0, P) (stationary). info (N,3,3) = P_j^-1; rho in [0, 1).
 
     With these, every ICP factor of the graph reads its translation error as d_j plus the scan errors
