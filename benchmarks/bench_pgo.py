@@ -146,9 +146,9 @@ def _prior_cov():
     return np.diag([1e-8] * 3 + [1e-8] * 3 + [1e-8] * 3)
 
 
-def run_ours(n: int, tol: float, seed: int = 0, scan: bool = False, motion: str = "robot"):
+def run_ours(n: int, tol: float, seed: int = 0, scan: bool = False, motion: str = "robot", drift: bool = False):
     from kiss_imu.graph import BiasFactors, ImuFactors, PoseFactors, Prior, solve_chain
-    from kiss_imu.graph.factors import ScanFactors
+    from kiss_imu.graph.factors import DriftFactors, ScanFactors
 
     truth, pims, pre, Z, icp_cov, init = make_problem(n, seed, motion)
     info = np.empty((n - 1, 9, 9))
@@ -169,9 +169,12 @@ def run_ours(n: int, tol: float, seed: int = 0, scan: bool = False, motion: str 
     walk = BiasFactors(i, j, np.broadcast_to(np.diag(WALK ** -2.0), (n - 1, 6, 6)))
     # scan errors (pgo.icp_errors: scan): 21 columns per node; their information 100x the edges'
     scans = ScanFactors(np.arange(n), np.broadcast_to(np.linalg.inv(icp_cov[0]) * 100, (n, 6, 6))) if scan else None
+    # persistent edge errors (pgo.icp_drift): 3 columns more; 100x the edges' translation information, rho 0.9
+    drifts = DriftFactors(np.broadcast_to(np.linalg.inv(icp_cov[0][3:, 3:]) * 100, (n, 3, 3)), 0.9) if drift else None
     t1 = time.perf_counter()
     res = solve_chain(np.arange(n, dtype=np.int64) * int(STEPS * H * 1e9), init, pose, imu, prior,
-                      bias_factors=walk, gravity=(0, 0, -9.81), max_iterations=50, rel_tol=tol, scan_factors=scans)
+                      bias_factors=walk, gravity=(0, 0, -9.81), max_iterations=50, rel_tol=tol, scan_factors=scans,
+                      drift_factors=drifts)
     t2 = time.perf_counter()
     return dict(build_s=t1 - t0, solve_s=t2 - t1, iterations=res.iterations, cost=res.cost,
                 peak_mb=_peak_mb() - rss0, p=_rel_t(res.states.R, res.states.p))
@@ -179,6 +182,10 @@ def run_ours(n: int, tol: float, seed: int = 0, scan: bool = False, motion: str 
 
 def run_ours_scan(n: int, tol: float, seed: int = 0, motion: str = "robot"):
     return run_ours(n, tol, seed, scan=True, motion=motion)
+
+
+def run_ours_drift(n: int, tol: float, seed: int = 0, motion: str = "robot"):
+    return run_ours(n, tol, seed, scan=True, motion=motion, drift=True)
 
 
 def _rel_t(R, p):
@@ -282,7 +289,7 @@ def main():
     thr = preintegration_throughput()
     for motion, n, seed in ((m, n, seed) for m in args.motions for n in args.sizes for seed in args.seeds):
         row = {"motion": motion, "nodes": n, "seed": seed}
-        for name in ("ours", "ours_scan", "gtsam"):
+        for name in ("ours", "ours_scan", "ours_drift", "gtsam"):
             if name == "gtsam" and n > args.gtsam_max:
                 row[name] = dict(build_s=np.nan, solve_s=np.nan, iterations=0, cost=np.nan, peak_mb=np.nan, p=None,
                                  skipped=True)
@@ -297,7 +304,7 @@ def main():
         row["agree_m"] = float(np.abs(row["ours"]["p"] - row["gtsam"]["p"]).max()) if ok else float("nan")
         results.append(row)
         print(f"{motion} n={n} seed {seed}: ours {row['ours']['solve_s']:.2f} s, with scan errors {row['ours_scan']['solve_s']:.2f} s, "
-              f"gtsam {row['gtsam']['solve_s']:.2f} s", flush=True)
+              f"and drift states {row['ours_drift']['solve_s']:.2f} s, gtsam {row['gtsam']['solve_s']:.2f} s", flush=True)
         write_report(results, thr, tol)  # after every size: a long 100k gtsam run leaves the rest on disk
 
 
@@ -317,27 +324,33 @@ def write_report(results, thr, tol):
              "between gtsam's IMU error and eq. 6 move the argmin). Times exclude problem "
              "generation; gtsam's 'build' is constructing its factor graph from Python. 'scan' columns: ours "
              "with scan errors as states (21 per node, pgo.icp_errors: scan), same factors plus a scan-error factor "
-             "per node.", "",
+             "per node; 'drift' columns: besides them each edge's persistent translation error as a state (24 per "
+             "node, pgo.icp_drift) tied by a Gauss-Markov factor per edge.", "",
              "| motion | nodes | seed | ours solve s | ours iters | ours ms/iter | ours peak MB | gtsam build s | gtsam LM s | "
              "gtsam iters | gtsam ms/iter | gtsam peak MB | LM time ratio gtsam/ours | max per-edge rel. translation gap m | "
-             "scan solve s | scan iters | scan ms/iter | scan peak MB |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "scan solve s | scan iters | scan ms/iter | scan peak MB | drift solve s | drift iters | drift ms/iter | "
+             "drift peak MB |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     csv = ["motion,nodes,seed,ours_build_s,ours_solve_s,ours_iterations,ours_peak_mb,gtsam_build_s,gtsam_lm_s,"
-           "gtsam_iterations,gtsam_peak_mb,ratio_lm,max_position_gap_m,scan_solve_s,scan_iterations,scan_peak_mb"]
+           "gtsam_iterations,gtsam_peak_mb,ratio_lm,max_position_gap_m,scan_solve_s,scan_iterations,scan_peak_mb,"
+           "drift_solve_s,drift_iterations,drift_peak_mb"]
     for r in results:
-        o, g, sc = r["ours"], r["gtsam"], r["ours_scan"]
+        o, g, sc, dr = r["ours"], r["gtsam"], r["ours_scan"], r["ours_drift"]
         ratio = g["solve_s"] / o["solve_s"]
         lines.append(f"| {r['motion']} | {r['nodes']} | {r['seed']} | {o['solve_s']:.3f} | {o['iterations']} | "
                      f"{1e3 * o['solve_s'] / max(o['iterations'], 1):.1f} | {o['peak_mb']:.0f} | "
                      f"{g['build_s']:.2f} | {g['solve_s']:.3f} | {g['iterations']} | "
                      f"{1e3 * g['solve_s'] / max(g['iterations'], 1):.1f} | {g['peak_mb']:.0f} | "
                      f"{ratio:.2f} | {r['agree_m']:.1e} | {sc['solve_s']:.3f} | {sc['iterations']} | "
-                     f"{1e3 * sc['solve_s'] / max(sc['iterations'], 1):.1f} | {sc['peak_mb']:.0f} |")
+                     f"{1e3 * sc['solve_s'] / max(sc['iterations'], 1):.1f} | {sc['peak_mb']:.0f} | "
+                     f"{dr['solve_s']:.3f} | {dr['iterations']} | {1e3 * dr['solve_s'] / max(dr['iterations'], 1):.1f} | "
+                     f"{dr['peak_mb']:.0f} |")
         csv.append(f"{r['motion']},{r['nodes']},{r['seed']},{o['build_s']:.4f},{o['solve_s']:.4f},{o['iterations']},{o['peak_mb']:.1f},"
                    f"{g['build_s']:.4f},{g['solve_s']:.4f},{g['iterations']},{g['peak_mb']:.1f},{ratio:.3f},"
-                   f"{r['agree_m']:.3e},{sc['solve_s']:.4f},{sc['iterations']},{sc['peak_mb']:.1f}")
+                   f"{r['agree_m']:.3e},{sc['solve_s']:.4f},{sc['iterations']},{sc['peak_mb']:.1f},"
+                   f"{dr['solve_s']:.4f},{dr['iterations']},{dr['peak_mb']:.1f}")
     crashed = sorted({f"{r['nodes']} ({r['motion']}, seed {r['seed']}, {k})" for r in results
-                      for k in ("ours", "ours_scan", "gtsam") if r[k].get("crashed")})
+                      for k in ("ours", "ours_scan", "ours_drift", "gtsam") if r[k].get("crashed")})
     if crashed:
         lines += ["", f"nan = the solver's process died (segfault) at n = {', '.join(crashed)}."]
     skipped = [str(n) for n in sorted({r["nodes"] for r in results if r["gtsam"].get("skipped")})]

@@ -40,7 +40,8 @@ class PgoParams(Section):
         "scan-error factor per node) that the two edges meeting there share with opposite signs, plus each edge's "
         "own; 'edge' = independent per edge (docs/math.md, 'Scan errors')")
     icp_drift: Literal["auto", "off"] = Field(
-        "auto", description="persistent ICP translation errors (with icp_errors: scan): 'auto' = where the "
+        "auto", description="persistent ICP translation errors (with icp_errors: scan and variance_estimation > 0): "
+        "'auto' = where the "
         "recording's residuals correlate beyond lag one, each edge's persistent part is a state, a first-order "
         "Gauss-Markov process along the chain (docs/math.md, 'Persistent edge errors'); 'off' = none")
     icp_rotation_groups: Literal["tilt_yaw", "one"] = Field(

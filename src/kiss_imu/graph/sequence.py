@@ -405,8 +405,10 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
         split = split_edge_variance(pose_f, res.states, _block_scaled(icp_info[ui], scale_vector(scales, "icp", parts)))
         family = lambda a: "trans" if a == "trans" else "rot"  # noqa: E731
         drift_summary = None
-        if solver.icp_drift == "auto":
-            # the translation's persistent part (graph/scan_errors.drift_split) replaces its lag-one split
+        if solver.icp_drift == "auto" and solver.variance_estimation > 0:
+            # the translation's persistent part (graph/scan_errors.drift_split) replaces its lag-one split.
+            # Its scale is a variance component: without the estimation ("the models as they are") there
+            # is none, and the residuals' correlations alone say nothing about its size.
             s_d, rho, s_n, acf = drift_split(pose_f, res.states, _block_scaled(icp_info[ui],
                                                                                scale_vector(scales, "icp", parts)))
             drift_summary = {"share": s_d, "rho": rho, "scan": s_n, "acf": [float(x) for x in acf]}
