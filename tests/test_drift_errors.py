@@ -88,13 +88,13 @@ def test_drift_states_take_the_speed_from_the_imu_where_icp_drifts():
                      np.hypot(u.accel_bias_fixed_std, u.accel_bias_seq_std))
     W = 20  # 2 s windows
 
-    def window_error(Z, mode):
+    def window_error(Z, mode, rounds=3):
         q = lie.matrix_to_quat(Z[:, :3, :3])
         edges = pd.DataFrame({"edge": np.arange(len(Z), dtype=np.int32), "t_i_ns": t_scan[:-1], "t_j_ns": t_scan[1:],
                               "x": Z[:, 0, 3], "y": Z[:, 1, 3], "z": Z[:, 2, 3], "qx": q[:, 0], "qy": q[:, 1],
                               "qz": q[:, 2], "qw": q[:, 3], "ok": np.ones(len(Z), bool)})
         out = run_pgo(meas, edges, PgoParams(icp_drift=mode, icp_fallback_sigma_rot=1e-3,
-                                             icp_fallback_sigma_trans=0.003), noise)
+                                             icp_fallback_sigma_trans=0.003, variance_estimation=rounds), noise)
         Tn = states_from_nodes(out.nodes).poses()
         d = (np.linalg.inv(Tn[:-W]) @ Tn[W:])[:, :3, 3] - (np.linalg.inv(T[:-W]) @ T[W:])[:, :3, 3]
         return np.linalg.norm(d, axis=1).mean(), out.summary["drift"]
@@ -103,6 +103,8 @@ def test_drift_states_take_the_speed_from_the_imu_where_icp_drifts():
     (off, _), (auto, drift) = window_error(Z, "off"), window_error(Z, "auto")
     assert drift["share"] > 0.5 and 0.8 < drift["rho"] < 0.95, drift
     assert auto < 0.85 * off, (auto, off)  # measured: 0.085 against 0.115 m
+    # without the variance estimation there is no size for the persistent part: no drift states
+    assert window_error(Z, "auto", rounds=0)[1] is None
     Z = _simulated_edges(np.random.default_rng(5), st, rel, 0.0, 0.0)
     (off, _), (auto, drift) = window_error(Z, "off"), window_error(Z, "auto")
     assert drift["share"] == MIN_SHARE and auto == off
