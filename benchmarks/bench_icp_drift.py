@@ -69,19 +69,30 @@ def sum_variance_ratios(w: np.ndarray, lags=LAGS) -> dict[int, float]:
     return {L: float(((c[L:] - c[:-L]) ** 2).sum(1).mean() / (L * s)) for L in lags if L < len(w)}
 
 
-def model_edges(T_nodes: np.ndarray, cov_scan: np.ndarray, cov_edge: np.ndarray, rng) -> np.ndarray:
+def model_edges(T_nodes: np.ndarray, cov_scan: np.ndarray, cov_edge: np.ndarray, rng, drift=None) -> np.ndarray:
     """(E, 4, 4) edges that fit the graph's scan-error model: P_j = T_j Exp(n_j), n_j ~ N(0, cov_scan[j])
-    (n_0 = 0: the first scan starts the map), Z = P_i^-1 P_j Exp(w), w ~ N(0, cov_edge[e])."""
+    (n_0 = 0: the first scan starts the map), Z = P_i^-1 P_j Exp(w), w ~ N(0, cov_edge[e]); with
+    drift = (cov (E, 3, 3), rho) the graph found persistent errors, and w's translation also carries
+    d_e = rho d_e-1 + u_e, d_0 ~ N(0, cov[0]), u_e ~ N(0, (1 - rho^2) cov[e]) (pgo.icp_drift)."""
     from kiss_imu import lie
     from kiss_imu.lidar.transforms import invert
 
     def draw(cov):
-        return np.einsum("eab,eb->ea", np.linalg.cholesky(cov), rng.standard_normal((len(cov), 6)))
+        return np.einsum("eab,eb->ea", np.linalg.cholesky(cov), rng.standard_normal((len(cov), cov.shape[1])))
 
     n = draw(cov_scan)
     n[0] = 0.0
     P = T_nodes @ np.asarray(lie.se3_exp(n))
-    return invert(P[:-1]) @ P[1:] @ np.asarray(lie.se3_exp(draw(cov_edge)))
+    w = draw(cov_edge)
+    if drift is not None:
+        cov_d, rho = drift
+        u = draw(cov_d)
+        d = np.empty_like(u)
+        d[0] = u[0]
+        for e in range(1, len(u)):
+            d[e] = rho * d[e - 1] + np.sqrt(1.0 - rho ** 2) * u[e]
+        w[:, 3:] += d
+    return invert(P[:-1]) @ P[1:] @ np.asarray(lie.se3_exp(w))
 
 
 def local_error_edges(T_gt: np.ndarray, T_chain: np.ndarray, window: float) -> np.ndarray:
@@ -195,7 +206,10 @@ def sequence_rows(params, seq: str, seed: int) -> list[dict]:
     cov[~use] = np.diag(np.repeat([pg.icp_fallback_sigma_rot ** 2, pg.icp_fallback_sigma_trans ** 2], 3))
     cov_edge = _block_scaled(cov, 1.0 / scale["icp"])
     cov_scan = _block_scaled(np.concatenate([cov[:1], cov]), 1.0 / scale["scan"])
-    synth = replace(edges, T=model_edges(T_gt, cov_scan, cov_edge, np.random.default_rng(seed)))
+    drift = None
+    if "drift_trans" in factors:  # the graph found persistent errors: the model edges carry them too
+        drift = (cov[:, 3:, 3:] * factors["drift_trans"], sc["drift"]["rho"])  # as graph/scan_errors.drift_information
+    synth = replace(edges, T=model_edges(T_gt, cov_scan, cov_edge, np.random.default_rng(seed), drift))
     res_s, chain_s = _solve_and_chain(params, seq, t_imu, imu, synth, noise)
     # the real errors without their drift: the chain's own pose errors, less their running mean over
     # LOCAL_S, put back on the ground truth (a chain that cannot drift, with the real local errors)
