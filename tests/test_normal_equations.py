@@ -63,6 +63,54 @@ def test_assembly_solve_and_model_decrease_match_dense(shape):
     np.testing.assert_allclose(ne.model_decrease(step), -(g @ s) - 0.5 * s @ H @ s, rtol=1e-12)
 
 
+def _entrywise_band_order(chain, D):
+    """The band order by its definition: every nonzero entry's distance under every group order."""
+    import itertools
+    a, b = np.nonzero(np.any(chain != 0, axis=0))
+    G = D // 3
+    perms = np.array(list(itertools.permutations(range(G))))
+    pos = np.argsort(perms, axis=1)[:, np.arange(D) // 3] * 3 + np.arange(D) % 3
+    reach = (pos[:, b] - pos[:, a]).max(axis=1)
+    best = int(np.argmin(reach))
+    order = (perms[best][:, None] * 3 + np.arange(3)[None, :]).ravel()
+    return order, max(D - 1, D + int(reach[best]))
+
+
+def test_band_order_of_a_drift_chain_matches_its_definition_and_the_dense_solve():
+    """24 columns (scan errors and drift states): eight groups, 40320 orders, scored per pair of groups;
+    the same order and bandwidth as scoring every entry, and the banded solve matches dense."""
+    from kiss_imu.graph.linear import _band_order
+
+    D, n = 24, 7
+    rng = np.random.default_rng(9)
+    i, j = np.arange(n - 1), np.arange(1, n)
+    # ICP on poses, scan errors and (at j) the drift; IMU; bias walk; the drift's Gauss-Markov factor
+    factors = [(np.r_[0:6, 15:21], np.r_[0:6, 15:24], 6), (np.arange(15), np.arange(9), 9),
+               (np.arange(9, 15), np.arange(9, 15), 6), (np.arange(21, 24), np.arange(21, 24), 3)]
+    ne = NormalEquations(n, D)
+    H, g = np.zeros((n * D, n * D)), np.zeros(n * D)
+    for ci, cj, d in factors:
+        r = rng.normal(size=(n - 1, d))
+        Fi, Fj = np.zeros((n - 1, d, D)), np.zeros((n - 1, d, D))
+        Fi[:, :, ci], Fj[:, :, cj] = rng.normal(size=(n - 1, d, ci.size)), rng.normal(size=(n - 1, d, cj.size))
+        for e in range(n - 1):
+            J = np.zeros((d, n * D))
+            J[:, D * i[e]:D * i[e] + D] += Fi[e]
+            J[:, D * j[e]:D * j[e] + D] += Fj[e]
+            H += J.T @ J
+            g += J.T @ r[e]
+        ne.add(i, j, r, Fi, Fj)
+    J0 = rng.normal(size=(1, D, D))
+    ne.add(np.array([0]), None, np.zeros((1, D)), J0)
+    H[:D, :D] += J0[0].T @ J0[0]
+    order, U = _band_order(ne.chain, D)
+    ref_order, ref_U = _entrywise_band_order(ne.chain, D)
+    assert U == ref_U and list(order) == list(ref_order) and U < 2 * D - 1
+    lam = 1e-4
+    np.testing.assert_allclose(ne.solve(lam).reshape(-1), np.linalg.solve(H + lam * np.diag(np.diag(H)), -g),
+                               rtol=1e-9, atol=1e-12)
+
+
 @pytest.mark.parametrize("scan", [False, True])
 def test_banded_solve_orders_columns_for_the_narrowest_band(scan):
     """Factors with the pose graph's own column patterns: ICP on the poses (and scan errors), IMU from
@@ -104,6 +152,8 @@ def test_banded_solve_orders_columns_for_the_narrowest_band(scan):
     else:
         assert U == 23 and list(order) == list(range(15))
     assert _band_order(np.ones((1, Dg, Dg)), Dg)[1] == 2 * Dg - 1  # every column reaching every one: no gain
+    ref_order, ref_U = _entrywise_band_order(ne.chain, Dg)  # scored per group pair = scored per entry
+    assert U == ref_U and list(order) == list(ref_order)
     lam = 1e-4
     np.testing.assert_allclose(ne.solve(lam).reshape(-1), np.linalg.solve(H + lam * np.diag(np.diag(H)), -g),
                                rtol=1e-9, atol=1e-12)

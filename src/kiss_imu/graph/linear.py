@@ -84,11 +84,19 @@ def _band_order(chain: np.ndarray, D: int):
         a, b = np.nonzero(nz)
         G = D // 3 if D % 3 == 0 else 1
         size = D // G
-        perms = np.array(list(itertools.permutations(range(G))), dtype=np.int64)  # (P, G); 5040 for G = 7
-        # pos[p, column]: where the column lands under group order p.
+        perms = np.array(list(itertools.permutations(range(G))), dtype=np.int64)  # (P, G); 40320 for G = 8
+        # rank[p, group]: where the group lands under group order p. Entry (a, b) then lies
+        # size (rank[gb] - rank[ga]) + (b % size - a % size) from the diagonal band's edge, so per pair of
+        # groups only the largest in-group offset counts (a handful of pairs instead of every entry).
         rank = np.argsort(perms, axis=1)
-        pos = (rank[:, np.arange(D) // size] * size + np.arange(D) % size)
-        reach = (pos[:, b] - pos[:, a]).max(axis=1) if a.size else np.full(len(perms), -D)
+        if a.size:
+            ga, gb, off = a // size, b // size, b % size - a % size
+            M = np.full((G, G), np.iinfo(np.int64).min)
+            np.maximum.at(M, (ga, gb), off)
+            pa, pb = np.nonzero(M > np.iinfo(np.int64).min)
+            reach = (size * (rank[:, pb] - rank[:, pa]) + M[pa, pb]).max(axis=1)
+        else:
+            reach = np.full(len(perms), -D)
         best = int(np.argmin(reach))
         order = (perms[best][:, None] * size + np.arange(size)[None, :]).ravel()
         if len(_ORDER_CACHE) > 16:
