@@ -3,6 +3,7 @@ structure, and the graph against the truth of a chain whose edges carry such an 
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from kiss_imu import lie
 from kiss_imu.config.pgo import PgoParams
@@ -39,6 +40,19 @@ def test_drift_split_recovers_the_share_and_correlation_of_a_persistent_part():
     assert abs(s_d - share) < 0.08 and abs(r - rho) < 0.04, (s_d, r)
     np.testing.assert_allclose(acf[1:], share * rho ** np.arange(2, 6), atol=0.05)  # r_L = s_d rho^L
     assert s_n == MIN_SHARE  # no scan errors in this series: r_1 = rho s_d
+
+
+def test_lag_correlations_count_pairs_of_edges_and_skip_gaps():
+    # The drift's evidence bound counts pairs of edges (their axes err together); the scan split
+    # multiplies by the columns itself.
+    from kiss_imu.graph.scan_errors import _lag_correlations
+    rng = np.random.default_rng(63)
+    w = rng.normal(size=(50, 3))
+    idx = np.r_[0:20, 25:55]  # a gap of five edges without ICP factors: no pair spans it
+    acf, samples = _lag_correlations(w, idx, (1, 2))
+    assert samples == 50 - 2 * 2  # lag 2: 18 + 28 pairs (lag 1: 19 + 29)
+    a, b = w[np.r_[0:18, 20:48]], w[np.r_[2:20, 22:50]]
+    assert acf[1] == pytest.approx((a * b).sum() / (0.5 * ((a * a).sum() + (b * b).sum())), rel=1e-12)
 
 
 def test_drift_split_finds_no_drift_in_white_or_scan_error_series():

@@ -62,11 +62,12 @@ def split_edge_variance(pose_factors, states, info: np.ndarray) -> dict[str, tup
             out[name] = (MIN_SHARE, 1.0, float("nan"))
             continue
         w = _whitened(r, info, rows)
-        a, b = w[pairs], w[pairs + 1]
-        rho = float((a * b).sum() / (0.5 * ((a * a).sum() + (b * b).sum())))
-        # A correlation within two standard errors (1 / sqrt(samples)) of zero is no evidence of
-        # scan errors: sampling noise alone would give the scans a share and cost accuracy.
-        se = 1.0 / np.sqrt(a.size)
+        (rho,), n_pairs = _lag_correlations(w, np.asarray(f.i), (1,))
+        rho = float(rho)
+        # A correlation within two standard errors (1 / sqrt(samples), a pair's three axes counted
+        # apart) of zero is no evidence of scan errors: sampling noise alone would give the scans a
+        # share and cost accuracy.
+        se = 1.0 / np.sqrt(n_pairs * w.shape[1])
         evident = -rho > 2.0 * se
         # The same at the other end: the residuals of a solved graph can correlate below -1/2, which
         # the model cannot (s_w < 0). Left at a negligible share the edges' own component has no
@@ -96,13 +97,13 @@ def drift_information(icp_info: np.ndarray, has_info: np.ndarray, fallback_sigma
 
 def _lag_correlations(w: np.ndarray, edge_index: np.ndarray, lags) -> tuple[np.ndarray, int]:
     """Correlation of whitened residual rows L factors apart (consecutive edges only) per lag, and
-    the smallest pair count."""
+    the smallest number of pairs of rows over the lags."""
     out, n_min = [], w.shape[0]
     for L in lags:
         pairs = np.flatnonzero(edge_index[L:] - edge_index[:-L] == L)
         a, b = w[pairs], w[pairs + L]
         out.append(float((a * b).sum() / max(0.5 * ((a * a).sum() + (b * b).sum()), 1e-300)))
-        n_min = min(n_min, a.size)
+        n_min = min(n_min, a.shape[0])
     return np.array(out), n_min
 
 
@@ -122,6 +123,10 @@ def drift_split(pose_factors, states, info: np.ndarray) -> tuple[float, float, f
     if idx.size < 20:
         return MIN_SHARE, 0.0, MIN_SHARE, np.full(len(lags), np.nan)
     acf, n_pairs = _lag_correlations(w, idx, lags)
+    # Counted per pair of edges, not per axis as the scan split does: a persistent error moves an
+    # edge's axes together (on wheeled_open along-track and lateral both correlate at +0.8), and
+    # counted per axis the bound let AR(1) fits at rho 0.99 through on correlations that alternate
+    # with the lag (wheeled_turns +0.03 +0.12 +0.03 +0.12: full 0.315 -> 0.445 m; docs/math.md).
     se = 1.0 / np.sqrt(max(n_pairs, 1))
     L = np.array(DRIFT_LAGS, float)
     best = (np.inf, MIN_SHARE, 0.0)
