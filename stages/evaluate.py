@@ -22,7 +22,7 @@ from kiss_imu.errors import ParamsError
 from kiss_imu.eval.fusion import Edges
 from kiss_imu.eval.metrics import Trajectory
 from kiss_imu.eval.outages import AUTO_RULE, OutagePlan, plan_outages, spans_ns, withheld_edges
-from kiss_imu.eval.variants import VARIANTS, fused_entry, imu_only_metrics, json_safe, lidar_only_entry
+from kiss_imu.eval.variants import VARIANTS, drift_found, fused_entry, imu_only_metrics, json_safe, lidar_only_entry
 from kiss_imu.io.artifacts import atomic_dir, read_frame_checked, write_json
 from kiss_imu.io.tum import write_tum
 from kiss_imu.model.device import pick_device
@@ -105,7 +105,11 @@ def main(params, argv):
     with atomic_dir(layout.eval_dir(params, seq)) as out:
         if gt is not None:
             write_tum(out / "gt.tum", gt.t_ns, gt.xyz, gt.quat)
-        for variant in params.variants:
+        # The edges' persistent error is decided once per recording, by the first fused graph:
+        # baseline's where it runs (no learned part). Every variant shares the edges, so each
+        # deciding alone put variants on both sides of the evidence bound (docs/math.md).
+        found = None
+        for variant in sorted(params.variants, key=lambda v: v != "baseline"):
             if variant == "lidar_only":
                 result["variants"][variant] = lidar_only_entry(out, t_imu, imu, edges, withheld, spans, gt, params)
                 continue
@@ -123,8 +127,11 @@ def main(params, argv):
                                                               params.pgo.integration)
                 return imu_cache[network]
 
-            result["variants"][variant] = fused_entry(out, seq, variant, gyro, acc, eta, t_imu, edges, withheld,
-                                                      spans, gt, noise, params, imu_metrics)
+            entry = fused_entry(out, seq, variant, gyro, acc, eta, t_imu, edges, withheld, spans, gt, noise,
+                                params, imu_metrics, found)
+            if found is None:
+                found = drift_found(entry)
+            result["variants"][variant] = entry
         write_json(json_safe(result), out / "metrics.json")
 
 

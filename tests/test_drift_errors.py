@@ -23,12 +23,17 @@ def _ar1(rng, n, rho, var):
     return x
 
 
-def _split_of(errors):
-    """drift_split of residuals equal to the given translation errors (whitened: unit information)."""
+def _factors_of(errors):
+    """Pose factors whose residuals at identity nodes are the given translation errors (whitened:
+    unit information), and those nodes."""
     n = len(errors)
     nodes = States(np.tile(np.eye(3), (n + 1, 1, 1)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3)))
     Z = lie.se3_exp(np.c_[np.zeros((n, 3)), errors])  # pure translations: Log gives them back
-    f = PoseFactors(np.arange(n), np.arange(1, n + 1), Z, np.tile(np.eye(6), (n, 1, 1)))
+    return PoseFactors(np.arange(n), np.arange(1, n + 1), Z, np.tile(np.eye(6), (n, 1, 1))), nodes
+
+
+def _split_of(errors):
+    f, nodes = _factors_of(errors)
     return drift_split(f, nodes, f.info)
 
 
@@ -40,6 +45,24 @@ def test_drift_split_recovers_the_share_and_correlation_of_a_persistent_part():
     assert abs(s_d - share) < 0.08 and abs(r - rho) < 0.04, (s_d, r)
     np.testing.assert_allclose(acf[1:], share * rho ** np.arange(2, 6), atol=0.05)  # r_L = s_d rho^L
     assert s_n == MIN_SHARE  # no scan errors in this series: r_1 = rho s_d
+
+
+def test_drift_split_follows_a_decision_made_on_another_graph():
+    # A weak persistent part in a short series: this graph alone finds no evidence (lag 2 under two
+    # standard errors); told that a graph on the same edges found one, it fits share and rho all
+    # the same, and told that none was found it keeps none, however evident its own part is.
+    rng = np.random.default_rng(70)
+    n, share, rho = 200, 0.12, 0.9
+    e = rng.normal(size=(n, 3)) * np.sqrt(1 - share) + _ar1(rng, n, rho, share)
+    f, nodes = _factors_of(e)
+    assert drift_split(f, nodes, f.info)[:2] == (MIN_SHARE, 0.0)
+    s_d, r, _, _ = drift_split(f, nodes, f.info, found=True)
+    assert 0.06 < s_d < 0.2 and 0.8 < r < 0.99, (s_d, r)  # measured 0.105, 0.93
+    e = rng.normal(size=(6000, 3)) * np.sqrt(0.6) + _ar1(rng, 6000, 0.9, 0.4)
+    f, nodes = _factors_of(e)
+    assert drift_split(f, nodes, f.info)[0] > 0.3
+    s_d, r, s_n, _ = drift_split(f, nodes, f.info, found=False)
+    assert (s_d, r) == (MIN_SHARE, 0.0)
 
 
 def test_lag_correlations_count_pairs_of_edges_and_skip_gaps():

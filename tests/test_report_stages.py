@@ -128,6 +128,11 @@ def test_evaluate_and_report_stages(project):
         # exact ICP edges: the fused trajectory follows the simulated circle
         assert e["metrics"]["ape_m"] < 0.1
         assert e["outage"]["icp_edges_withheld"] == 21  # the 20 scans of [9, 11) s break 21 edges
+        # one decision on persistent edge errors per recording: baseline's nominal graph makes it
+        assert e["graph"]["drift"]["decided"] == ("here" if v == "baseline" else "given")
+        assert e["outage"]["graph"]["drift"]["decided"] == "given"
+        found = m["variants"]["baseline"]["graph"]["drift"]["rho"] > 0
+        assert (e["graph"]["drift"]["rho"] > 0) == (e["outage"]["graph"]["drift"]["rho"] > 0) == found
         assert np.isfinite(e["metrics"]["rpe_m"]) and e["metrics"]["drift_10s_m"] > e["metrics"]["drift_1s_m"]
         # every RPE / drift mean says what it averaged: the whole intervals inside the ground truth
         for key, h in (("rpe_m", 0.2), ("drift_1s_m", 1.0), ("drift_10s_m", 10.0)):

@@ -24,7 +24,7 @@ from kiss_imu.imu import covered_span
 from kiss_imu.io.tum import read_tum, write_tum
 
 __all__ = ["VARIANTS", "solver_for", "weights_for", "trajectory_metrics", "imu_only_metrics", "lidar_only_entry",
-           "fused_entry", "json_safe", "IMU_ONLY_NOT_APPLICABLE"]
+           "fused_entry", "drift_found", "json_safe", "IMU_ONLY_NOT_APPLICABLE"]
 
 # variant -> (network it uses, weights)
 VARIANTS = {"lidar_only": (None, "none"),  # the ICP edges chained, no IMU (kiss_imu.eval.lidar_only)
@@ -130,12 +130,20 @@ def lidar_only_entry(out: Path, t_imu, imu, edges: Edges, withheld, spans, gt, p
     return entry
 
 
+def drift_found(entry: dict) -> bool | None:
+    """Whether a fused entry's nominal graph found that the ICP edges' translation errors persist
+    (None where it has no such estimate: pgo.icp_drift off, no variance estimation)."""
+    drift = entry.get("graph", {}).get("drift")
+    return None if drift is None else bool(drift["rho"] > 0.0)
+
+
 def fused_entry(out: Path, seq: str, variant: str, gyro, acc, eta, t_imu, edges: Edges, withheld, spans, gt,
-                noise, params, imu_metrics) -> dict:
+                noise, params, imu_metrics, found: bool | None = None) -> dict:
     """A fused variant's entry: its graph solved on the (corrected) IMU, then, with spans, without the
     ICP edges in them. imu_metrics() gives the variant's IMU-only metrics and their interval counts
     (they depend on its network only, so the caller caches them); it is called only where there is
-    ground truth."""
+    ground truth. found: the recording's decision on persistent edge errors (drift_found of the
+    graph that made it); None: the nominal graph decides and its outage run follows it."""
     network, mode = VARIANTS[variant]
     e = params.evaluate
     w, solver = weights_for(mode, params), solver_for(params)
@@ -143,7 +151,7 @@ def fused_entry(out: Path, seq: str, variant: str, gyro, acc, eta, t_imu, edges:
     for name, mask in _runs(withheld, spans):
         fused = fuse(t_imu, gyro, acc, edges, noise, w, eta=eta, withheld=mask, solver=solver,
                      bias_prior_scale=1.0 if network is None else params.train.learned_bias_prior_scale,
-                     source=f"{seq} {variant}{' ' + name if name else ''}")
+                     drift_found=found, source=f"{seq} {variant}{' ' + name if name else ''}")
         path = (out / name if name else out) / f"{variant}.tum"
         write_tum(path, fused.t_ns, fused.p, Rotation.from_matrix(fused.R).as_quat())
         counts = {"nodes": len(fused.t_ns), "icp_edges_used": fused.icp_used,
@@ -154,12 +162,15 @@ def fused_entry(out: Path, seq: str, variant: str, gyro, acc, eta, t_imu, edges:
                          graph={k: v for k, v in fused.summary.items()
                                 if k.startswith("variance_scale_") or k in ("repreintegrated", "static_start_s",
                                                                              "icp_degenerate_used", "drift")})
+            if found is None:
+                found = drift_found(entry)
             if gt is not None:
                 imu, intervals = imu_metrics()
                 entry["metrics"] = trajectory_metrics(out / "gt.tum", path, gt, e, imu)
                 entry["imu_intervals"] = intervals
         else:
-            o = {"icp_edges_withheld": fused.icp_withheld, "counts": counts}
+            o = {"icp_edges_withheld": fused.icp_withheld, "counts": counts,
+                 "graph": {"drift": fused.summary.get("drift")}}
             if gt is not None:
                 o["metrics"] = _outage_metrics(gt, path, spans, e)
             entry["outage"] = o

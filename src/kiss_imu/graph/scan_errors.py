@@ -107,14 +107,18 @@ def _lag_correlations(w: np.ndarray, edge_index: np.ndarray, lags) -> tuple[np.n
     return np.array(out), n_min
 
 
-def drift_split(pose_factors, states, info: np.ndarray) -> tuple[float, float, float, np.ndarray]:
+def drift_split(pose_factors, states, info: np.ndarray, found: bool | None = None
+                ) -> tuple[float, float, float, np.ndarray]:
     """(drift share, rho, scan share, correlations at lags 1, DRIFT_LAGS) of the translation edge variance.
 
     Model of an edge's translation error: its own white part, the difference of two scan errors and
     a persistent part d (first-order Gauss-Markov, d_k = rho d_k-1 + w). With shares s_w + 2 s_n + s_d = 1
     the residual correlations are r_1 = rho s_d - s_n and r_L = s_d rho^L beyond, so s_d and rho are the
     least-squares fit of r_L over DRIFT_LAGS (rho on a grid) and s_n = rho s_d - r_1. A fit within two
-    standard errors of zero at lag 2 is no evidence: the drift keeps MIN_SHARE."""
+    standard errors of zero at lag 2 is no evidence: the drift keeps MIN_SHARE.
+
+    found: whether another graph on the same edges found a persistent part; this graph's residuals
+    then fit its share and rho but do not decide again (graph/sequence.solve_sequence's drift_found)."""
     f = pose_factors
     r, _, _ = residuals.pose_between(states.R[f.i], states.p[f.i], states.R[f.j], states.p[f.j], f.T, False)
     idx = np.asarray(f.i)
@@ -130,14 +134,14 @@ def drift_split(pose_factors, states, info: np.ndarray) -> tuple[float, float, f
     se = 1.0 / np.sqrt(max(n_pairs, 1))
     L = np.array(DRIFT_LAGS, float)
     best = (np.inf, MIN_SHARE, 0.0)
-    for rho in np.linspace(0.0, 0.99, 100):
+    for rho in np.linspace(0.0, 0.99, 100) if found is not False else [0.0]:
         g = rho ** L
         s_d = float(max(acf[1:] @ g / max(g @ g, 1e-300), 0.0))
         err = float(((acf[1:] - s_d * g) ** 2).sum())
         if err < best[0]:
             best = (err, s_d, rho)
     _, s_d, rho = best
-    if s_d * rho ** 2 <= 2.0 * se:
+    if (s_d * rho ** 2 <= 2.0 * se) if found is None else (rho <= 0.0 or s_d <= MIN_SHARE):
         s_d, rho = MIN_SHARE, 0.0
     s_n = rho * s_d - acf[0]
     s_n = float(np.clip(s_n, MIN_SHARE, 0.5 - 2.0 * se)) if s_n > 2.0 * se else MIN_SHARE

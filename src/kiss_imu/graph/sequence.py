@@ -247,14 +247,17 @@ def start_attitude_information(R0: np.ndarray, prior_rot: float, gravity: float,
 def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edges: Edges, noise: ImuNoise,
                    weights: Weights, *, eta: np.ndarray | None = None, withheld: np.ndarray | None = None,
                    solver: Solver = Solver(), bias_prior_scale: float = 1.0, init: States | None = None,
-                   source: str = "sequence") -> SequenceResult:
+                   drift_found: bool | None = None, source: str = "sequence") -> SequenceResult:
     """Build and solve the graph of one sequence (module docstring).
 
     gyro, acc (N,3): the IMU stream (raw, or corrected by a network); eta (N,6): the network's
     noise densities, needed for adaptive IMU information; withheld (E,): ICP edges left out (an
     outage); bias_prior_scale: the first node's bias prior is the unit's turn-on spread times this
     (a learned correction leaves a smaller residual bias); init: warm start (nodes of the
-    trimmed edges), else the ICP chain with gravity-aligned attitude.
+    trimmed edges), else the ICP chain with gravity-aligned attitude; drift_found: whether another
+    graph on the same edges found that their translation errors persist (its summary's drift):
+    this graph then fits that part from its own residuals but does not decide again (None: it
+    decides, graph/scan_errors.drift_split).
     """
     if solver.icp_errors == "scan" and solver.window:
         # Measured on a simulated chain: windows lose the scan errors' coupling across boundaries
@@ -410,8 +413,10 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
             # Its scale is a variance component: without the estimation ("the models as they are") there
             # is none, and the residuals' correlations alone say nothing about its size.
             s_d, rho, s_n, acf = drift_split(pose_f, res.states, _block_scaled(icp_info[ui],
-                                                                               scale_vector(scales, "icp", parts)))
-            drift_summary = {"share": s_d, "rho": rho, "scan": s_n, "acf": [float(x) for x in acf]}
+                                                                               scale_vector(scales, "icp", parts)),
+                                             drift_found)
+            drift_summary = {"share": s_d, "rho": rho, "scan": s_n, "acf": [float(x) for x in acf],
+                             "decided": "here" if drift_found is None else "given"}
             if s_d > MIN_SHARE:
                 split["trans"] = (s_n, max(1.0 - 2.0 * s_n - s_d, MIN_SHARE), split["trans"][2])
                 drift = (drift_information(icp_info, has_info, solver.icp_fallback_sigma_trans), rho)
