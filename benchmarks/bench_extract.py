@@ -12,6 +12,8 @@ Writes reports/bench_extract.md and .csv.
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import argparse
 import csv
 import json

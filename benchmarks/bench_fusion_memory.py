@@ -16,6 +16,8 @@ Writes reports/bench_fusion_memory.md and .csv.
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import argparse
 import csv
 import multiprocessing as mp

@@ -30,6 +30,8 @@ stage's worker). Writes reports/bench_icp_deskew.md/.csv.
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import argparse
 import json
 import os

@@ -46,6 +46,8 @@ Writes reports/bench_icp_drift.md and .csv (docs/math.md, 'Scan errors').
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import argparse
 import sys
 from pathlib import Path

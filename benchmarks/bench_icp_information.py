@@ -23,6 +23,8 @@ Writes reports/bench_icp_information.md and .csv (docs/icp.md, 'Information of a
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import sys
 from pathlib import Path
 

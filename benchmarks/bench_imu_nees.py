@@ -26,6 +26,8 @@ Writes reports/bench_imu_nees.md and .csv.
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import sys
 from pathlib import Path
 

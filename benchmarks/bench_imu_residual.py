@@ -21,6 +21,8 @@ issue-13 and issue-15 claims'; docs/training.md, 'Correction units').
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import argparse
 import sys
 from pathlib import Path

@@ -15,6 +15,8 @@ Writes reports/bench_integration.md and .csv.
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import csv
 import sys
 from pathlib import Path

@@ -7,6 +7,8 @@ Run: .venv/bin/python benchmarks/bench_metrics.py  -> prints a table, writes rep
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import sys
 import tempfile
 import time

@@ -7,6 +7,8 @@ in this process on the same inputs, and their outputs are checked to agree.
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import time
 from pathlib import Path
 

@@ -29,6 +29,8 @@ issue-13 and issue-15 claims').
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import argparse
 import json
 import sys

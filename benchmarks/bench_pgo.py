@@ -14,6 +14,8 @@ BetweenFactorConstantBias / our bias random walk, the same priors and the same i
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import argparse
 import concurrent.futures as cf
 import multiprocessing as mp

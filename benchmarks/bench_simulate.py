@@ -6,6 +6,8 @@ Uses the shared definitions of conf/simulation/default.yaml; writes reports/benc
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import argparse
 import os
 import tempfile

@@ -16,6 +16,8 @@ sequence with ground truth; writes reports/bench_train_rpe.md and .csv.
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import argparse
 import sys
 import time

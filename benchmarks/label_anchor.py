@@ -18,6 +18,8 @@ reports/label_anchor.md and .csv.
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import sys
 from pathlib import Path
 

@@ -14,6 +14,8 @@ every sequence that has one. Only the training sequences' truth may choose a def
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import argparse
 import sys
 import tempfile

@@ -17,6 +17,8 @@ are reported side by side (measured IMU only: no ground truth picks the classes)
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import argparse
 import sys
 import tempfile

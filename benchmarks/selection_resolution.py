@@ -28,6 +28,8 @@ reports/selection_all_edges.csv.
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import argparse
 import sys
 from pathlib import Path

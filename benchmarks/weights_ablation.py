@@ -19,6 +19,8 @@ Writes reports/weights_ablation.md and .csv.
 
 from __future__ import annotations
 
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
 import argparse
 import sys
 from pathlib import Path

@@ -5,7 +5,13 @@ import os
 import sys
 from pathlib import Path
 
-import pytest
+from kiss_imu.cpu_paths import pin_cpu_paths
+
+# First, before any test module loads numpy: the tests compute with the CPU code paths every stage
+# pins (kiss_imu.cpu_paths), so their measured bounds hold on another x86 machine as they do here.
+pin_cpu_paths()
+
+import pytest  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "stages"))

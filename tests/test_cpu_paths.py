@@ -78,3 +78,18 @@ def test_a_stage_process_runs_numpy_and_torch_at_the_avx2_level():
     assert got["pinned"] == PINNED_PATHS
     assert not got["v4"] and not got["icl"] and got["v3"]
     assert got["torch"] == "AVX2"
+
+
+def test_the_tests_and_every_benchmark_run_on_the_pinned_paths():
+    """The suite's own process (tests/conftest.py pins before any test module loads numpy) and every
+    benchmark script (its first import is benchmarks/_pinned.py) compute with the stages' kernels."""
+    from numpy._core._multiarray_umath import __cpu_features__ as f
+    import torch
+
+    if {"avx2", "fma"} <= cpu_flags():
+        assert {k: os.environ.get(k) for k in PINNED_PATHS} == PINNED_PATHS
+        assert not f["X86_V4"] and not f["AVX512_ICL"] and f["X86_V3"]
+        assert torch.backends.cpu.get_cpu_capability() == "AVX2"
+    scripts = [p for p in sorted((ROOT / "benchmarks").glob("*.py")) if p.name != "_pinned.py"]
+    assert len(scripts) >= 20
+    assert {p.name: _first_import(p) for p in scripts} == {p.name: "_pinned" for p in scripts}
