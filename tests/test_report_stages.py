@@ -20,6 +20,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from kiss_imu.config.train import NetworkParams
+from kiss_imu.graph.scan_errors import MIN_SHARE
 from kiss_imu.io.artifacts import write_json, write_table
 from kiss_imu.io.bias_truth import write_bias_truth
 from kiss_imu.model.network import build_network, save_model
@@ -131,8 +132,9 @@ def test_evaluate_and_report_stages(project):
         # one decision on persistent edge errors per recording: baseline's nominal graph makes it
         assert e["graph"]["drift"]["decided"] == ("here" if v == "baseline" else "given")
         assert e["outage"]["graph"]["drift"]["decided"] == "given"
-        found = m["variants"]["baseline"]["graph"]["drift"]["rho"] > 0
-        assert (e["graph"]["drift"]["rho"] > 0) == (e["outage"]["graph"]["drift"]["rho"] > 0) == found
+        found = m["variants"]["baseline"]["graph"]["drift"]["share"] > MIN_SHARE
+        assert (e["graph"]["drift"]["share"] > MIN_SHARE) == (e["outage"]["graph"]["drift"]["share"] > MIN_SHARE) \
+            == found
         assert np.isfinite(e["metrics"]["rpe_m"]) and e["metrics"]["drift_10s_m"] > e["metrics"]["drift_1s_m"]
         # every RPE / drift mean says what it averaged: the whole intervals inside the ground truth
         for key, h in (("rpe_m", 0.2), ("drift_1s_m", 1.0), ("drift_10s_m", 10.0)):
