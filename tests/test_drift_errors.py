@@ -61,7 +61,7 @@ def test_drift_split_follows_a_decision_made_on_another_graph():
     e = rng.normal(size=(6000, 3)) * np.sqrt(0.6) + _ar1(rng, 6000, 0.9, 0.4)
     f, nodes = _factors_of(e)
     assert drift_split(f, nodes, f.info)[0] > 0.3
-    s_d, r, s_n, _ = drift_split(f, nodes, f.info, found=False)
+    s_d, r, _, _ = drift_split(f, nodes, f.info, found=False)
     assert (s_d, r) == (MIN_SHARE, 0.0)
 
 
