@@ -105,10 +105,12 @@ def main(params, argv):
     with atomic_dir(layout.eval_dir(params, seq)) as out:
         if gt is not None:
             write_tum(out / "gt.tum", gt.t_ns, gt.xyz, gt.quat)
-        # The edges' persistent error is decided once per recording, by the first fused graph:
-        # baseline's where it runs (no learned part). Every variant shares the edges, so each
-        # deciding alone put variants on both sides of the evidence bound (docs/math.md).
-        found = None
+        # Whether the edges' errors persist is decided once per run (nominal, outage) by the first
+        # fused graph, baseline's where it runs (no learned part): every variant shares the run's
+        # edges, and each deciding alone put variants on both sides of the evidence bound
+        # (docs/math.md). The outage run decides without its spans' edges, as a recording with
+        # those gaps would.
+        found: dict = {}
         for variant in sorted(params.variants, key=lambda v: v != "baseline"):
             if variant == "lidar_only":
                 result["variants"][variant] = lidar_only_entry(out, t_imu, imu, edges, withheld, spans, gt, params)
@@ -129,8 +131,9 @@ def main(params, argv):
 
             entry = fused_entry(out, seq, variant, gyro, acc, eta, t_imu, edges, withheld, spans, gt, noise,
                                 params, imu_metrics, found)
-            if found is None:
-                found = drift_found(entry)
+            for name, run in (("", entry), ("outage", entry.get("outage"))):
+                if found.get(name) is None:
+                    found[name] = drift_found(run)
             result["variants"][variant] = entry
         write_json(json_safe(result), out / "metrics.json")
 

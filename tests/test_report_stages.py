@@ -129,12 +129,10 @@ def test_evaluate_and_report_stages(project):
         # exact ICP edges: the fused trajectory follows the simulated circle
         assert e["metrics"]["ape_m"] < 0.1
         assert e["outage"]["icp_edges_withheld"] == 21  # the 20 scans of [9, 11) s break 21 edges
-        # one decision on persistent edge errors per recording: baseline's nominal graph makes it
-        assert e["graph"]["drift"]["decided"] == ("here" if v == "baseline" else "given")
-        assert e["outage"]["graph"]["drift"]["decided"] == "given"
-        found = m["variants"]["baseline"]["graph"]["drift"]["share"] > MIN_SHARE
-        assert (e["graph"]["drift"]["share"] > MIN_SHARE) == (e["outage"]["graph"]["drift"]["share"] > MIN_SHARE) \
-            == found
+        # one decision on persistent edge errors per run (nominal, outage): baseline's graph makes it
+        for run, base in ((e, m["variants"]["baseline"]), (e["outage"], m["variants"]["baseline"]["outage"])):
+            assert run["graph"]["drift"]["decided"] == ("here" if v == "baseline" else "given")
+            assert (run["graph"]["drift"]["share"] > MIN_SHARE) == (base["graph"]["drift"]["share"] > MIN_SHARE)
         assert np.isfinite(e["metrics"]["rpe_m"]) and e["metrics"]["drift_10s_m"] > e["metrics"]["drift_1s_m"]
         # every RPE / drift mean says what it averaged: the whole intervals inside the ground truth
         for key, h in (("rpe_m", 0.2), ("drift_1s_m", 1.0), ("drift_10s_m", 10.0)):

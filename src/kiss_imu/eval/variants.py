@@ -131,20 +131,22 @@ def lidar_only_entry(out: Path, t_imu, imu, edges: Edges, withheld, spans, gt, p
     return entry
 
 
-def drift_found(entry: dict) -> bool | None:
-    """Whether a fused entry's nominal graph found that the ICP edges' translation errors persist
-    (None where it has no such estimate: pgo.icp_drift off, no variance estimation)."""
-    drift = entry.get("graph", {}).get("drift")
+def drift_found(run: dict | None) -> bool | None:
+    """Whether the graph of a fused entry's run (the entry itself, or its `outage`) found that the ICP
+    edges' translation errors persist (None where it has no such estimate: pgo.icp_drift off, no
+    variance estimation)."""
+    drift = ((run or {}).get("graph") or {}).get("drift")
     return None if drift is None else bool(drift["share"] > MIN_SHARE)  # as solve_sequence adds the states
 
 
 def fused_entry(out: Path, seq: str, variant: str, gyro, acc, eta, t_imu, edges: Edges, withheld, spans, gt,
-                noise, params, imu_metrics, found: bool | None = None) -> dict:
+                noise, params, imu_metrics, found: dict[str, bool | None] | None = None) -> dict:
     """A fused variant's entry: its graph solved on the (corrected) IMU, then, with spans, without the
     ICP edges in them. imu_metrics() gives the variant's IMU-only metrics and their interval counts
     (they depend on its network only, so the caller caches them); it is called only where there is
-    ground truth. found: the recording's decision on persistent edge errors (drift_found of the
-    graph that made it); None: the nominal graph decides and its outage run follows it."""
+    ground truth. found: per run ("" the nominal one, "outage"), the decision on persistent edge
+    errors that another variant's graph of the same run made (drift_found); a run without one
+    decides itself."""
     network, mode = VARIANTS[variant]
     e = params.evaluate
     w, solver = weights_for(mode, params), solver_for(params)
@@ -152,7 +154,7 @@ def fused_entry(out: Path, seq: str, variant: str, gyro, acc, eta, t_imu, edges:
     for name, mask in _runs(withheld, spans):
         fused = fuse(t_imu, gyro, acc, edges, noise, w, eta=eta, withheld=mask, solver=solver,
                      bias_prior_scale=1.0 if network is None else params.train.learned_bias_prior_scale,
-                     drift_found=found, source=f"{seq} {variant}{' ' + name if name else ''}")
+                     drift_found=(found or {}).get(name), source=f"{seq} {variant}{' ' + name if name else ''}")
         path = (out / name if name else out) / f"{variant}.tum"
         write_tum(path, fused.t_ns, fused.p, Rotation.from_matrix(fused.R).as_quat())
         counts = {"nodes": len(fused.t_ns), "icp_edges_used": fused.icp_used,
@@ -163,8 +165,6 @@ def fused_entry(out: Path, seq: str, variant: str, gyro, acc, eta, t_imu, edges:
                          graph={k: v for k, v in fused.summary.items()
                                 if k.startswith("variance_scale_") or k in ("repreintegrated", "static_start_s",
                                                                              "icp_degenerate_used", "drift")})
-            if found is None:
-                found = drift_found(entry)
             if gt is not None:
                 imu, intervals = imu_metrics()
                 entry["metrics"] = trajectory_metrics(out / "gt.tum", path, gt, e, imu)
