@@ -4,7 +4,9 @@ For every variant in params.variants (kiss_imu.eval.variants): lidar_only, the I
 no IMU, the reference every row is read against; the others correct the IMU with the variant's
 network and solve the sequence's bias-aware graph with fixed or adaptive eq. 11 weights. With
 outage spans for the sequence (sequences.<seq>.outages, or evaluate.auto_outages' rule on a test
-sequence without them), each is solved again with the ICP edges in those spans withheld.
+sequence without them), each is solved again with the ICP edges in those spans withheld. Whether
+the edges carry a persistent error (pgo.icp_drift) is decided once per run, nominal and outage, by
+baseline's graph (the first fused one), and the other variants' graphs of that run follow it.
 
 Writes layout.eval_dir(params, seq)/: <variant>.tum, outage/<variant>.tum, gt.tum, metrics.json.
 """
