@@ -194,6 +194,22 @@ def test_evaluate_and_report_stages(project):
     assert "evaluate@circ" in set(timings.stage)
 
 
+@pytest.mark.slow
+def test_without_baseline_the_first_fused_variant_decides_on_persistent_errors(project, tmp_path):
+    root = tmp_path / "p"
+    shutil.copytree(project, root, ignore=shutil.ignore_patterns("eval", "reports"))
+    p = yaml.safe_load((root / "params.yaml").read_text())
+    p["variants"] = ["lidar_only", "full", "adaptive"]  # no baseline: full, listed first, decides
+    (root / "params.yaml").write_text(yaml.safe_dump(p))
+    r = _run(root, "stages/evaluate.py", "circ")
+    assert r.returncode == 0, r.stderr
+    m = json.loads((root / "data" / "eval" / "sim" / "train" / "circ" / "metrics.json").read_text())
+    assert set(m["variants"]) == {"lidar_only", "full", "adaptive"}
+    for v, decided in (("full", "here"), ("adaptive", "given")):
+        for run in (m["variants"][v], m["variants"][v]["outage"]):
+            assert run["graph"]["drift"]["decided"] == decided, v
+
+
 def test_evaluate_rejects_unknown_sequence(project):
     r = _run(project, "stages/evaluate.py", "nope")
     assert r.returncode == 2
