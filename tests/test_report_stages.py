@@ -132,7 +132,8 @@ def test_evaluate_and_report_stages(project):
         # one decision on persistent edge errors per run (nominal, outage): baseline's graph makes it
         for run, base in ((e, m["variants"]["baseline"]), (e["outage"], m["variants"]["baseline"]["outage"])):
             assert run["graph"]["drift"]["decided"] == ("here" if v == "baseline" else "given")
-            assert (run["graph"]["drift"]["share"] > MIN_SHARE) == (base["graph"]["drift"]["share"] > MIN_SHARE)
+            assert run["graph"]["drift"]["states"] == base["graph"]["drift"]["states"]
+            assert run["graph"]["drift"]["states"] == (run["graph"]["drift"]["share"] > MIN_SHARE)
         assert np.isfinite(e["metrics"]["rpe_m"]) and e["metrics"]["drift_10s_m"] > e["metrics"]["drift_1s_m"]
         # every RPE / drift mean says what it averaged: the whole intervals inside the ground truth
         for key, h in (("rpe_m", 0.2), ("drift_1s_m", 1.0), ("drift_10s_m", 10.0)):

@@ -20,7 +20,6 @@ from kiss_imu.eval.fusion import Edges, Solver, Weights, fuse
 from kiss_imu.eval.lidar_only import lidar_only, start_attitude
 from kiss_imu.eval.metrics import Trajectory, ape_errors, interval_errors
 from kiss_imu.eval.outages import in_outage_ape, outage_drift
-from kiss_imu.graph.scan_errors import MIN_SHARE
 from kiss_imu.imu import covered_span
 from kiss_imu.io.tum import read_tum, write_tum
 
@@ -136,7 +135,7 @@ def drift_found(run: dict | None) -> bool | None:
     edges' translation errors persist (None where it has no such estimate: pgo.icp_drift off, no
     variance estimation)."""
     drift = ((run or {}).get("graph") or {}).get("drift")
-    return None if drift is None else bool(drift["share"] > MIN_SHARE)  # as solve_sequence adds the states
+    return None if drift is None else drift["states"]
 
 
 def fused_entry(out: Path, seq: str, variant: str, gyro, acc, eta, t_imu, edges: Edges, withheld, spans, gt,

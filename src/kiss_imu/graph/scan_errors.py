@@ -134,14 +134,15 @@ def drift_split(pose_factors, states, info: np.ndarray, found: bool | None = Non
     se = 1.0 / np.sqrt(max(n_pairs, 1))
     L = np.array(DRIFT_LAGS, float)
     best = (np.inf, MIN_SHARE, 0.0)
-    for rho in np.linspace(0.0, 0.99, 100) if found is not False else [0.0]:
+    for rho in np.linspace(0.0, 0.99, 100) if found is not False else []:
         g = rho ** L
         s_d = float(max(acf[1:] @ g / max(g @ g, 1e-300), 0.0))
         err = float(((acf[1:] - s_d * g) ** 2).sum())
         if err < best[0]:
             best = (err, s_d, rho)
     _, s_d, rho = best
-    if (s_d * rho ** 2 <= 2.0 * se) if found is None else (rho <= 0.0 or s_d <= MIN_SHARE):
+    # the evidence bound, unless another graph of these edges has decided
+    if rho <= 0.0 or s_d <= MIN_SHARE or (found is None and s_d * rho ** 2 <= 2.0 * se):
         s_d, rho = MIN_SHARE, 0.0
     s_n = rho * s_d - acf[0]
     s_n = float(np.clip(s_n, MIN_SHARE, 0.5 - 2.0 * se)) if s_n > 2.0 * se else MIN_SHARE

@@ -416,8 +416,8 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
                                                                                scale_vector(scales, "icp", parts)),
                                              drift_found)
             drift_summary = {"share": s_d, "rho": rho, "scan": s_n, "acf": [float(x) for x in acf],
-                             "decided": "here" if drift_found is None else "given"}
-            if s_d > MIN_SHARE:
+                             "decided": "here" if drift_found is None else "given", "states": bool(s_d > MIN_SHARE)}
+            if drift_summary["states"]:
                 split["trans"] = (s_n, max(1.0 - 2.0 * s_n - s_d, MIN_SHARE), split["trans"][2])
                 drift = (drift_information(icp_info, has_info, solver.icp_fallback_sigma_trans), rho)
         scales = {**{f"icp_{a}": scales[f"icp_{a}"] * split[family(a)][1] for a, _ in parts},
