@@ -96,7 +96,7 @@ def sequence_rows(params, seq: str, variants) -> list[dict]:
             continue
         g, a, eta = ev.corrected_imu(dataset, network, imu, {}, params.train.device)
         for part, m in split_correction(imu, np.concatenate([g, a], axis=1)).items():
-            row = {"sequence": seq, "variant": v, "part": part}
+            row = {"sequence": seq, "variant": v, "part": part, "ape_in_outage_m": float("nan")}  # no spans: NaN
             for run, mask in runs.items():
                 r = fuse(t_imu, m[:, :3], m[:, 3:], edges, noise, weights_for(mode, params), eta=eta, withheld=mask,
                          solver=solver, bias_prior_scale=params.train.learned_bias_prior_scale,
@@ -134,7 +134,7 @@ def main() -> None:
         raise SystemExit("no test sequence with ground truth and evaluate metrics: run `dvc repro` first")
     df = pd.DataFrame(rows)
     wide = df.pivot_table(index=["sequence", "variant"], columns="part", values=["ape_m", "ape_in_outage_m"],
-                          sort=False)
+                          sort=False, dropna=False)
     table = pd.DataFrame({"sequence": [s for s, _ in wide.index], "variant": [v for _, v in wide.index]})
     for metric in ("ape_m", "ape_in_outage_m"):
         refs = df.drop_duplicates(["sequence", "variant"]).set_index(["sequence", "variant"])
