@@ -24,7 +24,8 @@ from kiss_imu.errors import ParamsError
 from kiss_imu.eval.fusion import Edges
 from kiss_imu.eval.metrics import Trajectory
 from kiss_imu.eval.outages import AUTO_RULE, OutagePlan, plan_outages, spans_ns, withheld_edges
-from kiss_imu.eval.variants import VARIANTS, drift_found, fused_entry, imu_only_metrics, json_safe, lidar_only_entry
+from kiss_imu.eval.variants import (VARIANTS, drift_found, fused_entry, imu_only_metrics, json_safe, lidar_only_entry,
+                                    lidar_reference)
 from kiss_imu.io.artifacts import atomic_dir, read_frame_checked, write_json
 from kiss_imu.io.tum import write_tum
 from kiss_imu.model.device import pick_device
@@ -96,6 +97,8 @@ def main(params, argv):
     spans = spans_ns(plan.spans_s, int(t_imu[0]))
     withheld = withheld_edges(edges.t_i_ns, edges.t_j_ns, spans)
     noise = _stage.imu_noise(params, seq)
+    # what every outage run is scored against on any recording: the LiDAR the spans withhold
+    lidar_ref = lidar_reference(t_imu, edges) if len(spans) else None
     cache: dict = {}
     imu_cache: dict = {}
     result = {"sequence": seq, "dataset": info.dataset, "role": info.role, "ground_truth": gt is not None,
@@ -115,7 +118,8 @@ def main(params, argv):
         found: dict = {}
         for variant in sorted(params.variants, key=lambda v: v != "baseline"):
             if variant == "lidar_only":
-                result["variants"][variant] = lidar_only_entry(out, t_imu, imu, edges, withheld, spans, gt, params)
+                result["variants"][variant] = lidar_only_entry(out, t_imu, imu, edges, withheld, spans, gt, params,
+                                                               lidar_ref)
                 continue
             network = VARIANTS[variant][0]
             if network is not None and network not in params.trained_variants:
@@ -132,7 +136,7 @@ def main(params, argv):
                 return imu_cache[network]
 
             entry = fused_entry(out, seq, variant, gyro, acc, eta, t_imu, edges, withheld, spans, gt, noise,
-                                params, imu_metrics, found)
+                                params, imu_metrics, found, lidar_ref)
             for name, run in (("", entry), ("outage", entry.get("outage"))):
                 if found.get(name) is None:
                     found[name] = drift_found(run)

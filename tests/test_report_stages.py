@@ -158,6 +158,13 @@ def test_evaluate_and_report_stages(project):
     assert lo["outage"]["bridge"]["method"] == "constant_velocity" and lo["outage"]["bridge"]["edges_bridged"] == 21
     assert lo["outage"]["counts"]["icp_edges_used"] == 98
     assert lo["outage"]["metrics"]["ape_in_outage_m"] < 1e-9 and lo["outage"]["metrics"]["drift_in_outage_m"] < 1e-9
+    # every outage run is scored against the LiDAR too: with exact ICP edges the chained registrations
+    # are the truth (in another frame), so the drift against them is the drift against the truth
+    assert lo["outage"]["metrics"]["lidar_drift_in_outage_m"] < 1e-9
+    for v in nets:
+        o = m["variants"][v]["outage"]["metrics"]
+        assert o["drift_in_outage_m"] > 1e-6  # the IMU bridged something
+        assert o["lidar_drift_in_outage_m"] == pytest.approx(o["drift_in_outage_m"], rel=1e-9, abs=1e-12)
     # same world frame as the fused variants: the graph's initial pose (origin, attitude from gravity),
     # which the PGO then refines by the initialisation's error (here ~3 mrad: one-sided finite-difference
     # velocity on a circle, kiss_imu.graph.init)
@@ -209,6 +216,31 @@ def test_without_baseline_the_first_fused_variant_decides_on_persistent_errors(p
     for v, decided in (("full", "here"), ("adaptive", "given")):
         for run in (m["variants"][v], m["variants"][v]["outage"]):
             assert run["graph"]["drift"]["decided"] == decided, v
+
+
+@pytest.mark.slow
+def test_without_ground_truth_the_outage_runs_are_scored_against_the_lidar(project, tmp_path):
+    runs = {}
+    for name in ("with_gt", "without_gt"):
+        root = tmp_path / name
+        shutil.copytree(project, root, ignore=shutil.ignore_patterns("eval", "reports"))
+        if name == "without_gt":  # a real recording
+            (root / "data" / "extract" / "sim" / "train" / "circ" / "gt.parquet").unlink()
+        p = yaml.safe_load((root / "params.yaml").read_text())
+        p["variants"] = ["lidar_only", "baseline", "full"]
+        (root / "params.yaml").write_text(yaml.safe_dump(p))
+        r = _run(root, "stages/evaluate.py", "circ")
+        assert r.returncode == 0, r.stderr
+        runs[name] = json.loads((root / "data" / "eval" / "sim" / "train" / "circ" / "metrics.json").read_text())
+    m, with_gt = runs["without_gt"], runs["with_gt"]
+    assert m["ground_truth"] is False
+    for v in p["variants"]:
+        assert "metrics" not in m["variants"][v]  # nothing to compare the whole trajectory with
+        o = m["variants"][v]["outage"]["metrics"]
+        assert set(o) == {"lidar_drift_in_outage_m"}
+        # the reference never reads the truth: the same number as in the run that had it
+        assert o["lidar_drift_in_outage_m"] == with_gt["variants"][v]["outage"]["metrics"]["lidar_drift_in_outage_m"]
+    assert m["variants"]["baseline"]["outage"]["metrics"]["lidar_drift_in_outage_m"] > 1e-6
 
 
 def test_evaluate_rejects_unknown_sequence(project):

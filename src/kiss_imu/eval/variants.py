@@ -5,7 +5,8 @@ other variant corrects the IMU with its network (none for baseline) and solves t
 bias-aware graph with fixed or adaptive (eq. 11) weights. Where ground truth exists an entry
 holds APE (first pose aligned), APE after SE3 alignment with evo as cross-check, RPE (0.2 s
 protocol) and IMU-only drift; with outage spans, the same graph solved again without the ICP
-edges in them.
+edges in them, scored against the truth where there is one and, on any recording, against the
+LiDAR it stood in for (`lidar_drift_in_outage_m`: the withheld edges' own registrations chained).
 """
 
 from __future__ import annotations
@@ -17,14 +18,14 @@ from scipy.spatial.transform import Rotation
 
 from kiss_imu.eval.evo_check import evo_ape
 from kiss_imu.eval.fusion import Edges, Solver, Weights, fuse
-from kiss_imu.eval.lidar_only import lidar_only, start_attitude
+from kiss_imu.eval.lidar_only import chain_poses, lidar_only, start_attitude
 from kiss_imu.eval.metrics import Trajectory, ape_errors, interval_errors
 from kiss_imu.eval.outages import in_outage_ape, outage_drift
 from kiss_imu.imu import covered_span
 from kiss_imu.io.tum import read_tum, write_tum
 
 __all__ = ["VARIANTS", "solver_for", "weights_for", "trajectory_metrics", "imu_only_metrics", "lidar_only_entry",
-           "fused_entry", "drift_found", "json_safe", "IMU_ONLY_NOT_APPLICABLE"]
+           "fused_entry", "drift_found", "json_safe", "lidar_reference", "IMU_ONLY_NOT_APPLICABLE"]
 
 # variant -> (network it uses, weights)
 VARIANTS = {"lidar_only": (None, "none"),  # the ICP edges chained, no IMU (kiss_imu.eval.lidar_only)
@@ -73,13 +74,31 @@ def imu_only_metrics(gt: Trajectory, gyro, acc, t_imu, e, gravity: float, integr
     return metrics, intervals
 
 
-def _outage_metrics(gt: Trajectory, path: Path, spans: np.ndarray, e) -> dict[str, float]:
-    """APE of the outage run over the whole sequence and over the poses in the spans, and its drift
-    since each span's entry."""
+def _outage_metrics(gt: Trajectory | None, path: Path, spans: np.ndarray, e,
+                    lidar_ref: Trajectory | None) -> dict[str, float]:
+    """The outage run's drift since each span's entry against the LiDAR it stood in for (lidar_ref,
+    any recording), and where there is ground truth its APE over the whole sequence and over the poses
+    in the spans, and its drift against the truth."""
     est = Trajectory(*read_tum(path), name=str(path))
-    errs = ape_errors(gt, est, "origin", e.max_time_diff_s)
-    return {"ape_m": errs.mean, "ape_in_outage_m": in_outage_ape(errs, spans),
-            "drift_in_outage_m": outage_drift(gt, est, spans, e.max_time_diff_s)}
+    out = {}
+    if gt is not None:
+        errs = ape_errors(gt, est, "origin", e.max_time_diff_s)
+        out = {"ape_m": errs.mean, "ape_in_outage_m": in_outage_ape(errs, spans),
+               "drift_in_outage_m": outage_drift(gt, est, spans, e.max_time_diff_s)}
+    if lidar_ref is not None:
+        out["lidar_drift_in_outage_m"] = outage_drift(lidar_ref, est, spans, e.max_time_diff_s)
+    return out
+
+
+def lidar_reference(t_imu: np.ndarray, edges: Edges) -> Trajectory:
+    """The ICP edges the graphs keep (inside the IMU stream), all of them chained from the identity:
+    what an outage run is scored against where no ground truth exists. Each span is read in the frame
+    of its entry pose (outage_drift), so the start pose does not matter; the withheld edges' own
+    registrations are the reference over the span."""
+    kept = edges.subset(covered_span(t_imu, edges.t_i_ns, edges.t_j_ns, "LiDAR reference"))
+    P = chain_poses(kept.T)
+    return Trajectory(np.concatenate([kept.t_i_ns[:1], kept.t_j_ns]), P[:, :3, 3],
+                      Rotation.from_matrix(P[:, :3, :3]).as_quat(), "ICP chain")
 
 
 def _runs(withheld: np.ndarray, spans: np.ndarray) -> list[tuple[str, np.ndarray | None]]:
@@ -87,7 +106,8 @@ def _runs(withheld: np.ndarray, spans: np.ndarray) -> list[tuple[str, np.ndarray
     return [("", None)] + ([("outage", withheld)] if len(spans) else [])
 
 
-def lidar_only_entry(out: Path, t_imu, imu, edges: Edges, withheld, spans, gt, params) -> dict:
+def lidar_only_entry(out: Path, t_imu, imu, edges: Edges, withheld, spans, gt, params,
+                     lidar_ref: Trajectory | None = None) -> dict:
     """lidar_only: the ICP edges chained from the graph's initial pose; the outage run bridges the
     withheld edges at constant velocity (kiss_imu.eval.lidar_only).
 
@@ -124,8 +144,7 @@ def lidar_only_entry(out: Path, t_imu, imu, edges: Edges, withheld, spans, gt, p
                             "edges_held_still": lo.edges_held_still,
                             "note": "no LiDAR in the span: each withheld edge repeats the twist of the last edge "
                                     "before it, scaled to its duration"}}
-            if gt is not None:
-                o["metrics"] = _outage_metrics(gt, path, spans, e)
+            o["metrics"] = _outage_metrics(gt, path, spans, e, lidar_ref)
             entry["outage"] = o
     return entry
 
@@ -139,13 +158,14 @@ def drift_found(run: dict | None) -> bool | None:
 
 
 def fused_entry(out: Path, seq: str, variant: str, gyro, acc, eta, t_imu, edges: Edges, withheld, spans, gt,
-                noise, params, imu_metrics, found: dict[str, bool | None] | None = None) -> dict:
+                noise, params, imu_metrics, found: dict[str, bool | None] | None = None,
+                lidar_ref: Trajectory | None = None) -> dict:
     """A fused variant's entry: its graph solved on the (corrected) IMU, then, with spans, without the
     ICP edges in them. imu_metrics() gives the variant's IMU-only metrics and their interval counts
     (they depend on its network only, so the caller caches them); it is called only where there is
     ground truth. found: per run ("" the nominal one, "outage"), the decision on persistent edge
     errors that another variant's graph of the same run made (drift_found); a run without one
-    decides itself."""
+    decides itself. lidar_ref: the ICP chain the outage run is scored against (lidar_reference)."""
     network, mode = VARIANTS[variant]
     e = params.evaluate
     w, solver = weights_for(mode, params), solver_for(params)
@@ -171,8 +191,7 @@ def fused_entry(out: Path, seq: str, variant: str, gyro, acc, eta, t_imu, edges:
         else:
             o = {"icp_edges_withheld": fused.icp_withheld, "counts": counts,
                  "graph": {"drift": fused.summary.get("drift")}}
-            if gt is not None:
-                o["metrics"] = _outage_metrics(gt, path, spans, e)
+            o["metrics"] = _outage_metrics(gt, path, spans, e, lidar_ref)
             entry["outage"] = o
     return entry
 

@@ -277,17 +277,22 @@ def outage_section(sequences: list[SequenceInputs], variants: list[str], params:
             o = ((s.metrics or {}).get("variants", {}).get(v, {}) or {}).get("outage") or {}
             # A metric is null where no pose falls inside a span: one cell reads n/a, not the section.
             rows.append([v, metric(s.metrics, v, "ape_m"), *(outage_metric(s.metrics, v, k) for k in
-                                                              ("ape_m", "ape_in_outage_m", "drift_in_outage_m")),
+                                                              ("ape_m", "ape_in_outage_m", "drift_in_outage_m",
+                                                               "lidar_drift_in_outage_m")),
                          o.get("icp_edges_withheld", "n/a")])
         span_txt = ", ".join(f"{a:.3f}-{a + d:.3f} s" for a, d in spans)
         out.append(f"<h3>{escape(s.key)}: ICP edges withheld during {escape(span_txt)}</h3>")
         out.append(f'<p class="note outage-source" data-sequence="{escape(s.key)}">'
                    f"{escape(span_source(s.metrics))}</p>")
         out.append(table(["variant", "APE nominal [m]", "APE with outage [m]", "mean error inside outage [m]",
-                          "drift since the span's entry [m]", "ICP edges withheld"], rows))
+                          "drift since the span's entry [m]", "drift against the LiDAR [m]", "ICP edges withheld"],
+                         rows))
         out.append('<p class="note">Drift since the span\'s entry: the position error of the motion since '
                    "the last pose before each span (both trajectories in that pose's frame), averaged over the "
-                   "poses inside: what the IMU bridged, without the error the trajectory carried in.</p>")
+                   "poses inside: what the IMU bridged, without the error the trajectory carried in. Drift "
+                   "against the LiDAR: the same, with the withheld ICP edges chained as the reference instead of "
+                   "the ground truth, so it exists for every recording; it also counts the ICP chain's own error "
+                   "over the span.</p>")
         bridge = ((((s.metrics or {}).get("variants", {}).get(REFERENCE, {}) or {}).get("outage") or {})
                   .get("bridge") or {})
         if bridge:
