@@ -136,8 +136,8 @@ def main() -> None:
     wide = df.pivot_table(index=["sequence", "variant"], columns="part", values=["ape_m", "ape_in_outage_m"],
                           sort=False, dropna=False)
     table = pd.DataFrame({"sequence": [s for s, _ in wide.index], "variant": [v for _, v in wide.index]})
+    refs = df.drop_duplicates(["sequence", "variant"]).set_index(["sequence", "variant"])  # one row per pair
     for metric in ("ape_m", "ape_in_outage_m"):
-        refs = df.drop_duplicates(["sequence", "variant"]).set_index(["sequence", "variant"])
         table[f"lidar_only {metric}"] = refs.loc[wide.index, f"lidar_only_{metric}"].to_numpy()
         table[f"baseline {metric}"] = refs.loc[wide.index, f"baseline_{metric}"].to_numpy()
         for part in PARTS:
