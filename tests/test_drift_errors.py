@@ -100,12 +100,9 @@ def _simulated_edges(rng, st, rel, rho, sigma_d):
     return Z
 
 
-def test_drift_states_take_the_speed_from_the_imu_where_icp_drifts():
-    # The simulator's wheeled drive and its consumer IMU, raw; edges whose translation carries a
-    # persistent error (1 cm per edge, correlated over ~1 s: KISS-ICP's speed error on open ground)
-    # besides white noise. Without drift states the graph takes the persistent part as information
-    # and follows it over seconds; with them that part is left to the IMU. On white edges nothing
-    # is found and the solution is the same.
+def _wheeled_drive():
+    """The simulator's wheeled drive and its consumer IMU, raw: (IMU frame, scan times, true poses at
+    them, the truth's state, the true relative poses, the unit's noise model)."""
     from kiss_imu.information import ImuNoise
     from kiss_imu.sim.simulate import build, simulate_imu
     from simconf import default_simulation
@@ -118,20 +115,32 @@ def test_drift_states_take_the_speed_from_the_imu_where_icp_drifts():
     st = m.traj.state(t_scan * 1e-9)
     T = np.tile(np.eye(4), (len(t_scan), 1, 1))
     T[:, :3, :3], T[:, :3, 3] = st.rot.as_matrix(), st.p
-    rel = np.linalg.inv(T[:-1]) @ T[1:]
     u = m.unit
     noise = ImuNoise(u.gyro_noise_density, u.gyro_bias_walk, u.accel_noise_density, u.accel_bias_walk,
                      np.hypot(u.gyro_bias_fixed_std, u.gyro_bias_seq_std),
                      np.hypot(u.accel_bias_fixed_std, u.accel_bias_seq_std))
+    return meas, t_scan, T, st, np.linalg.inv(T[:-1]) @ T[1:], noise
+
+
+def _solve(meas, t_scan, Z, noise, mode, rounds=3):
+    q = lie.matrix_to_quat(Z[:, :3, :3])
+    edges = pd.DataFrame({"edge": np.arange(len(Z), dtype=np.int32), "t_i_ns": t_scan[:-1], "t_j_ns": t_scan[1:],
+                          "x": Z[:, 0, 3], "y": Z[:, 1, 3], "z": Z[:, 2, 3], "qx": q[:, 0], "qy": q[:, 1],
+                          "qz": q[:, 2], "qw": q[:, 3], "ok": np.ones(len(Z), bool)})
+    return run_pgo(meas, edges, PgoParams(icp_drift=mode, icp_fallback_sigma_rot=1e-3,
+                                          icp_fallback_sigma_trans=0.003, variance_estimation=rounds), noise)
+
+
+def test_drift_states_take_the_speed_from_the_imu_where_icp_drifts():
+    # Edges whose translation carries a persistent error (1 cm per edge, correlated over ~1 s:
+    # KISS-ICP's speed error on open ground) besides white noise. Without drift states the graph
+    # takes the persistent part as information and follows it over seconds; with them that part is
+    # left to the IMU. On white edges nothing is found and the solution is the same.
+    meas, t_scan, T, st, rel, noise = _wheeled_drive()
     W = 20  # 2 s windows
 
     def window_error(Z, mode, rounds=3):
-        q = lie.matrix_to_quat(Z[:, :3, :3])
-        edges = pd.DataFrame({"edge": np.arange(len(Z), dtype=np.int32), "t_i_ns": t_scan[:-1], "t_j_ns": t_scan[1:],
-                              "x": Z[:, 0, 3], "y": Z[:, 1, 3], "z": Z[:, 2, 3], "qx": q[:, 0], "qy": q[:, 1],
-                              "qz": q[:, 2], "qw": q[:, 3], "ok": np.ones(len(Z), bool)})
-        out = run_pgo(meas, edges, PgoParams(icp_drift=mode, icp_fallback_sigma_rot=1e-3,
-                                             icp_fallback_sigma_trans=0.003, variance_estimation=rounds), noise)
+        out = _solve(meas, t_scan, Z, noise, mode, rounds)
         Tn = states_from_nodes(out.nodes).poses()
         d = (np.linalg.inv(Tn[:-W]) @ Tn[W:])[:, :3, 3] - (np.linalg.inv(T[:-W]) @ T[W:])[:, :3, 3]
         return np.linalg.norm(d, axis=1).mean(), out.summary["drift"]
@@ -145,3 +154,30 @@ def test_drift_states_take_the_speed_from_the_imu_where_icp_drifts():
     Z = _simulated_edges(np.random.default_rng(5), st, rel, 0.0, 0.0)
     (off, _), (auto, drift) = window_error(Z, "off"), window_error(Z, "auto")
     assert drift["share"] == MIN_SHARE and auto == off
+
+
+def test_the_graphs_error_model_predicts_the_chains_error_over_seconds_where_it_models_the_drift():
+    # The same persistent edge errors: the chained edges' 2 s translation error against the truth,
+    # under the error model each graph solved with (graph/chain_errors.py), as NEES per degree of
+    # freedom. With drift states the model accounts for the chain's error; the white model believes
+    # the chain several times better than it is (the wheeled recordings' outages, docs/math.md).
+    from kiss_imu.graph.chain_errors import relative_covariances
+
+    meas, t_scan, T, st, rel, noise = _wheeled_drive()
+    Z = _simulated_edges(np.random.default_rng(5), st, rel, 0.9, 0.01)
+    H = 20
+
+    def chain_nees(mode):
+        model = _solve(meas, t_scan, Z, noise, mode).result.icp_model
+        out = []
+        for a in range(0, len(Z) - H, H):
+            C = relative_covariances(Z, model, a, a + H)[-1][3:, 3:]
+            true_rel = np.linalg.inv(T[a]) @ T[a + H]
+            chain = np.linalg.multi_dot(list(Z[a:a + H]))
+            e = lie.se3_log(np.linalg.inv(true_rel) @ chain)[3:]
+            out.append(e @ np.linalg.solve(C, e) / 3)
+        return float(np.mean(out))
+
+    with_drift, white = chain_nees("auto"), chain_nees("off")
+    assert 0.4 < with_drift < 2.5, with_drift  # measured: 1.6
+    assert white > 4.0 * with_drift, (white, with_drift)  # measured: 15

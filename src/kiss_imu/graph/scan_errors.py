@@ -23,7 +23,7 @@ import numpy as np
 
 from kiss_imu.graph import residuals
 
-__all__ = ["scan_error_information", "split_edge_variance", "scan_error_rms", "drift_information", "drift_split",
+__all__ = ["scan_error_information", "with_fallback", "split_edge_variance", "scan_error_rms", "drift_information", "drift_split",
            "MIN_SHARE", "DRIFT_LAGS"]
 
 # Lags the persistent component is read from: lag one also carries the scan errors' -1/2.
@@ -34,13 +34,19 @@ DRIFT_LAGS = (2, 3, 4, 5)
 MIN_SHARE = 1e-3
 
 
+def with_fallback(icp_info: np.ndarray, has_info: np.ndarray, fallback_sigma_rot: float,
+                  fallback_sigma_trans: float) -> np.ndarray:
+    """(E,6,6) every edge's information, the fallback sigmas' where it has none (has_info False)."""
+    fallback = np.diag(np.repeat([fallback_sigma_rot ** -2, fallback_sigma_trans ** -2], 3))
+    return np.where(np.asarray(has_info, bool)[:, None, None], np.nan_to_num(icp_info), fallback[None])
+
+
 def scan_error_information(icp_info: np.ndarray, has_info: np.ndarray, fallback_sigma_rot: float,
                            fallback_sigma_trans: float) -> np.ndarray:
     """(E+1,6,6) starting information of each node's scan error: the registration information of
     the edge that registered that scan (edge j-1 for node j; edge 0 for the first node), the
     fallback sigmas where that edge has none. Its scale is found per recording (module docstring)."""
-    fallback = np.diag(np.repeat([fallback_sigma_rot ** -2, fallback_sigma_trans ** -2], 3))
-    info = np.where(np.asarray(has_info, bool)[:, None, None], np.nan_to_num(icp_info), fallback[None])
+    info = with_fallback(icp_info, has_info, fallback_sigma_rot, fallback_sigma_trans)
     return np.concatenate([info[:1], info], axis=0)
 
 

@@ -34,11 +34,12 @@ import pandas as pd
 
 from kiss_imu import lie
 from kiss_imu.errors import InputError
+from kiss_imu.graph.chain_errors import IcpErrorModel
 from kiss_imu.graph.factors import BiasFactors, DriftFactors, ImuFactors, PoseFactors, Prior, ScanFactors, States
 from kiss_imu.graph.init import initial_states, static_edges
 from kiss_imu.graph.lm import Repreintegration, solve_chain
 from kiss_imu.graph.scan_errors import (MIN_SHARE, drift_information, drift_split, scan_error_information, scan_error_rms,
-                                        split_edge_variance)
+                                        split_edge_variance, with_fallback)
 from kiss_imu.graph.variance import icp_groups, scale_vector
 from kiss_imu.imu import GAP_FACTOR, covered_span, gap_intervals, in_motion_densities, preintegrate_stream
 from kiss_imu.information import ImuNoise, Repairs, adaptive_icp_information, icp_information, imu_information
@@ -182,6 +183,7 @@ class SequenceResult:
     iterations: int
     repairs: dict = field(default_factory=dict)
     summary: dict = field(default_factory=dict)
+    icp_model: IcpErrorModel | None = None  # the ICP errors' model at the final scales (graph/chain_errors.py)
 
     # the fields evaluate reads under their old names
     @property
@@ -370,11 +372,21 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
     iterations, rounds = 0, []
     drift = None  # (starting information (E+1,3,3), rho) once the split finds a persistent part
 
+    every_info = with_fallback(icp_info, has_info, solver.icp_fallback_sigma_rot, solver.icp_fallback_sigma_trans)
+
+    def error_model(scales, with_scan) -> IcpErrorModel:
+        # every edge's, the withheld and unusable ones' too: what the graph takes the chain to be worth
+        return IcpErrorModel(_block_scaled(every_info, scale_vector(scales, "icp", parts)),
+                             None if not with_scan else _block_scaled(scan_info, scale_vector(scales, "scan", parts)),
+                             None if not with_scan or drift is None else drift[0] / scales["drift_trans"],
+                             0.0 if not with_scan or drift is None else drift[1])
+
     def solve(scales, start, with_scan):
         nonlocal iterations
-        pf = replace(pose_f, info=_block_scaled(icp_info[ui], scale_vector(scales, "icp", parts)))
-        sf = None if not with_scan else replace(scan_f, info=_block_scaled(scan_info, scale_vector(scales, "scan", parts)))
-        df = None if not with_scan or drift is None else DriftFactors(drift[0] / scales["drift_trans"], drift[1])
+        m = error_model(scales, with_scan)
+        pf = replace(pose_f, info=m.edge_info[ui])
+        sf = None if m.scan_info is None else replace(scan_f, info=m.scan_info)
+        df = None if m.drift_info is None else DriftFactors(m.drift_info, m.rho)
         r = solve_chain(t_nodes, start, pf if len(pf) else None, imu_f, prior,
                         variance=groups if solver.variance_estimation > 0 else False,
                         **{**kw, "scan_factors": sf, "drift_factors": df})
@@ -447,7 +459,7 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
                              "in_motion": None if measured is None else measured.as_dict()}, "cost": res.cost, "iterations": int(iterations),
                "converged": bool(res.converged), "repreintegrated": int(res.repreintegrated), "costs": res.costs}
     return SequenceResult(t_nodes, X, int(len(ui)), int(withheld.sum()), bool(res.converged), int(iterations),
-                          repairs, summary)
+                          repairs, summary, error_model(scales, scan_f is not None))
 
 
 @dataclass
