@@ -255,6 +255,7 @@ pgo:
   variance_estimation: 3
   icp_errors: scan
   icp_drift: auto
+  icp_coupling: residuals
   icp_rotation_groups: tilt_yaw
   imu_noise: recording
   repreintegrate_gyro: 0.001

@@ -12,6 +12,7 @@ icp_fallback_sigma_trans: 0.02   # m
 variance_estimation: 3 # rounds of per-recording variance-component estimation (0 = the models as they are; per phase)
 icp_errors: scan     # ICP error model: scan (each scan's registration error a state, shared by its two edges) | edge (docs/math.md)
 icp_drift: auto      # persistent ICP translation errors as states where the residuals show them (with scan, variance_estimation > 0) | off
+icp_coupling: residuals  # ICP rotation-translation coupling: residuals (the recording's own, per recording) | registration
 icp_rotation_groups: tilt_yaw  # ICP rotation variance groups: tilt_yaw (yaw about the vertical IMU axis apart) | one
 imu_noise: recording # IMU white noise: max(model, the recording's in-motion densities) | model (docs/math.md)
 repreintegrate_gyro: 0.001  # rad/s: integrate an IMU factor again once its gyro bias moved this far

@@ -44,6 +44,11 @@ class PgoParams(Section):
         "'auto' = where the "
         "recording's residuals correlate beyond lag one, each edge's persistent part is a state, a first-order "
         "Gauss-Markov process along the chain (docs/math.md, 'Persistent edge errors'); 'off' = none")
+    icp_coupling: Literal["residuals", "registration"] = Field(
+        "residuals", description="rotation-translation coupling of the ICP information (with variance_estimation > "
+        "0): 'residuals' = the correlation between the rotation and translation rows of the recording's own "
+        "whitened ICP residuals (independent-edge graph), put into every edge's information; 'registration' = the "
+        "registration Hessian's as it is (docs/math.md, 'Rotation-translation coupling')")
     icp_rotation_groups: Literal["tilt_yaw", "one"] = Field(
         "tilt_yaw", description="variance groups of the ICP rotation: 'tilt_yaw' = rotation about the IMU axis "
         "closest to the vertical (yaw) scaled apart from the other two (tilt: a sparse LiDAR's rings lock roll and "

@@ -183,14 +183,15 @@ def fused_entry(out: Path, seq: str, variant: str, gyro, acc, eta, t_imu, edges:
             entry.update(counts=counts, repairs=fused.repairs,
                          graph={k: v for k, v in fused.summary.items()
                                 if k.startswith("variance_scale_") or k in ("repreintegrated", "static_start_s",
-                                                                             "icp_degenerate_used", "drift")})
+                                                                             "icp_degenerate_used", "drift",
+                                                                             "coupling")})
             if gt is not None:
                 imu, intervals = imu_metrics()
                 entry["metrics"] = trajectory_metrics(out / "gt.tum", path, gt, e, imu)
                 entry["imu_intervals"] = intervals
         else:
             o = {"icp_edges_withheld": fused.icp_withheld, "counts": counts,
-                 "graph": {"drift": fused.summary.get("drift")}}
+                 "graph": {"drift": fused.summary.get("drift"), "coupling": fused.summary.get("coupling")}}
             o["metrics"] = _outage_metrics(gt, path, spans, e, lidar_ref)
             entry["outage"] = o
     return entry

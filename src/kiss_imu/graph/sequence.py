@@ -35,6 +35,7 @@ import pandas as pd
 from kiss_imu import lie
 from kiss_imu.errors import InputError
 from kiss_imu.graph.chain_errors import IcpErrorModel
+from kiss_imu.graph.coupling import recoloured, rot_trans_correlation
 from kiss_imu.graph.factors import BiasFactors, DriftFactors, ImuFactors, PoseFactors, Prior, ScanFactors, States
 from kiss_imu.graph.init import initial_states, static_edges
 from kiss_imu.graph.lm import Repreintegration, solve_chain
@@ -167,6 +168,7 @@ class Solver:
     icp_errors: str = "scan"
     icp_rotation_groups: str = "tilt_yaw"
     icp_drift: str = "auto"
+    icp_coupling: str = "residuals"
 
     @classmethod
     def from_params(cls, p) -> "Solver":
@@ -414,21 +416,35 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
     # started from equal shares it crawls towards a component near zero.
     scales = {f"icp_{a}": 1.0 for a, _ in parts}
     res, scales = estimate(solve(scales, init, False), scales, False)
+    scaled = lambda info: _block_scaled(info, scale_vector(scales, "icp", parts))  # noqa: E731
+    drift_decision, decided = drift_found, "here" if drift_found is None else "given"
+    coupling = None
+    if solver.icp_coupling == "residuals" and solver.variance_estimation > 0 and len(ui):
+        # Whether the edges' errors persist is decided on these residuals, before the correction: the
+        # decision sits near its evidence bound, and re-whitened residuals moved it across
+        # (check_wheeled_train: drift states found, 0.707 -> 1.349 m; docs/math.md).
+        if scan_f is not None and solver.icp_drift == "auto" and drift_found is None:
+            drift_decision = bool(drift_split(pose_f, res.states, scaled(icp_info[ui]), None)[0] > MIN_SHARE)
+        coupling = rot_trans_correlation(pose_f, res.states, scaled(icp_info[ui]))
+        icp_info = recoloured(icp_info, coupling["C"])
+        every_info = with_fallback(icp_info, has_info, solver.icp_fallback_sigma_rot, solver.icp_fallback_sigma_trans)
+        if scan_f is not None:
+            scan_info = scan_error_information(icp_info, has_info, solver.icp_fallback_sigma_rot,
+                                               solver.icp_fallback_sigma_trans)
+        res, scales = estimate(solve(scales, res.states, False), scales, False)
     split = None
     if scan_f is not None:
         # the lag-one split is read per family (rotation, translation); tilt and yaw share it
-        split = split_edge_variance(pose_f, res.states, _block_scaled(icp_info[ui], scale_vector(scales, "icp", parts)))
+        split = split_edge_variance(pose_f, res.states, scaled(icp_info[ui]))
         family = lambda a: "trans" if a == "trans" else "rot"  # noqa: E731
         drift_summary = None
         if solver.icp_drift == "auto" and solver.variance_estimation > 0:
             # the translation's persistent part (graph/scan_errors.drift_split) replaces its lag-one split.
             # Its scale is a variance component: without the estimation ("the models as they are") there
             # is none, and the residuals' correlations alone say nothing about its size.
-            s_d, rho, s_n, acf = drift_split(pose_f, res.states, _block_scaled(icp_info[ui],
-                                                                               scale_vector(scales, "icp", parts)),
-                                             drift_found)
+            s_d, rho, s_n, acf = drift_split(pose_f, res.states, scaled(icp_info[ui]), drift_decision)
             drift_summary = {"share": s_d, "rho": rho, "scan": s_n, "acf": [float(x) for x in acf],
-                             "decided": "here" if drift_found is None else "given", "states": bool(s_d > MIN_SHARE)}
+                             "decided": decided, "states": bool(s_d > MIN_SHARE)}
             if drift_summary["states"]:
                 split["trans"] = (s_n, max(1.0 - 2.0 * s_n - s_d, MIN_SHARE), split["trans"][2])
                 drift = (drift_information(icp_info, has_info, solver.icp_fallback_sigma_trans), rho)
@@ -448,6 +464,8 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
                "icp_degenerate_used": int((usable & ~edges.ok).sum()), "imu_factors": int(len(imu_f)), "edges_trimmed": int(sum(trimmed)), "static_start_s": T_static,
                **{f"variance_scale_{g}": v for g, v in scales.items()},
                "variance_groups": {a: [int(r) for r in rows] for a, rows in parts},
+               "coupling": None if coupling is None else {"rot_trans": coupling["C"].tolist(),
+                                                          **{k: coupling[k] for k in ("residuals", "excluded", "shrink")}},
                "variance_rounds": rounds,
                **({} if split is None else {"scan_split": {a: {"lag1": v[2], "scan": v[0], "edge": v[1]}
                                                            for a, v in split.items()},
