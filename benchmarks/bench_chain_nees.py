@@ -38,7 +38,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "stages"))
 
-from bench_icp_drift import params_and_sequences  # noqa: E402
+from bench_icp_drift import params_and_sequences, publish  # noqa: E402
 
 HORIZONS_S = (0.1, 1.0, 5.0)
 STARTS_PER_HORIZON = 5  # window starts per horizon length: overlapping windows, each start counted once
@@ -122,7 +122,6 @@ def main() -> None:
     ap.add_argument("--sequences", nargs="*", help="sequence keys of params.yaml (default: all with ground truth)")
     ap.add_argument("--horizons", nargs="*", type=float, default=list(HORIZONS_S), help="window lengths, s")
     args = ap.parse_args()
-    from kiss_imu.io.artifacts import write_text
 
     params, keys = params_and_sequences(args.sequences)
     rows = []
@@ -139,11 +138,8 @@ def main() -> None:
           "drift_states); `*_registration`: under the icp stage's registration informations alone. Near 1 is "
           "consistent, above 1 over-confident. rms / predicted_rms: the translation error and the model's "
           "sqrt(trace). resolved_ape_m re-solves the pipeline's baseline (baseline_ape_m).\n\n"
-          + df.to_markdown(index=False, floatfmt=".3g")
-          + "\n\nReproduce: `.venv/bin/python benchmarks/bench_chain_nees.py`\n")
-    print(md)
-    write_text(md, ROOT / "reports" / "bench_chain_nees.md")
-    write_text(df.to_csv(index=False), ROOT / "reports" / "bench_chain_nees.csv")
+          + df.to_markdown(index=False, floatfmt=".3g"))
+    publish("bench_chain_nees", md, df)
 
 
 if __name__ == "__main__":

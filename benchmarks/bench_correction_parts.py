@@ -40,7 +40,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "stages"))
 
-from bench_icp_drift import params_and_sequences  # noqa: E402  (the ground-truth benchmarks' shared parser)
+from bench_icp_drift import params_and_sequences, publish  # noqa: E402  (the ground-truth benchmarks' shared helpers)
 
 PARTS = ("all", "gyro_varying", "accel_varying", "constant", "none")
 LEARNED = ("full", "supervised", "adaptive")  # variants with a network and the adaptive graph
@@ -122,7 +122,6 @@ def main() -> None:
     ap.add_argument("--variants", nargs="*", default=["full"], choices=LEARNED,
                     help="learned variants to take apart (default: full)")
     args = ap.parse_args()
-    from kiss_imu.io.artifacts import write_text
 
     params, keys = params_and_sequences(args.sequences,
                                         lambda p: [k for k, s in p.sequences.items() if s.role == "test"])
@@ -150,11 +149,8 @@ def main() -> None:
           "constant (both constant), none (raw IMU). The constant part is the correction's mean over the "
           "recording; beside them the pipeline's lidar_only and baseline.\n\n"
           + table.to_markdown(index=False, floatfmt=".3f")
-          + "\n\nEvery run:\n\n" + df.to_markdown(index=False, floatfmt=".4f")
-          + "\n\nReproduce: `.venv/bin/python benchmarks/bench_correction_parts.py`\n")
-    print(md)
-    write_text(md, ROOT / "reports" / "bench_correction_parts.md")
-    write_text(df.to_csv(index=False), ROOT / "reports" / "bench_correction_parts.csv")
+          + "\n\nEvery run:\n\n" + df.to_markdown(index=False, floatfmt=".4f"))
+    publish("bench_correction_parts", md, df)
 
 
 if __name__ == "__main__":

@@ -246,6 +246,17 @@ def sequence_rows(params, seq: str, seed: int) -> list[dict]:
     return [{**r, **apes} for r in rows]
 
 
+def publish(name: str, md: str, frame) -> None:
+    """Print the benchmark's markdown with its reproduce line and write it and `frame` as
+    reports/<name>.md and .csv; the ground-truth benchmarks share it."""
+    from kiss_imu.io.artifacts import write_text
+
+    md += f"\n\nReproduce: `.venv/bin/python benchmarks/{name}.py`\n"
+    print(md)
+    write_text(md, ROOT / "reports" / f"{name}.md")
+    write_text(frame.to_csv(index=False), ROOT / "reports" / f"{name}.csv")
+
+
 def params_and_sequences(given: list[str] | None, default=None):
     """(params of params.yaml, the sequence keys to run: `given` or default(params), else all), with a clear
     error for a key params.yaml lacks; the ground-truth benchmarks share it."""
@@ -264,7 +275,6 @@ def main() -> None:
     ap.add_argument("--sequences", nargs="*", help="sequence keys of params.yaml (default: all with ground truth)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the synthetic edges' errors")
     args = ap.parse_args()
-    from kiss_imu.io.artifacts import write_text
 
     params, keys = params_and_sequences(args.sequences)
     rows = []
@@ -291,11 +301,8 @@ def main() -> None:
           "edges, the true rate and specific force alone; true_attitude: no graph, the real edges' translations "
           "chained with the true attitude (above the chain: the chain's attitude error cancels part of its "
           "translation error).\n\n"
-          + ape.to_markdown(index=False, floatfmt=".3f")
-          + "\n\nReproduce: `.venv/bin/python benchmarks/bench_icp_drift.py`\n")
-    print(md)
-    write_text(md, ROOT / "reports" / "bench_icp_drift.md")
-    write_text(df.to_csv(index=False), ROOT / "reports" / "bench_icp_drift.csv")
+          + ape.to_markdown(index=False, floatfmt=".3f"))
+    publish("bench_icp_drift", md, df)
 
 
 if __name__ == "__main__":
