@@ -71,8 +71,8 @@ def sequence_rows(params, seq: str, horizons_s) -> list[dict]:
     from kiss_imu.eval.variants import solver_for, weights_for
     from kiss_imu.graph.chain_errors import IcpErrorModel
     from kiss_imu.graph.scan_errors import with_fallback
-    from kiss_imu.graph.sequence import _positive_definite
     from kiss_imu.imu import covered_span
+    from kiss_imu.information import positive_definite
 
     metrics_file = layout.eval_dir(params, seq) / "metrics.json"
     t_imu, imu, edges, gt = ev.sequence_inputs(params, seq)
@@ -87,7 +87,7 @@ def sequence_rows(params, seq: str, horizons_s) -> list[dict]:
     T_true = np.tile(np.eye(4), (len(kept) + 1, 1, 1))
     T_true[:, :3, :3], T_true[:, :3, 3] = g.R, g.p
     info = kept.info if kept.info is not None else np.full((len(kept), 6, 6), np.nan)
-    raw = IcpErrorModel(with_fallback(info, _positive_definite(info), solver.icp_fallback_sigma_rot,
+    raw = IcpErrorModel(with_fallback(info, positive_definite(info), solver.icp_fallback_sigma_rot,
                                       solver.icp_fallback_sigma_trans))
     drift = r.summary.get("drift") or {}
     dt = float(np.median(kept.t_j_ns - kept.t_i_ns)) * 1e-9

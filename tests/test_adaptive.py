@@ -7,7 +7,7 @@ import pytest
 from kiss_imu.errors import InputError
 from kiss_imu.eval.outages import in_spans, spans_ns, withheld_edges
 from kiss_imu.information import ImuNoise
-from kiss_imu.information.builders import adaptive_icp_information, icp_information
+from kiss_imu.information.builders import adaptive_icp_information, icp_information, positive_definite
 from kiss_imu.information.builders import imu_information as adaptive_imu_information
 
 # An exact simulated IMU: tiny densities, so the graph trusts it
@@ -104,6 +104,30 @@ def test_singular_covariance_is_floored_and_counted():
     bad[1, 0, 0] = np.nan
     with pytest.raises(InputError, match="edge 1 has a non-finite covariance"):
         adaptive_imu_information(bad, 1.0, 1.0, 1.0)
+
+
+def test_positive_definite_marks_the_informations_that_can_carry_a_factor():
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(6, 6))
+    pd = A @ A.T + 0.1 * np.eye(6)
+    skew = np.triu(np.ones((6, 6)), 1)
+    indefinite = np.diag([1.0, 1.0, 1.0, 1.0, 1.0, -1e-9])
+    with_nan = pd.copy()
+    with_nan[2, 3] = np.nan
+    # (symmetric part positive definite although the matrix is not symmetric, PD, NaN, indefinite, singular)
+    infos = np.stack([pd + skew - skew.T, pd, with_nan, indefinite, np.zeros((6, 6))])
+    assert positive_definite(infos).tolist() == [True, True, False, False, False]
+    # each finite one's answer agrees with a Cholesky factorisation of its symmetric part
+    for info, ok in zip(infos, positive_definite(infos)):
+        if not np.isfinite(info).all():
+            assert not ok
+            continue
+        try:
+            np.linalg.cholesky(0.5 * (info + info.T))
+            assert ok
+        except np.linalg.LinAlgError:
+            assert not ok
+    assert positive_definite(np.empty((0, 6, 6))).shape == (0,)
 
 
 def test_outage_spans_withhold_overlapping_edges():

@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from kiss_imu.graph import residuals
+from kiss_imu.information import positive_definite
 
 __all__ = ["rot_trans_correlation", "recoloured", "MIN_RESIDUALS", "MAX_CORRELATION"]
 
@@ -66,12 +67,7 @@ def recoloured(info: np.ndarray, C: np.ndarray) -> np.ndarray:
     R = np.eye(6)
     R[:3, 3:], R[3:, :3] = C, np.asarray(C).T
     R_inv = np.linalg.inv(R)
-    out = info.copy()
-    finite = np.isfinite(info).all((1, 2))
-    ok = np.zeros(len(info), bool)
-    if finite.any():
-        sym = 0.5 * (info[finite] + np.swapaxes(info[finite], 1, 2))
-        ok[finite] = np.linalg.eigvalsh(sym)[:, 0] > 0
+    out, ok = info.copy(), positive_definite(info)
     if ok.any():
         L = np.linalg.cholesky(info[ok])
         out[ok] = np.einsum("eab,bc,edc->ead", L, R_inv, L)

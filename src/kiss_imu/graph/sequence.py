@@ -43,7 +43,7 @@ from kiss_imu.graph.scan_errors import (MIN_SHARE, drift_information, drift_spli
                                         split_edge_variance, with_fallback)
 from kiss_imu.graph.variance import icp_groups, scale_vector
 from kiss_imu.imu import GAP_FACTOR, covered_span, gap_intervals, in_motion_densities, preintegrate_stream
-from kiss_imu.information import ImuNoise, Repairs, adaptive_icp_information, icp_information, imu_information
+from kiss_imu.information import ImuNoise, Repairs, adaptive_icp_information, icp_information, imu_information, positive_definite
 from kiss_imu.information.table import has_information, information_from_table
 
 log = logging.getLogger(__name__)
@@ -226,14 +226,6 @@ def _block_scaled(info: np.ndarray, variance_factors) -> np.ndarray:
     return d[:, None] * info * d[None, :]
 
 
-def _positive_definite(info: np.ndarray) -> np.ndarray:
-    good = np.isfinite(info).all((1, 2))
-    out = np.zeros(len(info), bool)
-    if good.any():
-        out[good] = np.linalg.eigvalsh(0.5 * (info[good] + np.swapaxes(info[good], 1, 2)))[:, 0] > 0
-    return out
-
-
 def start_attitude_information(R0: np.ndarray, prior_rot: float, gravity: float, accel_bias_sigma: float) -> np.ndarray:
     """3x3 prior information on the first node's attitude (body-frame tangent, Log(R0^T R)).
 
@@ -323,7 +315,7 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
         icp_info, r_icp = adaptive_icp_information(edge_info, edges.overlap, weights.kappa_r, weights.kappa_p, source)
     else:
         icp_info = icp_information(edge_info, weights.w_icp)
-    has_info = _positive_definite(icp_info)
+    has_info = positive_definite(icp_info)
     missing = int((edges.in_graph & ~withheld & ~has_info).sum())
     if missing:
         log.warning("%s: %d usable ICP edges have no positive-definite information; no ICP factor there",

@@ -7,8 +7,8 @@ kappa as dimensionless multipliers on it), and of the bias random walk.
 """
 
 from kiss_imu.information.builders import (Repairs, adaptive_icp_information, floor_covariance, icp_information,
-                                           imu_information)
+                                           imu_information, positive_definite)
 from kiss_imu.information.imu_noise import ImuNoise
 
 __all__ = ["ImuNoise", "Repairs", "imu_information", "icp_information", "adaptive_icp_information",
-           "floor_covariance"]
+           "floor_covariance", "positive_definite"]

@@ -40,6 +40,17 @@ class Repairs:
         return {"nan_overlap": self.nan_overlap, "floored_covariances": self.floored_covariances}
 
 
+def positive_definite(info: np.ndarray) -> np.ndarray:
+    """(E,) whether each (E,n,n) information is finite and positive definite (of its symmetric part):
+    the ones that can carry a factor."""
+    info = np.asarray(info, np.float64)
+    good = np.isfinite(info).all((1, 2))
+    out = np.zeros(len(info), bool)
+    if good.any():
+        out[good] = np.linalg.eigvalsh(0.5 * (info[good] + np.swapaxes(info[good], 1, 2)))[:, 0] > 0
+    return out
+
+
 def icp_information(edge_info: np.ndarray, w_icp: float = 1.0) -> np.ndarray:
     """w1 Omega_e per edge (E,6,6); an edge without information (NaN) stays NaN (no factor)."""
     _check_positive("w_icp", w_icp)
