@@ -339,7 +339,7 @@ evaluate:
   tau_R: 1.0
   tau_v: 1.0
   tau_p: 1.0
-  imu_information: block
+  imu_information: full
   min_variance: 1.0e-12
   auto_outages:
     spans: 2

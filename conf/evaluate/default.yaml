@@ -8,7 +8,7 @@ kappa_p: 1.0               # eq. 11: multiplier on each ICP edge's translation i
 tau_R: 1.0                 # eq. 11: scale of the IMU rotation information (1 = trust the propagated covariance)
 tau_v: 1.0                 # eq. 11: scale of the IMU velocity information
 tau_p: 1.0                 # eq. 11: scale of the IMU position information
-imu_information: block     # block: inverse of each 3x3 block of Sigma (eq. 11's three terms); full: tau-scaled Sigma^-1
+imu_information: full      # full: tau-scaled Sigma^-1, its cross-correlations kept (docs/report.md); block: inverse of each 3x3 block of Sigma
 min_variance: 1.0e-12      # eigenvalue floor of propagated covariances before inversion (counted repair)
 # Explicit spans belong to their sequence: sequences.<key>.outages: [{start_s, duration_s}] (s after its
 # first IMU sample; [] for none) wins over this rule and reruns only that sequence's evaluation.

@@ -33,7 +33,8 @@ class EvaluateParams(Section):
     tau_v: float = Field(1.0, gt=0, le=1e6, description="eq. 11: scale of the IMU velocity information")
     tau_p: float = Field(1.0, gt=0, le=1e6, description="eq. 11: scale of the IMU position information")
     imu_information: Literal["block", "full"] = Field(
-        "block", description="block: inverse of each 3x3 block of Sigma (eq. 11's separate terms); full: tau-scaled Sigma^-1")
+        "full", description="full: tau-scaled Sigma^-1 (its cross-correlations kept); block: inverse of each 3x3 block "
+                            "of Sigma (eq. 11's terms read as separate)")
     min_variance: float = Field(1e-12, gt=0, le=1e-2,
                                 description="eigenvalue floor of propagated covariances before inversion (counted repair)")
     auto_outages: AutoOutages = Field(default_factory=AutoOutages,

@@ -135,7 +135,7 @@ class Weights:
     tau_R: float = 1.0
     tau_v: float = 1.0
     tau_p: float = 1.0
-    imu_information: Literal["block", "full"] = "block"
+    imu_information: Literal["block", "full"] = "full"
     min_variance: float = 1e-12
     icp: Literal["fixed", "adaptive"] | None = None
     imu: Literal["fixed", "adaptive"] | None = None
