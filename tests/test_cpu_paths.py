@@ -6,6 +6,7 @@ from __future__ import annotations
 import ast
 import json
 import os
+import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -32,6 +33,21 @@ def test_nothing_is_pinned_off_x86_or_below_avx2(machine, flags):
     # Haswell kernels on a CPU without AVX2 would stop the process on an illegal instruction.
     env: dict[str, str] = {}
     assert pin_cpu_paths(env, machine=machine, flags=flags) == {} and env == {}
+
+
+def test_the_late_load_warning_names_only_a_pin_that_came_too_late():
+    """A benchmark pins first, then imports a stage helper that pins again after numpy loaded: that
+    second call has nothing to set and must not warn; a first call after numpy must (on a machine
+    where anything is pinned at all)."""
+    pins = platform.machine().lower() in ("x86_64", "amd64") and {"avx2", "fma"} <= cpu_flags()
+    env = {k: v for k, v in os.environ.items() if k not in PINNED_PATHS}
+    code = ("import logging, sys; logging.basicConfig(level=logging.WARNING); "
+            "from kiss_imu.cpu_paths import pin_cpu_paths; {first}import numpy; print(sorted(pin_cpu_paths()))")
+    for first, warns in (("pin_cpu_paths(); ", False), ("", pins)):
+        r = subprocess.run([sys.executable, "-c", code.format(first=first)], env=env, cwd=ROOT,
+                           capture_output=True, text=True, check=True)
+        assert ("numpy already loaded" in r.stderr) is warns, (first, r.stderr)
+        assert (r.stdout.strip() == "[]") is not warns
 
 
 def test_cpu_flags_are_read_from_the_flags_line(tmp_path):

@@ -53,16 +53,17 @@ def pin_cpu_paths(environ: MutableMapping[str, str] = os.environ, *, machine: st
                   flags: set[str] | None = None) -> dict[str, str]:
     """Set the PINNED_PATHS variables that are not set yet; returns those it set.
 
-    Call it before numpy, scipy or torch is imported (a warning names the ones already loaded).
+    Call it before numpy, scipy or torch is imported (a warning names the ones already loaded, where
+    there is still a variable to set: a second call after an earlier one pinned them is silent).
     """
     machine = (machine or platform.machine()).lower()
     flags = cpu_flags() if flags is None else flags
     if machine not in ("x86_64", "amd64") or not {"avx2", "fma"} <= flags:
         return {}
+    done = {k: v for k, v in PINNED_PATHS.items() if k not in environ}
     late = [m for m in _READERS if m in sys.modules]
-    if late and environ is os.environ:
+    if done and late and environ is os.environ:
         log.warning("%s already loaded: their CPU code paths are not pinned, so artifacts may differ "
                     "from another machine's in the last bits (import kiss_imu.cpu_paths first)", ", ".join(late))
-    done = {k: v for k, v in PINNED_PATHS.items() if k not in environ}
     environ.update(done)
     return done

@@ -43,7 +43,8 @@ from kiss_imu.graph.scan_errors import (MIN_SHARE, drift_information, drift_spli
                                         split_edge_variance, with_fallback)
 from kiss_imu.graph.variance import icp_groups, scale_vector
 from kiss_imu.imu import GAP_FACTOR, covered_span, gap_intervals, in_motion_densities, preintegrate_stream
-from kiss_imu.information import ImuNoise, Repairs, adaptive_icp_information, icp_information, imu_information, positive_definite
+from kiss_imu.information import (ImuNoise, Repairs, adaptive_icp_information, icp_information, imu_information,
+                                  positive_definite)
 from kiss_imu.information.table import has_information, information_from_table
 
 log = logging.getLogger(__name__)
