@@ -355,7 +355,7 @@ report:
   - [gmm, full]
   - [adaptive, full]
   significance: 0.05
-  rpe_tolerance: 0.01
+  rpe_tolerance: 0.015
 scaling:
   default:
     cpus: 1

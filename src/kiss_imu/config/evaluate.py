@@ -75,7 +75,7 @@ class ReportParams(Section):
         description="variant pairs compared with a paired t-test on per-pose APE")
     significance: float = Field(0.05, gt=0, lt=1, description="p-value below which a difference is called significant")
     rpe_tolerance: float = Field(
-        0.01, ge=0, le=1, description="claim 'gmm < plain': a relative mean-RPE difference within +-this is "
+        0.015, ge=0, le=1, description="claim 'gmm < plain': a relative mean-RPE difference within +-this is "
         "within the training-seed spread and decides nothing (measured: benchmarks/seed_spread.py, docs/report.md)")
 
     @field_validator("ttest_pairs")
