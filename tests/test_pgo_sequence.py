@@ -194,3 +194,32 @@ def test_start_attitude_prior_fixes_yaw_and_holds_tilt_only_as_well_as_the_accel
     assert abs(abs(V[:, 2] @ u) - 1) < 1e-12  # the stiff direction is the yaw
     # A small turn-on spread: tilt as firm as the yaw prior, never firmer.
     np.testing.assert_allclose(start_attitude_information(R0, 1e4, 9.81, 1e-3), 1e4 * np.eye(3), atol=1e-8)
+
+
+def test_solver_and_weights_refuse_unknown_modes_as_params_yaml_does():
+    """A direct API caller's mode string is checked against the same choices that params.yaml's
+    validation allows (pgo and evaluate sections); one outside them is an InputError naming the
+    field and the choices, not silently another branch of the graph."""
+    from typing import get_args
+
+    from kiss_imu.config.evaluate import EvaluateParams
+    from kiss_imu.graph.sequence import Solver, Weights, _choices
+
+    modes = _choices(Solver)
+    assert set(modes) == {"robust", "integration", "imu_noise", "icp_errors", "icp_rotation_groups", "icp_drift",
+                          "icp_coupling"}
+    for name, values in modes.items():
+        assert set(values) == set(get_args(PgoParams.model_fields[name].annotation)), name
+        with pytest.raises(InputError, match=rf"pgo\.{name} = 'nope'; expected one of"):
+            Solver(**{name: "nope"})
+        for v in values:
+            assert getattr(Solver(**{name: v}), name) == v
+    assert set(_choices(Weights)["imu_information"]) == set(
+        get_args(EvaluateParams.model_fields["imu_information"].annotation))
+    with pytest.raises(InputError, match=r"weights\.imu_information = 'diag'"):
+        Weights("adaptive", imu_information="diag")
+    with pytest.raises(InputError, match=r"weights\.icp = 'adapt'"):
+        Weights("adaptive", icp="adapt")
+    with pytest.raises(InputError, match=r"weights\.mode = 'learned'"):
+        Weights("learned")
+    assert Weights("adaptive", icp="fixed", imu=None).icp == "fixed"

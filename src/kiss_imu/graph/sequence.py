@@ -25,9 +25,10 @@ trimmed at the ends, logged and counted.
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Literal, get_args, get_origin, get_type_hints
 
 import numpy as np
 import pandas as pd
@@ -120,6 +121,26 @@ class Edges:
         return np.concatenate([self.t_i_ns[:1], self.t_j_ns])
 
 
+@functools.cache
+def _choices(cls) -> dict[str, tuple]:
+    """Field -> the values its Literal (or optional Literal) annotation allows, for a dataclass."""
+    out = {}
+    for name, hint in get_type_hints(cls).items():
+        parts = (hint,) if get_origin(hint) is Literal else get_args(hint)
+        values = tuple(v for a in parts if get_origin(a) is Literal for v in get_args(a))
+        if values:
+            out[name] = values + ((None,) if type(None) in parts else ())
+    return out
+
+
+def _check_choices(obj, section: str) -> None:
+    """A direct API caller's mode string gets the error params.yaml's validation would give, not
+    silently another branch."""
+    for name, values in _choices(type(obj)).items():
+        if getattr(obj, name) not in values:
+            raise InputError(f"{section}.{name} = {getattr(obj, name)!r}; expected one of {list(values)}")
+
+
 @dataclass(frozen=True)
 class Weights:
     """How information is built: 'fixed' uses the multipliers w_*; 'adaptive' eq. 11 with kappa/tau
@@ -141,6 +162,9 @@ class Weights:
     icp: Literal["fixed", "adaptive"] | None = None
     imu: Literal["fixed", "adaptive"] | None = None
 
+    def __post_init__(self):
+        _check_choices(self, "weights")
+
 
 @dataclass(frozen=True)
 class Solver:
@@ -149,7 +173,7 @@ class Solver:
     prior_rot: float = 1e4
     prior_vel: float = 1e2
     prior_pos: float = 1e6
-    robust: str = "huber"
+    robust: Literal["none", "huber", "cauchy"] = "huber"
     robust_scale: float = 3.0
     max_iterations: int = 20
     rel_tol: float = 1e-6
@@ -157,7 +181,7 @@ class Solver:
     window_prior: float = 1e8
     gravity: float = 9.81
     init_duration: float = 1.0
-    integration: str = "midpoint"
+    integration: Literal["midpoint", "zoh"] = "midpoint"
     icp_fallback_sigma_rot: float = 2e-3
     icp_fallback_sigma_trans: float = 2e-2
     variance_estimation: int = 3
@@ -165,11 +189,14 @@ class Solver:
     repreintegrate_acc: float = 1e-2
     static_speed: float = 0.05
     static_rate: float = 0.02
-    imu_noise: str = "recording"
-    icp_errors: str = "scan"
-    icp_rotation_groups: str = "tilt_yaw"
-    icp_drift: str = "auto"
-    icp_coupling: str = "residuals"
+    imu_noise: Literal["recording", "model"] = "recording"
+    icp_errors: Literal["scan", "edge"] = "scan"
+    icp_rotation_groups: Literal["tilt_yaw", "one"] = "tilt_yaw"
+    icp_drift: Literal["auto", "off"] = "auto"
+    icp_coupling: Literal["residuals", "registration"] = "residuals"
+
+    def __post_init__(self):
+        _check_choices(self, "pgo")
 
     @classmethod
     def from_params(cls, p) -> "Solver":
@@ -264,9 +291,6 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
     t_imu = np.asarray(t_imu_ns, np.int64)
     withheld = np.zeros(len(edges), bool) if withheld is None else np.asarray(withheld, bool)
     icp_mode, imu_mode = weights.icp or weights.mode, weights.imu or weights.mode
-    for name, m in (("mode", weights.mode), ("icp", icp_mode), ("imu", imu_mode)):
-        if m not in ("fixed", "adaptive"):
-            raise ValueError(f"weights.{name} = {m!r}: expected 'fixed' or 'adaptive'")
     if imu_mode == "adaptive" and eta is None:
         raise InputError("adaptive weights need the network's noise densities eta; got none")
     span = covered_span(t_imu, edges.t_i_ns, edges.t_j_ns, source)
