@@ -244,6 +244,7 @@ overlap:
   max_range: 100.0
 refine:
   enabled: true
+  map_warmup_s: 15.0
 pgo:
   w_icp: 1.0
   w_rot: 1.0

@@ -18,6 +18,7 @@ from kiss_imu.graph.sequence import NODE_COLUMNS, run_pgo
 from kiss_imu.io.artifacts import copy_file, read_frame_checked, write_json, write_table
 from kiss_imu.io.scans import ScanReader, read_extrinsic, read_imu
 from kiss_imu.lidar.imu_deskew import TrajectoryDeskew
+from kiss_imu.lidar.map_warmup import warmed_backend
 from kiss_imu.lidar.odometry import run_odometry
 
 
@@ -39,14 +40,17 @@ def main(params: Params, argv: list[str]) -> None:
     t_ns = reader.index["t_end_ns"].to_numpy()
     deskewer = TrajectoryDeskew(imu, nodes, reader.index["t_start_ns"].to_numpy(), t_ns, T_imu_lidar,
                                 params.icp.imu_max_gap, gravity=params.pgo.gravity, source=str(pgo_in))
+    backend, warmup = warmed_backend(reader, t_ns, deskewer, params.icp, params.refine.map_warmup_s,
+                                     source=str(extract_dir))
     scans = tqdm(reader, total=reader.n, desc=f"refine {key}", unit="scan", mininterval=2.0)
-    result = run_odometry(scans, t_ns, T_imu_lidar, params.icp, params.overlap, source=str(extract_dir),
-                          deskewer=deskewer)
+    result = run_odometry(scans, t_ns, T_imu_lidar, params.icp, params.overlap, backend=backend,
+                          source=str(extract_dir), deskewer=deskewer)
     out = run_pgo(imu, result.edges.to_pandas(), params.pgo, _stage.imu_noise(params, key),
                   source=f"{icp_out} (refined)")
     write_table(result.edges, icp_out)
     write_table(out.nodes, pgo_out)
-    write_json({"sequence": key, "refined": True, "icp": result.summary(), "pgo": out.summary}, summary_path)
+    write_json({"sequence": key, "refined": True, "icp": result.summary(), "map_warmup": warmup,
+                "pgo": out.summary}, summary_path)
 
 
 if __name__ == "__main__":

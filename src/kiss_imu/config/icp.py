@@ -78,6 +78,11 @@ class RefineParams(Section):
     enabled: bool = Field(True, description="after the pgo stage, deskew every sweep again with the graph's "
                                             "trajectory, register again and re-solve the graph on those edges; "
                                             "off: the refine stage passes the icp and pgo artifacts through")
+    map_warmup_s: float = Field(15.0, ge=0, le=600, description="KISS-ICP's first local map for the refinement "
+                                "pass: a backward pass over the first 2 x this many seconds of scans registers "
+                                "them from the latest to the first, and the scans of the first this-many seconds, "
+                                "at those poses, fill the map the forward pass starts from (docs/icp.md, 'Map "
+                                "warm-up'); 0 = start with an empty map")
 
 
 class OverlapParams(Section):

@@ -72,6 +72,15 @@ class KissIcpBackend:
         return Registration(pose=pose, points=np.asarray(frame), n_points=len(source), iterations=-1,
                             converged=True)
 
+    def preload_map(self, frames, poses) -> int:
+        """Fill the (empty) local map with registered sweeps at their poses in this run's frame, in
+        the order given, as register() would have added them; returns the map's size
+        (lidar/map_warmup.py). The adaptive threshold and the motion model stay fresh."""
+        for frame, pose in zip(frames, poses):
+            _, down = self._odom.voxelize(np.ascontiguousarray(frame, dtype=np.float64))
+            self._odom.local_map.update(down, np.asarray(pose, dtype=np.float64))
+        return len(self._odom.local_map.point_cloud())
+
     def predict(self) -> np.ndarray:
         return self._odom.last_pose @ self._odom.last_delta
 

@@ -118,7 +118,7 @@ def run_odometry(scans: Iterable[tuple[int, np.ndarray, np.ndarray]], t_ns: np.n
             expected += 1
             if i >= len(t_ns):
                 raise InputError(f"{source}: scan {i} has no time (index has {len(t_ns)} scans)")
-            xyz, dt_s = _clean(xyz, dt_s, i, out.repairs, source)
+            xyz, dt_s = clean_scan(xyz, dt_s, i, out.repairs, source)
             scan_reasons: list[str] = []
             r2 = np.einsum("ij,ij->i", xyz, xyz)
             n_in_range = int(np.count_nonzero((r2 <= icp.max_range**2) & (r2 >= icp.min_range**2)))
@@ -235,7 +235,7 @@ class _Edges:
                               reg_time_s=np.asarray(self.times[1:]), no_information=self.n_no_information)
 
 
-def _clean(xyz: np.ndarray, dt_s: np.ndarray, i: int, repairs: Counter, source: str):
+def clean_scan(xyz: np.ndarray, dt_s: np.ndarray, i: int, repairs: Counter, source: str):
     """Drop non-finite points (counted); per-point times that cannot deskew become None (counted)."""
     xyz = np.asarray(xyz, dtype=np.float64)
     dt_s = np.asarray(dt_s, dtype=np.float64)
