@@ -232,8 +232,8 @@ def test_per_sensor_overrides_swap_one_half_of_the_weights():
     # and a fixed IMU half (the unit's model instead of the densities) really changes the solution
     imu_fixed = run(Weights("adaptive", imu="fixed", kappa_r=2.0, kappa_p=2.0))
     assert np.abs(imu_fixed.p - both.p).max() > 1e-3
-    with pytest.raises(ValueError, match="weights.icp"):
-        run(Weights("adaptive", icp="learned"))
+    with pytest.raises(InputError, match=r"weights\.icp = 'learned'"):  # refused where it is built
+        Weights("adaptive", icp="learned")
 
 
 def test_fusion_on_an_imu_that_starts_late_and_ends_early():
