@@ -84,6 +84,7 @@ def test_refine_stage_reregisters_with_the_graph_and_passes_through_when_off(tmp
     from kiss_imu.graph.sequence import run_pgo
     from kiss_imu.io.scans import read_extrinsic
     from kiss_imu.lidar.imu_deskew import TrajectoryDeskew
+    from kiss_imu.lidar.map_warmup import warmed_backend
 
     params = _extracted(tmp_path, monkeypatch)
     for st in (icp, pgo):
@@ -98,8 +99,13 @@ def test_refine_stage_reregisters_with_the_graph_and_passes_through_when_off(tmp
     t_end = reader.index["t_end_ns"].to_numpy()
     nodes = pq.read_table(layout.pgo_path(params, "s1")).to_pandas()
     deskewer = TrajectoryDeskew(read_imu(d), nodes, reader.index["t_start_ns"].to_numpy(), t_end, T_IL, 0.05)
-    direct = run_odometry(iter(reader), t_end, read_extrinsic(d), params.icp, params.overlap, deskewer=deskewer)
+    # ... on KISS-ICP's map warmed by the backward pass (lidar/map_warmup.py)
+    backend, warm = warmed_backend(reader, t_end, deskewer, params.icp, params.refine.map_warmup_s)
+    direct = run_odometry(iter(reader), t_end, read_extrinsic(d), params.icp, params.overlap, backend=backend,
+                          deskewer=deskewer)
     assert direct.edges.equals(pq.read_table(out_icp))
+    cold = run_odometry(iter(reader), t_end, read_extrinsic(d), params.icp, params.overlap, deskewer=deskewer)
+    assert not cold.edges.equals(direct.edges)  # the warm map changes the registrations
     graph = run_pgo(read_imu(d), direct.edges.to_pandas(), params.pgo, stage_noise(params))
     assert graph.nodes.reset_index(drop=True).equals(pq.read_table(out_pgo).to_pandas())
     # Re-deskewing moved the edges (the IMU disagrees with the LiDAR's motion here, on purpose).
@@ -108,8 +114,15 @@ def test_refine_stage_reregisters_with_the_graph_and_passes_through_when_off(tmp
     summary = json.loads((tmp_path / "reports" / "refine" / "s1.json").read_text())
     # The graph trims the two edges past the IMU's end: no state for scans 6 and 7.
     assert summary["refined"] and summary["icp"]["repairs"] == {FALLBACK_REPAIR: 2}
+    # 8 scans, 0.7 s: all run backwards, the first half kept; scans 6 and 7 have no graph state
+    assert summary["map_warmup"] == warm and warm["backward_scans"] == 8 and warm["kept_scans"] == 4
+    assert warm["repairs"] == {"warmup_sweeps_not_deskewed": 2}
     refine.main(params, ["s1"])
     assert (out_icp.read_bytes(), out_pgo.read_bytes()) == first
+    cold_params = params.model_copy(update={"refine": params.refine.model_copy(update={"map_warmup_s": 0.0})})
+    refine.main(cold_params, ["s1"])
+    assert pq.read_table(out_icp).equals(cold.edges)
+    assert json.loads((tmp_path / "reports" / "refine" / "s1.json").read_text())["map_warmup"] is None
     off = params.model_copy(update={"refine": params.refine.model_copy(update={"enabled": False})})
     refine.main(off, ["s1"])
     assert out_icp.read_bytes() == layout.icp_path(params, "s1").read_bytes()
