@@ -1,0 +1,116 @@
+"""KISS-ICP's first local map, cold and warmed by the backward pass, against the simulator's truth.
+
+    .venv/bin/python benchmarks/bench_map_warmup.py [--sequences A B ...] [--warmup 15] [--block 5]
+
+After `dvc repro` (it reads the extracted scans, the ground truth and the pgo stage's graph, the
+refinement's deskewing). Per sequence, the refinement's registration is run twice, as
+stages/refine.py runs it: on an empty map (`refine.map_warmup_s: 0`) and on the map warmed by a
+backward pass (`--warmup`, default params.yaml's). Printed and written to reports/bench_map_warmup.md
+and .csv: per block of `--block` seconds the rms translation (mm) and rotation (mrad) error of the
+edges against the truth, and the LiDAR-only chain's APE (m, first pose aligned) of each run. Nothing
+here feeds back into a default (docs/icp.md, "Map warm-up").
+"""
+
+from __future__ import annotations
+
+import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "stages"))
+
+from bench_icp_drift import params_and_sequences, publish  # noqa: E402
+
+
+def _registration(params, seq: str, warmup_s: float):
+    import layout
+    from kiss_imu.graph.sequence import NODE_COLUMNS
+    from kiss_imu.io.artifacts import read_frame_checked
+    from kiss_imu.io.scans import ScanReader, read_extrinsic, read_imu
+    from kiss_imu.lidar.imu_deskew import TrajectoryDeskew
+    from kiss_imu.lidar.map_warmup import warmed_backend
+    from kiss_imu.lidar.odometry import run_odometry
+
+    ext = layout.extract_dir(params, seq)
+    reader = ScanReader(ext)
+    X = read_extrinsic(ext)
+    t_ns = reader.index["t_end_ns"].to_numpy()
+    nodes = read_frame_checked(layout.pgo_path(params, seq), NODE_COLUMNS, what="PGO nodes")
+    deskewer = TrajectoryDeskew(read_imu(ext), nodes, reader.index["t_start_ns"].to_numpy(), t_ns, X,
+                                params.icp.imu_max_gap, gravity=params.pgo.gravity)
+    backend, _ = warmed_backend(reader, t_ns, deskewer, params.icp, warmup_s, source=str(ext))
+    return run_odometry(iter(reader), t_ns, X, params.icp, params.overlap, backend=backend, source=str(ext),
+                        deskewer=deskewer).edges.to_pandas()
+
+
+def sequence_rows(params, seq: str, warmup_s: float, block_s: float) -> list[dict]:
+    import layout
+    from scipy.spatial.transform import Rotation
+
+    from kiss_imu.eval.lidar_only import chain_poses
+    from kiss_imu.eval.metrics import Trajectory, ape_errors
+    from kiss_imu.graph.sequence import Edges
+    from kiss_imu.lidar.accuracy import edge_errors
+
+    gt_file = layout.extract_dir(params, seq) / "gt.parquet"
+    if not gt_file.exists():
+        return []
+    gt = pd.read_parquet(gt_file)
+    truth = Trajectory(gt["t_ns"].to_numpy(np.int64), gt[["x", "y", "z"]].to_numpy(), gt[["qx", "qy", "qz", "qw"]].to_numpy(),
+                       str(gt_file))
+    rows = []
+    for mode, w in (("cold", 0.0), ("warm", warmup_s)):
+        edges = _registration(params, seq, w)
+        err = edge_errors(edges, gt)
+        t = (err["t_i_ns"].to_numpy() - int(edges["t_i_ns"].iloc[0])) * 1e-9
+        ok = edges["ok"].to_numpy(bool)
+        e = Edges.from_table(edges)
+        P = chain_poses(e.T)
+        chain = Trajectory(e.t_nodes, P[:, :3, 3], Rotation.from_matrix(P[:, :3, :3]).as_quat(), "chain")
+        row = {"sequence": seq, "map": mode, "warmup_s": w,
+               "lidar_only_ape_m": ape_errors(truth, chain, "origin", params.evaluate.max_time_diff_s).mean}
+        for b in np.arange(0.0, t.max(), block_s):
+            m = (t >= b) & (t < b + block_s) & ok
+            if m.any():
+                row[f"{b:g}-{b + block_s:g}s mm/mrad"] = (
+                    f"{np.sqrt(np.mean(err['trans_err_m'].to_numpy()[m] ** 2)) * 1e3:.0f} / "
+                    f"{np.sqrt(np.mean(err['rot_err_rad'].to_numpy()[m] ** 2)) * 1e3:.1f}")
+        rows.append(row)
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sequences", nargs="*", help="sequence keys of params.yaml (default: all with ground truth)")
+    ap.add_argument("--warmup", type=float, default=None, help="map warm-up, s (default: refine.map_warmup_s)")
+    ap.add_argument("--block", type=float, default=5.0, help="length of the error blocks, s")
+    args = ap.parse_args()
+
+    params, keys = params_and_sequences(args.sequences)
+    warmup = params.refine.map_warmup_s if args.warmup is None else args.warmup
+    if warmup <= 0:
+        raise SystemExit(f"--warmup {warmup}: expected a positive warm-up to compare with the cold map")
+    rows = []
+    for k in keys:
+        print(f"{k} ...", file=sys.stderr, flush=True)
+        rows += sequence_rows(params, k, warmup, args.block)
+    if not rows:
+        raise SystemExit("no sequence with ground truth: run `dvc repro` first")
+    df = pd.DataFrame(rows)
+    md = ("# KISS-ICP's first map: cold against warmed by the backward pass\n\n"
+          "The refinement's registration (deskewed with the pgo stage's graph) on an empty first map and on the "
+          f"map a backward pass over the first {2 * warmup:g} s builds (its scans of the first {warmup:g} s). Per "
+          f"{args.block:g} s block: rms translation / rotation error of the edges against the truth; "
+          "lidar_only_ape_m: the edges chained (docs/icp.md, 'Map warm-up').\n\n"
+          + df.to_markdown(index=False, floatfmt=".4g"))
+    publish("bench_map_warmup", md, df)
+
+
+if __name__ == "__main__":
+    main()
