@@ -26,7 +26,7 @@ import numpy as np
 
 from kiss_imu.config.icp import IcpParams
 from kiss_imu.lidar.backend import Backend
-from kiss_imu.lidar.odometry import clean_scan, make_backend
+from kiss_imu.lidar.odometry import clean_scan, make_backend, points_in_range
 from kiss_imu.lidar.transforms import invert
 
 log = logging.getLogger(__name__)
@@ -80,8 +80,7 @@ def backward_warm_map(scan: Callable[[int], tuple[np.ndarray, np.ndarray | None]
     frames, poses = [], []
     for i in range(last, -1, -1):
         xyz, dt_s = scan(i)
-        r2 = np.einsum("ij,ij->i", xyz, xyz)
-        if int(np.count_nonzero((r2 <= icp.max_range ** 2) & (r2 >= icp.min_range ** 2))) < icp.min_points:
+        if points_in_range(xyz, icp) < icp.min_points:
             repairs["warmup_scans_too_few_points"] += 1
             if i == 0:
                 log.warning("%s: scan 0 has too few points for the map warm-up; the forward pass starts cold", source)

@@ -120,8 +120,7 @@ def run_odometry(scans: Iterable[tuple[int, np.ndarray, np.ndarray]], t_ns: np.n
                 raise InputError(f"{source}: scan {i} has no time (index has {len(t_ns)} scans)")
             xyz, dt_s = clean_scan(xyz, dt_s, i, out.repairs, source)
             scan_reasons: list[str] = []
-            r2 = np.einsum("ij,ij->i", xyz, xyz)
-            n_in_range = int(np.count_nonzero((r2 <= icp.max_range**2) & (r2 >= icp.min_range**2)))
+            n_in_range = points_in_range(xyz, icp)
             start = time.perf_counter()
             edge_reasons: list[str] = []
             if n_in_range < icp.min_points:
@@ -233,6 +232,12 @@ class _Edges:
                  sum(1 for ok in self.rows["ok"] if not ok), dict(self.failures), self.n_no_information)
         return OdometryResult(edges=table, failures=self.failures, repairs=self.repairs,
                               reg_time_s=np.asarray(self.times[1:]), no_information=self.n_no_information)
+
+
+def points_in_range(xyz: np.ndarray, icp: IcpParams) -> int:
+    """Points inside [min_range, max_range]: a scan with fewer than icp.min_points is not registered."""
+    r2 = np.einsum("ij,ij->i", xyz, xyz)
+    return int(np.count_nonzero((r2 <= icp.max_range**2) & (r2 >= icp.min_range**2)))
 
 
 def clean_scan(xyz: np.ndarray, dt_s: np.ndarray, i: int, repairs: Counter, source: str):
