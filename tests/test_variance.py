@@ -180,22 +180,76 @@ def _split_of(errors):
     return split_edge_variance(f, X, f.info)
 
 
-def test_scan_share_follows_the_lag_one_correlation_and_leaves_the_edges_a_share_it_can_estimate():
-    """Differenced scan errors plus white edge errors correlate at -s_n / s: the scan share reads it.
-    Residuals correlating beyond -1/2 (what a pure scan error gives; a solved graph's residuals can
-    go further) leave the edges two standard errors of their share, not nothing."""
+def _ar1(rng, n, phi):
+    """(n, 6) stationary first-order Gauss-Markov series of unit variance, scan-to-scan correlation phi."""
+    x = np.empty((n, 6))
+    x[0] = rng.normal(size=6)
+    q = rng.normal(size=(n, 6)) * np.sqrt(1.0 - phi ** 2)
+    for k in range(1, n):
+        x[k] = phi * x[k - 1] + q[k]
+    return x
+
+
+def test_scan_share_is_fitted_over_several_lags():
+    """Differenced scan errors plus white edge errors: white scan errors correlate at lag one only
+    (-s_n / s), scan errors that correlate from one scan to the next (phi) spread the same -1/2 of
+    their share over several lags. The fit reads the share in both, where lag one alone reads
+    (1 - phi) of it."""
+    from kiss_imu.graph.scan_errors import coloured_scan_fit
     rng = np.random.default_rng(3)
     n = 2000
+    se = 1.0 / np.sqrt(3 * (n - 1))  # a correlation's: consecutive pairs times three rows
     scan = rng.normal(size=(n + 1, 6))
-    mixed = scan[1:] - scan[:-1] + rng.normal(size=(n, 6)) * np.sqrt(2.0)  # s_n = 1, s_w = 2: rho = -1/4
-    se = 1.0 / np.sqrt(3 * (n - 1))  # samples: consecutive pairs times three rows
-    for axis, (share, edge, rho) in _split_of(1e-3 * mixed).items():
-        assert abs(rho + 0.25) < 3 * se and abs(share + rho) < 1e-12 and abs(edge - (1 + 2 * rho)) < 1e-12, axis
-    alternating = (-1.0) ** np.arange(n)[:, None] * np.ones(6) + 0.1 * rng.normal(size=(n, 6))  # rho ~ -0.99
-    for axis, (share, edge, rho) in _split_of(1e-3 * alternating).items():
-        assert rho < -0.9, (axis, rho)
-        assert abs(share - (0.5 - 2 * se)) < 1e-12 and abs(edge - 4 * se) < 1e-9, (axis, share, edge)
+    mixed = scan[1:] - scan[:-1] + rng.normal(size=(n, 6)) * np.sqrt(2.0)  # s_n = 1, s_w = 2: share 1/4
+    for axis, sp in _split_of(1e-3 * mixed).items():
+        assert abs(sp.lag1 + 0.25) < 3 * se and abs(sp.scan - 0.25) < 4 * se and sp.phi < 0.2, (axis, sp)
+        assert abs(sp.edge - (1.0 - 2.0 * sp.scan)) < 1e-12
+    a = _ar1(rng, n + 1, 0.5)  # edge variance 2 (1 - phi) + 1/4 = 1.25, of it the scans' 1 (share 0.4)
+    coloured = a[1:] - a[:-1] + rng.normal(size=(n, 6)) * 0.5
+    for axis, sp in _split_of(1e-3 * coloured).items():
+        assert abs(sp.lag1 + 0.2) < 3 * se, (axis, sp)  # -s' (1 - phi) / 2: what lag one alone reads
+        assert abs(sp.scan - 0.4) < 0.05 and abs(sp.phi - 0.5) < 0.15, (axis, sp)
+    # the fit against its closed form: r_L = -s' (1 - phi) phi^(L-1) / 2 comes back exactly
+    L = np.arange(1, 6)
+    s_fit, phi_fit, g_norm = coloured_scan_fit(-0.7 * (1 - 0.3) * 0.3 ** (L - 1) / 2)
+    assert abs(s_fit - 0.7) < 1e-9 and abs(phi_fit - 0.3) < 1e-9
+    assert abs(g_norm - np.linalg.norm((1 - 0.3) * 0.3 ** (L - 1) / 2)) < 1e-12
 
+
+def test_scan_share_needs_lag_one_evidence_and_leaves_the_edges_a_share():
+    """White edges read no scan share; nor do residuals that correlate negatively beyond lag one only
+    (a solved graph's residuals do, following the chain's slow part). Residuals correlating at -1/2
+    or beyond leave the edges 2 * MIN_SHARE, not nothing."""
+    from kiss_imu.graph.scan_errors import MIN_SHARE
+    rng = np.random.default_rng(4)
+    n = 2000
+    white = rng.normal(size=(n + 4, 6))
+    for series in (white[:n], white[2:n + 2] - 0.4 * (white[:n] + white[4:n + 4])):  # the second: lag two -0.34
+        for axis, sp in _split_of(1e-3 * series).items():
+            assert sp.scan == MIN_SHARE and sp.edge == 1.0 - 2.0 * MIN_SHARE, (axis, sp)
+    alternating = (-1.0) ** np.arange(n)[:, None] * np.ones(6) + 0.1 * rng.normal(size=(n, 6))  # lag one -0.99
+    for axis, sp in _split_of(1e-3 * alternating).items():
+        assert sp.lag1 < -0.9 and sp.scan == 0.5 - MIN_SHARE and abs(sp.edge - 2 * MIN_SHARE) < 1e-12, (axis, sp)
+
+
+def test_rotation_takes_the_translation_scan_share_where_both_correlate_negatively():
+    """One registration error moves a scan in all six coordinates; the gyro's white noise in the
+    rotation residuals dilutes their correlations. Where both families correlate negatively the
+    rotation's scan share is at least the translation's; a rotation error that persists (positive
+    correlation, ring locking on the wheeled sequences) keeps its own."""
+    from kiss_imu.graph.scan_errors import MIN_SHARE
+    rng = np.random.default_rng(6)
+    n = 2000
+    scan = rng.normal(size=(n + 1, 6))
+    edges = scan[1:] - scan[:-1]
+    edges[:, :3] += rng.normal(size=(n, 3)) * 2.0  # rotation: the same scan errors under white noise
+    sp = _split_of(1e-3 * edges)
+    assert sp["trans"].scan == 0.5 - MIN_SHARE and -0.25 < sp["rot"].lag1 < -0.1  # diluted: -2 / 6 / 2 = -1/6
+    assert sp["rot"].scan == sp["trans"].scan and sp["rot"].edge == sp["trans"].edge
+    persistent = edges.copy()
+    persistent[:, :3] = 1e-3 * np.cumsum(rng.normal(size=(n, 3)), axis=0) / np.sqrt(n) + 1e-4 * rng.normal(size=(n, 3))
+    sp = _split_of(np.concatenate([persistent[:, :3], 1e-3 * edges[:, 3:]], axis=1))
+    assert sp["rot"].lag1 > 0.5 and sp["rot"].scan == MIN_SHARE and sp["trans"].scan == 0.5 - MIN_SHARE, sp
 
 
 def _coupled_registration_information(rng, center, n_points=400, sigma=0.05, spread=3.0):

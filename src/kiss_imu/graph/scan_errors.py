@@ -8,26 +8,47 @@ as independent believes the chain drifts by all of it and lets the IMU carry the
 (docs/math.md, 'Scan errors'). With scan errors as states each node has a zero-mean factor on
 its n_j, and each ICP factor reads its error as n_j - Ad(Z^-1) n_i plus its own (graph/residuals.py).
 
-How the variance splits between scans and edges is a property of the recording: consecutive
-residuals of independent edges do not correlate, those of a scan error correlate at -1/2 (the
-error enters one edge with + and the next with -). For an edge variance s = 2 s_n + s_w the
-lag-one correlation is rho = -s_n / s, so s_n = -rho s and s_w = (1 + 2 rho) s (a correlation
-within two standard errors of zero, or positive, leaves the scans a negligible share; one within
-two standard errors of -1/2, or beyond it, leaves the edges the share two standard errors allow);
-the pose graph's variance-component estimation then refines both from there.
+How the variance splits between scans and edges is a property of the recording, read from the
+correlations of consecutive residuals. Independent edges do not correlate. A scan error enters one
+edge with + and the next with -, so the edges' errors telescope along the chain: their correlations
+over all lags add up to -1/2 of the scans' share s' of the edge variance, and the chain drifts only by
+the edges' own part, s_w = 1 - s'. KISS-ICP's scan errors are not white: the scans of a gait cycle
+err alike for a few scans, which spreads the -1/2 over lags one to three (ground truth of the
+quadrupeds: lag one -0.3 .. -0.5, lag two -0.1 .. -0.3), and a share read from lag one alone took
+half of a telescoping error for a random walk. So the share is fitted over SCAN_LAGS to scan errors
+that correlate from one scan to the next (first order, phi): r_L = -s' (1 - phi) phi^(L-1) / 2
+(phi = 0: the lag-one rule, r_1 = -s'/2). The graph keeps white scan errors of share s_n = s'/2 and
+edges of share s_w = 1 - 2 s_n: the same edge variance and the same drift over long spans, which is
+what the graph asks of the chain. Without a lag-one correlation beyond two standard errors (a solved
+graph's residuals correlate negatively over several lags by themselves, but not at lag one alone) or
+with a fit within two of zero, the scans keep a negligible share. The pose graph's
+variance-component estimation then refines both from there.
+
+The rotation residuals of a graph also carry the gyro's own white noise (the graph's relative
+rotation over one edge leans on the gyro), which pulls their correlations towards zero; the
+translation residuals are ICP's alone (velocity is a state fitted to the edges). A scan registered off
+errs in all six coordinates, so where both families correlate negatively the rotation's share is at
+least the translation's (docs/math.md, 'Scan errors').
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 
 from kiss_imu.graph import residuals
 
-__all__ = ["scan_error_information", "with_fallback", "split_edge_variance", "scan_error_rms", "drift_information", "drift_split",
-           "MIN_SHARE", "DRIFT_LAGS"]
+__all__ = ["scan_error_information", "with_fallback", "split_edge_variance", "coloured_scan_fit", "Split",
+           "scan_error_rms", "drift_information", "drift_split", "MIN_SHARE", "DRIFT_LAGS", "SCAN_LAGS"]
 
 # Lags the persistent component is read from: lag one also carries the scan errors' -1/2.
 DRIFT_LAGS = (2, 3, 4, 5)
+
+# Lags the scans' share is fitted over: a gait cycle's scans err alike for a few scans (module docstring).
+SCAN_LAGS = (1, 2, 3, 4, 5)
+# Scan-to-scan correlations tried by the fit; 0 is the lag-one rule.
+SCAN_PHI = np.linspace(0.0, 0.9, 91)
 
 # The smallest share of the edge variance a component keeps: it must stay positive definite, and
 # a share this small makes it irrelevant to the solution.
@@ -55,32 +76,65 @@ def _whitened(r: np.ndarray, info: np.ndarray, rows: slice) -> np.ndarray:
     return np.einsum("eba,eb->ea", L, r[:, rows])  # L^T r: unit covariance under the information
 
 
-def split_edge_variance(pose_factors, states, info: np.ndarray) -> dict[str, tuple[float, float, float]]:
-    """{'rot' | 'trans': (scan share, edge share, lag-one correlation)} of the edge variance, from the
-    residuals of the independent-edge graph's solution `states` under `info` (its scaled
-    information), over pairs of consecutive edges that both carry an ICP factor."""
+class Split(NamedTuple):
+    """How one family's (rotation's, translation's) edge variance splits: scan share s_n, edge share
+    s_w (s_w + 2 s_n = 1), the residuals' lag-one correlation and the fitted scan-to-scan correlation."""
+
+    scan: float
+    edge: float
+    lag1: float
+    phi: float
+
+
+def coloured_scan_fit(acf: np.ndarray) -> tuple[float, float, float]:
+    """(s', phi, |g|): least-squares fit of correlations acf at lags 1, 2, .. to scan errors of share s'
+    of the edge variance correlating at phi from one scan to the next, r_L = -s' g_L with
+    g_L = (1 - phi) phi^(L-1) / 2 (s' >= 0; module docstring). |g| scales the fit's standard error:
+    se(s') = se(r) / |g|."""
+    acf = np.asarray(acf, np.float64)
+    L = np.arange(1, acf.size + 1, dtype=np.float64)
+    best = (np.inf, 0.0, 0.0, 0.5)
+    for phi in SCAN_PHI:
+        g = (1.0 - phi) * phi ** (L - 1.0) / 2.0
+        s = max(-float(acf @ g) / float(g @ g), 0.0)
+        err = float(((acf + s * g) ** 2).sum())
+        if err < best[0]:
+            best = (err, s, float(phi), float(np.sqrt(g @ g)))
+    return best[1], best[2], best[3]
+
+
+def split_edge_variance(pose_factors, states, info: np.ndarray) -> dict[str, Split]:
+    """{'rot' | 'trans': Split} of the edge variance, from the residuals of the independent-edge
+    graph's solution `states` under `info` (its scaled information), over runs of consecutive edges
+    that carry an ICP factor (module docstring)."""
     f = pose_factors
     r, _, _ = residuals.pose_between(states.R[f.i], states.p[f.i], states.R[f.j], states.p[f.j], f.T, False)
-    pairs = np.flatnonzero(np.diff(np.asarray(f.i)) == 1)
+    idx = np.asarray(f.i)
     out = {}
     for name, rows in (("rot", slice(0, 3)), ("trans", slice(3, 6))):
-        if pairs.size < 10:  # too few to tell: the edges keep it all
-            out[name] = (MIN_SHARE, 1.0, float("nan"))
+        if np.flatnonzero(np.diff(idx) == 1).size < 10:  # too few to tell: the edges keep it all
+            out[name] = Split(MIN_SHARE, 1.0, float("nan"), 0.0)
             continue
         w = _whitened(r, info, rows)
-        (rho,), n_pairs = _lag_correlations(w, np.asarray(f.i), (1,))
-        rho = float(rho)
-        # A correlation within two standard errors (1 / sqrt(samples), a pair's three axes counted
-        # apart) of zero is no evidence of scan errors: sampling noise alone would give the scans a
-        # share and cost accuracy.
-        se = 1.0 / np.sqrt(n_pairs * w.shape[1])
-        evident = -rho > 2.0 * se
-        # The same at the other end: the residuals of a solved graph can correlate below -1/2, which
-        # the model cannot (s_w < 0). Left at a negligible share the edges' own component has no
-        # redundancy, the estimation cannot raise it again and the graph takes the chain as exact
-        # between scan errors (docs/math.md, 'Scan errors': adaptive graphs at LiDAR-only accuracy).
-        share = float(np.clip(-rho, MIN_SHARE, 0.5 - 2.0 * se)) if evident else MIN_SHARE
-        out[name] = (share, max(1.0 - 2.0 * share, MIN_SHARE), rho)
+        acf, n_pairs = _lag_correlations(w, idx, SCAN_LAGS)
+        s, phi, g_norm = coloured_scan_fit(acf)
+        # Evidence of scan errors is a lag-one correlation beyond two standard errors (1 / sqrt(samples),
+        # a pair's three axes counted apart) and a fit beyond two of its own (that over |g|): sampling
+        # noise alone would give the scans a share and cost accuracy. Lag one decides because a solved
+        # graph's residuals correlate negatively over several lags even where the edges err
+        # independently (the solution follows the chain's slow part); a scan error shows at lag one.
+        se_r = 1.0 / np.sqrt(max(n_pairs, 1) * w.shape[1])
+        evident = -acf[0] > 2.0 * se_r and s > 2.0 * se_r / g_norm
+        # At the other end the share is only kept below 1/2: the edges' own part of a telescoping
+        # error is what the chain drifts by, and a bound of two standard errors there (4 / sqrt(samples)
+        # of the edge variance) kept the graph taking the quadrupeds' chains for random walks far
+        # larger than their errors over seconds (docs/math.md, 'Scan errors').
+        share = float(np.clip(s / 2.0, MIN_SHARE, 0.5 - MIN_SHARE)) if evident else MIN_SHARE
+        out[name] = Split(share, 1.0 - 2.0 * share, float(acf[0]), phi if share > MIN_SHARE else 0.0)
+    rot, trans = out["rot"], out["trans"]
+    if rot.lag1 < 0.0 and trans.lag1 < 0.0 and trans.scan > rot.scan:
+        # one registration error in six coordinates; the gyro's noise dilutes the rotation's reading
+        out["rot"] = rot._replace(scan=trans.scan, edge=trans.edge)
     return out
 
 

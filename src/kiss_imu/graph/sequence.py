@@ -451,19 +451,19 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
         res, scales = estimate(solve(scales, res.states, False), scales, False)
     split = None
     if scan_f is not None:
-        # the lag-one split is read per family (rotation, translation); tilt and yaw share it
+        # the split is read per family (rotation, translation); tilt and yaw share it
         split = split_edge_variance(pose_f, res.states, scaled(icp_info[ui]))
         family = lambda a: "trans" if a == "trans" else "rot"  # noqa: E731
         drift_summary = None
         if solver.icp_drift == "auto" and solver.variance_estimation > 0:
-            # the translation's persistent part (graph/scan_errors.drift_split) replaces its lag-one split.
+            # the translation's persistent part (graph/scan_errors.drift_split) replaces its split.
             # Its scale is a variance component: without the estimation ("the models as they are") there
             # is none, and the residuals' correlations alone say nothing about its size.
             s_d, rho, s_n, acf = drift_split(pose_f, res.states, scaled(icp_info[ui]), drift_decision)
             drift_summary = {"share": s_d, "rho": rho, "scan": s_n, "acf": [float(x) for x in acf],
                              "decided": decided, "states": bool(s_d > MIN_SHARE)}
             if drift_summary["states"]:
-                split["trans"] = (s_n, max(1.0 - 2.0 * s_n - s_d, MIN_SHARE), split["trans"][2])
+                split["trans"] = split["trans"]._replace(scan=s_n, edge=max(1.0 - 2.0 * s_n - s_d, MIN_SHARE), phi=0.0)
                 drift = (drift_information(icp_info, has_info, solver.icp_fallback_sigma_trans), rho)
         scales = {**{f"icp_{a}": scales[f"icp_{a}"] * split[family(a)][1] for a, _ in parts},
                   **{f"scan_{a}": scales[f"icp_{a}"] * split[family(a)][0] for a, _ in parts},
@@ -484,7 +484,7 @@ def solve_sequence(t_imu_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, edge
                "coupling": None if coupling is None else {"rot_trans": coupling["C"].tolist(),
                                                           **{k: coupling[k] for k in ("residuals", "excluded", "shrink")}},
                "variance_rounds": rounds,
-               **({} if split is None else {"scan_split": {a: {"lag1": v[2], "scan": v[0], "edge": v[1]}
+               **({} if split is None else {"scan_split": {a: {"lag1": v.lag1, "scan": v.scan, "edge": v.edge, "phi": v.phi}
                                                            for a, v in split.items()},
                                             "scan_error_rms": scan_error_rms(X.n[:, :6]),
                                             "drift": drift_summary}),
