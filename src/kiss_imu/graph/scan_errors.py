@@ -14,7 +14,7 @@ edge with + and the next with -, so the edges' errors telescope along the chain:
 over all lags add up to -1/2 of the scans' share s' of the edge variance, and the chain drifts only by
 the edges' own part, s_w = 1 - s'. KISS-ICP's scan errors are not white: the scans of a gait cycle
 err alike for a few scans, which spreads the -1/2 over lags one to three (ground truth of the
-quadrupeds: lag one -0.3 .. -0.5, lag two -0.1 .. -0.3), and a share read from lag one alone took
+quadrupeds: lag one -0.1 .. -0.5, lag two -0.1 .. -0.3), and a share read from lag one alone took
 half of a telescoping error for a random walk. So the share is fitted over SCAN_LAGS to scan errors
 that correlate from one scan to the next (first order, phi): r_L = -s' (1 - phi) phi^(L-1) / 2
 (phi = 0: the lag-one rule, r_1 = -s'/2). The graph keeps white scan errors of share s_n = s'/2 and
