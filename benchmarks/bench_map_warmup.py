@@ -28,7 +28,9 @@ sys.path.insert(0, str(ROOT / "stages"))
 from bench_icp_drift import params_and_sequences, publish  # noqa: E402
 
 
-def _registration(params, seq: str, warmup_s: float):
+def _registration(params, seq: str, warmup_s: float, nodes: pd.DataFrame | None = None):
+    """The refinement's edges (pandas) as stages/refine.py registers them, deskewed with the pgo
+    stage's graph, or with `nodes` (the same columns) where given."""
     import layout
     from kiss_imu.graph.sequence import NODE_COLUMNS
     from kiss_imu.io.artifacts import read_frame_checked
@@ -41,7 +43,8 @@ def _registration(params, seq: str, warmup_s: float):
     reader = ScanReader(ext)
     X = read_extrinsic(ext)
     t_ns = reader.index["t_end_ns"].to_numpy()
-    nodes = read_frame_checked(layout.pgo_path(params, seq), NODE_COLUMNS, what="PGO nodes")
+    if nodes is None:
+        nodes = read_frame_checked(layout.pgo_path(params, seq), NODE_COLUMNS, what="PGO nodes")
     deskewer = TrajectoryDeskew(read_imu(ext), nodes, reader.index["t_start_ns"].to_numpy(), t_ns, X,
                                 params.icp.imu_max_gap, gravity=params.pgo.gravity)
     backend, _ = warmed_backend(reader, t_ns, deskewer, params.icp, warmup_s, source=str(ext))
