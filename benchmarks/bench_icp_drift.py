@@ -257,6 +257,18 @@ def publish(name: str, md: str, frame) -> None:
     write_text(frame.to_csv(index=False), ROOT / "reports" / f"{name}.csv")
 
 
+def rows_per_sequence(keys, rows_of, missing: str) -> pd.DataFrame:
+    """The rows rows_of(key) gives for every sequence key, as one frame (progress on stderr); a clear
+    exit naming what is `missing` where no sequence gave any. The ground-truth benchmarks share it."""
+    rows = []
+    for k in keys:
+        print(f"{k} ...", file=sys.stderr, flush=True)
+        rows += rows_of(k)
+    if not rows:
+        raise SystemExit(f"no sequence with {missing}: run `dvc repro` first")
+    return pd.DataFrame(rows)
+
+
 def params_and_sequences(given: list[str] | None, default=None):
     """(params of params.yaml, the sequence keys to run: `given` or default(params), else all), with a clear
     error for a key params.yaml lacks; the ground-truth benchmarks share it."""

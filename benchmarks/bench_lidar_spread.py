@@ -32,7 +32,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "stages"))
 
-from bench_icp_drift import params_and_sequences, publish  # noqa: E402
+from bench_icp_drift import params_and_sequences, publish, rows_per_sequence  # noqa: E402
 from bench_map_warmup import _registration  # noqa: E402
 
 FUSED = ("baseline", "full")
@@ -146,12 +146,8 @@ def main() -> None:
                                         lambda p: [k for k, s in p.sequences.items() if s.role == "test"])
     if not params.refine.enabled:
         raise SystemExit("refine.enabled is false: the refined edges are the icp stage's, nothing to re-register")
-    rows = []
-    for k in keys:
-        rows += sequence_rows(params, k, args.draws, args.seed, (args.sigma_rot, args.sigma_trans, args.sigma_vel))
-    if not rows:
-        raise SystemExit("no sequence with ground truth: run `dvc repro` first")
-    df = pd.DataFrame(rows)
+    sigmas = (args.sigma_rot, args.sigma_trans, args.sigma_vel)
+    df = rows_per_sequence(keys, lambda k: sequence_rows(params, k, args.draws, args.seed, sigmas), "ground truth")
     md = ("# The LiDAR-only reference's spread under tiny deskew changes\n\n"
           "The refinement re-run with the pgo graph's node states perturbed (rotation "
           f"{args.sigma_rot:g} rad, position {args.sigma_trans:g} m, velocity {args.sigma_vel:g} m/s per node, white; "

@@ -25,31 +25,15 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "stages"))
 
-from bench_icp_drift import params_and_sequences, publish  # noqa: E402
+from bench_icp_drift import params_and_sequences, publish, rows_per_sequence  # noqa: E402
 
 
-def _registration(params, seq: str, warmup_s: float, nodes: pd.DataFrame | None = None):
-    """The refinement's edges (pandas) as stages/refine.py registers them, deskewed with the pgo
-    stage's graph, or with `nodes` (the same columns) where given."""
-    import layout
-    from kiss_imu.graph.sequence import NODE_COLUMNS
-    from kiss_imu.io.artifacts import read_frame_checked
-    from kiss_imu.io.scans import ScanReader, read_extrinsic, read_imu
-    from kiss_imu.lidar.imu_deskew import TrajectoryDeskew
-    from kiss_imu.lidar.map_warmup import warmed_backend
-    from kiss_imu.lidar.odometry import run_odometry
+def _registration(params, seq: str, warmup_s: float, nodes: pd.DataFrame | None = None) -> pd.DataFrame:
+    """The refinement's edges as stages/refine.py registers them (its `registration`), deskewed with
+    the pgo stage's graph, or with `nodes` (the same columns) where given."""
+    import refine
 
-    ext = layout.extract_dir(params, seq)
-    reader = ScanReader(ext)
-    X = read_extrinsic(ext)
-    t_ns = reader.index["t_end_ns"].to_numpy()
-    if nodes is None:
-        nodes = read_frame_checked(layout.pgo_path(params, seq), NODE_COLUMNS, what="PGO nodes")
-    deskewer = TrajectoryDeskew(read_imu(ext), nodes, reader.index["t_start_ns"].to_numpy(), t_ns, X,
-                                params.icp.imu_max_gap, gravity=params.pgo.gravity)
-    backend, _ = warmed_backend(reader, t_ns, deskewer, params.icp, warmup_s, source=str(ext))
-    return run_odometry(iter(reader), t_ns, X, params.icp, params.overlap, backend=backend, source=str(ext),
-                        deskewer=deskewer).edges.to_pandas()
+    return refine.registration(params, seq, nodes, warmup_s)[0].edges.to_pandas()
 
 
 def sequence_rows(params, seq: str, warmup_s: float, block_s: float) -> list[dict]:
@@ -99,13 +83,7 @@ def main() -> None:
     warmup = params.refine.map_warmup_s if args.warmup is None else args.warmup
     if warmup <= 0:
         raise SystemExit(f"--warmup {warmup}: expected a positive warm-up to compare with the cold map")
-    rows = []
-    for k in keys:
-        print(f"{k} ...", file=sys.stderr, flush=True)
-        rows += sequence_rows(params, k, warmup, args.block)
-    if not rows:
-        raise SystemExit("no sequence with ground truth: run `dvc repro` first")
-    df = pd.DataFrame(rows)
+    df = rows_per_sequence(keys, lambda k: sequence_rows(params, k, warmup, args.block), "ground truth")
     md = ("# KISS-ICP's first map: cold against warmed by the backward pass\n\n"
           "The refinement's registration (deskewed with the pgo stage's graph) on an empty first map and on the "
           f"map a backward pass over the first {2 * warmup:g} s builds (its scans of the first {warmup:g} s). Per "

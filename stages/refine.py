@@ -22,6 +22,30 @@ from kiss_imu.lidar.map_warmup import warmed_backend
 from kiss_imu.lidar.odometry import run_odometry
 
 
+def registration(params: Params, key: str, nodes=None, warmup_s: float | None = None, progress: bool = False,
+                 imu=None):
+    """(odometry result, map warm-up summary or None) of the refinement's registration of `key`: every
+    sweep deskewed with the pgo stage's graph (or with `nodes`, the same columns) and the recording's
+    IMU (`imu` where the caller has read it), KISS-ICP's first map warmed over `warmup_s`
+    (refine.map_warmup_s where None). benchmarks/ re-run it this way."""
+    extract_dir, pgo_in = layout.extract_dir(params, key), layout.pgo_path(params, key)
+    reader = ScanReader(extract_dir)
+    T_imu_lidar = read_extrinsic(extract_dir)
+    if nodes is None:
+        nodes = read_frame_checked(pgo_in, NODE_COLUMNS, what="PGO nodes")
+    t_ns = reader.index["t_end_ns"].to_numpy()
+    imu = read_imu(extract_dir) if imu is None else imu
+    deskewer = TrajectoryDeskew(imu, nodes, reader.index["t_start_ns"].to_numpy(), t_ns, T_imu_lidar,
+                                params.icp.imu_max_gap, gravity=params.pgo.gravity, source=str(pgo_in))
+    backend, warmup = warmed_backend(reader, t_ns, deskewer, params.icp,
+                                     params.refine.map_warmup_s if warmup_s is None else warmup_s,
+                                     source=str(extract_dir))
+    scans = tqdm(reader, total=reader.n, desc=f"refine {key}", unit="scan", mininterval=2.0) if progress else reader
+    result = run_odometry(scans, t_ns, T_imu_lidar, params.icp, params.overlap, backend=backend,
+                          source=str(extract_dir), deskewer=deskewer)
+    return result, warmup
+
+
 def main(params: Params, argv: list[str]) -> None:
     key = _stage.one_key(argv, params.sequences, "sequences")
     icp_in, pgo_in = layout.icp_path(params, key), layout.pgo_path(params, key)
@@ -32,19 +56,8 @@ def main(params: Params, argv: list[str]) -> None:
         copy_file(pgo_in, pgo_out)
         write_json({"sequence": key, "refined": False}, summary_path)
         return
-    extract_dir = layout.extract_dir(params, key)
-    reader = ScanReader(extract_dir)
-    T_imu_lidar = read_extrinsic(extract_dir)
-    imu = read_imu(extract_dir)
-    nodes = read_frame_checked(pgo_in, NODE_COLUMNS, what="PGO nodes")
-    t_ns = reader.index["t_end_ns"].to_numpy()
-    deskewer = TrajectoryDeskew(imu, nodes, reader.index["t_start_ns"].to_numpy(), t_ns, T_imu_lidar,
-                                params.icp.imu_max_gap, gravity=params.pgo.gravity, source=str(pgo_in))
-    backend, warmup = warmed_backend(reader, t_ns, deskewer, params.icp, params.refine.map_warmup_s,
-                                     source=str(extract_dir))
-    scans = tqdm(reader, total=reader.n, desc=f"refine {key}", unit="scan", mininterval=2.0)
-    result = run_odometry(scans, t_ns, T_imu_lidar, params.icp, params.overlap, backend=backend,
-                          source=str(extract_dir), deskewer=deskewer)
+    imu = read_imu(layout.extract_dir(params, key))
+    result, warmup = registration(params, key, progress=True, imu=imu)
     out = run_pgo(imu, result.edges.to_pandas(), params.pgo, _stage.imu_noise(params, key),
                   source=f"{icp_out} (refined)")
     write_table(result.edges, icp_out)

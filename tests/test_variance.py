@@ -224,7 +224,7 @@ def test_scan_share_needs_lag_one_evidence_and_leaves_the_edges_a_share():
     rng = np.random.default_rng(4)
     n = 2000
     white = rng.normal(size=(n + 4, 6))
-    for series in (white[:n], white[2:n + 2] - 0.4 * (white[:n] + white[4:n + 4])):  # the second: lag two -0.34
+    for series in (white[:n], white[2:n + 2] - 0.4 * (white[:n] + white[4:n + 4])):  # the second: lag one 0, lag two -0.61
         for axis, sp in _split_of(1e-3 * series).items():
             assert sp.scan == MIN_SHARE and sp.edge == 1.0 - 2.0 * MIN_SHARE, (axis, sp)
     alternating = (-1.0) ** np.arange(n)[:, None] * np.ones(6) + 0.1 * rng.normal(size=(n, 6))  # lag one -0.99
