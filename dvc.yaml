@@ -216,7 +216,7 @@ stages:
       - data/gmm/${item.dataset}
     params:
       - train
-      - pgo  # the label refresh's graph
+      - pgo  # the label refresh's graph; pgo.imu_noise: where the densities start
       - overlap
       - labels  # the label refresh's source
       - datasets.${item.dataset}

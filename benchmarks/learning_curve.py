@@ -45,8 +45,9 @@ sys.path.insert(0, str(ROOT / "stages"))
 
 
 def load_sets(params, dataset: str, variant: str, lengths: list[int]):
-    """{L: (train_set, val_set)} of a dataset at each segment length, built by the train stage's code,
-    and the first held-out edge time per sequence and length (to check the split is the same)."""
+    """({L: (train_set, val_set)} of a dataset at each segment length, built by the train stage's code,
+    the train section the stage would train with: its densities' start measured on these recordings).
+    The first held-out edge of every sequence must be the same at every length (checked)."""
     import layout
     import train as train_stage
     from kiss_imu.io.artifacts import read_frame_checked
@@ -68,6 +69,8 @@ def load_sets(params, dataset: str, variant: str, lengths: list[int]):
         wf = ((lambda a, b, seq=seq: window_weights_at(weights_df, a, b, sequence=seq)) if weights_df is not None
               else (lambda a, b: np.ones(len(a))))
         inputs.append((seq, states, imu, wf))
+    p_stage = train_stage.train_params_for(params, dataset, {seq: imu for seq, _, imu, _ in inputs},
+                                           np.concatenate([(st.t_j_ns - st.t_i_ns) * 1e-9 for _, st, _, _ in inputs]))
     sets, val_start = {}, {}
     for L in lengths:
         pl = p.model_copy(update={"segment_intervals": L})
@@ -84,17 +87,16 @@ def load_sets(params, dataset: str, variant: str, lengths: list[int]):
         starts = {val_start[(seq, L)] for L in lengths}
         if len(starts) != 1:
             raise AssertionError(f"{seq}: validation starts at {starts} for lengths {lengths}")
-    return sets
+    return sets, p_stage
 
 
-def run_one(params, dataset: str, lr: float, L: int, epochs: int, sets: dict, eval_lengths: list[int],
+def run_one(p_stage, dataset: str, lr: float, L: int, epochs: int, sets: dict, eval_lengths: list[int],
             tmp: Path, schedule: str = "constant") -> tuple[dict, list[dict]]:
-    import train as train_stage
     from kiss_imu.model.device import pick_device
     from kiss_imu.model.network import build_network
     from kiss_imu.train.loop import evaluate, fit
 
-    p = train_stage.train_params_for(params, dataset).model_copy(
+    p = p_stage.model_copy(
         update={"lr": lr, "segment_intervals": L, "epochs": epochs, "lr_schedule": schedule})
     train_set, val_set = sets[L]
     ckpt = tmp / f"{dataset}-{lr:g}-{L}.pt"
@@ -180,9 +182,9 @@ def main() -> None:
         layout.MODELS = Path(tmp)
         for dataset in datasets:
             for variant in variants:
-                sets = load_sets(params, dataset, variant, sorted(set(a.segments) | set(a.eval_segments)))
+                sets, p_stage = load_sets(params, dataset, variant, sorted(set(a.segments) | set(a.eval_segments)))
                 for L, lr, n in [(L, lr, n) for L in a.segments for lr in a.lrs for n in run_lengths(a)]:
-                    s, c = run_one(params, dataset, lr, L, n, sets, a.eval_segments, Path(tmp), a.schedule)
+                    s, c = run_one(p_stage, dataset, lr, L, n, sets, a.eval_segments, Path(tmp), a.schedule)
                     s, c = {"variant": variant, **s}, [{"variant": variant, **r} for r in c]
                     rows.append(s)
                     curves += c

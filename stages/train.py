@@ -27,6 +27,7 @@ import torch
 import layout
 from kiss_imu.config.params import TRAINED_VARIANTS
 from kiss_imu.graph.sequence import Solver
+from kiss_imu.imu import in_motion_densities
 from kiss_imu.errors import InputError, ParamsError
 from kiss_imu.io.artifacts import read_frame_checked, write_json, write_text
 from kiss_imu.model.network import save_model
@@ -164,18 +165,35 @@ class LabelRefresher:
             self.inputs[seq].pgo, self.inputs[seq].sources = pgo, sources
 
 
-def train_params_for(params, dataset: str):
-    """The train section with the network's densities starting at the dataset unit's own noise model
-    (not a constant): without evidence in the labels the learned densities stay the datasheet's.
+def train_params_for(params, dataset: str, imus: dict | None = None, intervals_s=None):
+    """The train section with the network's densities starting where the fixed-weight graphs' are,
+    and the correction heads' units at least the unit's turn-on bias spread.
 
-    The correction heads' units are at least the unit's turn-on bias spread. Adam moves an output
-    by about lr units per weight and step, so a training run of ~80 steps reaches some 8 units:
-    at 0.1 m/s^2 a consumer unit's 1.5 m/s^2 bias is out of reach, and the loss then bought
-    velocity with a wrong roll rate instead (docs/training.md, "Correction units")."""
+    Densities: the dataset unit's noise model, raised (pgo.imu_noise: recording) to the largest
+    in-motion densities of the training recordings `imus` ({seq: (t_ns, m)}) over their median label
+    interval (`intervals_s`, seconds; imu/in_motion.py): the measurement the fixed-weight graphs
+    make, no ground truth. Started at the datasheet's instead, the quadruped's eta was still climbing
+    when training ended (the validation NLL falling 0.7-2.8 nats an epoch at the end, velocity NEES
+    15-37 against the truth; docs/training.md, "Where the densities start").
+
+    Units: Adam moves an output by about lr units per weight and step, so a training run of ~80
+    steps reaches some 8 units: at 0.1 m/s^2 a consumer unit's 1.5 m/s^2 bias is out of reach, and
+    the loss then bought velocity with a wrong roll rate instead (docs/training.md, "Correction units")."""
     p, noise = params.train, params.datasets[dataset].imu_noise
+    gyro_density, acc_density = noise.gyro_noise_density, noise.accel_noise_density
+    if params.pgo.imu_noise == "recording" and imus and intervals_s is not None and len(intervals_s):
+        window_s = float(np.median(intervals_s))
+        for seq, (t_ns, m) in sorted(imus.items()):
+            measured = in_motion_densities(t_ns, m[:, :3], m[:, 3:], window_s)
+            if measured is None:
+                log.warning("%s: too short to measure its in-motion IMU densities; eta starts at the model's", seq)
+                continue
+            gyro_density, acc_density = max(gyro_density, measured.gyro), max(acc_density, measured.accel)
+        log.info("%s: eta starts at gyro %.3g rad/s/sqrt(Hz), accel %.3g m/s^2/sqrt(Hz) (model %.3g, %.3g)",
+                 dataset, gyro_density, acc_density, noise.gyro_noise_density, noise.accel_noise_density)
     net_cfg = p.network.model_copy(update={
-        "gyro_eta_init": p.network.gyro_eta_init or noise.gyro_noise_density ** 2,
-        "acc_eta_init": p.network.acc_eta_init or noise.accel_noise_density ** 2,
+        "gyro_eta_init": p.network.gyro_eta_init or gyro_density ** 2,
+        "acc_eta_init": p.network.acc_eta_init or acc_density ** 2,
         "gyro_scale": max(p.network.gyro_scale, noise.gyro_bias_sigma),
         "acc_scale": max(p.network.acc_scale, noise.accel_bias_sigma)})
     return p.model_copy(update={"network": net_cfg})
@@ -195,12 +213,13 @@ def main(params, argv):
     if p.refresh_every > 0 and variant == "supervised":
         raise ParamsError(f"train.refresh_every = {p.refresh_every} with variant 'supervised': ground-truth "
                           "labels are not refreshed; expected 0 (or train only plain/gmm with refresh)")
-    train_parts, val_parts, counts, sources, imus, weight_fns = [], [], {}, [], {}, {}
+    train_parts, val_parts, counts, sources, imus, weight_fns, intervals = [], [], {}, [], {}, {}, []
     for seq in seqs:
         states, source = sequence_states(params, seq, variant)
         if states is None:
             continue
         sources.append(str(source))
+        intervals.append((states.t_j_ns - states.t_i_ns) * 1e-9)
         imu = read_frame_checked(layout.extract_dir(params, seq) / "imu.parquet", IMU_COLUMNS, what="IMU table")
         imus[seq] = (imu["t_ns"].to_numpy(np.int64), imu[list(IMU_COLUMNS[1:])].to_numpy(np.float64))
         weight_fns[seq] = ((lambda a, b, seq=seq: window_weights_at(weights_df, a, b, sequence=seq)) if weighted
@@ -223,7 +242,7 @@ def main(params, argv):
     refresher = None
     if p.refresh_every > 0:
         refresher = LabelRefresher(params, imus, weight_fns)
-    p = train_params_for(params, dataset)
+    p = train_params_for(params, dataset, imus, np.concatenate(intervals))
     res = fit(train_set, val_set, p, checkpoint=ckpt, progress=True, refresh=refresher)
     metrics = {"dataset": dataset, "variant": variant, "sequences": counts, **res.metrics,
                "nonfinite_first": res.nonfinite[:20]}

@@ -86,6 +86,36 @@ def test_correction_units_are_at_least_the_units_turn_on_spread():
         assert (got.gyro_eta_init, got.acc_eta_init) == (1e-3 ** 2, 1e-2 ** 2)
 
 
+def test_densities_start_at_the_training_recordings_in_motion_densities():
+    """train_params_for: eta starts at the unit's model raised to the largest in-motion density of
+    the training recordings (pgo.imu_noise: recording, as the fixed-weight graphs), and at the
+    model's where the recordings are quieter than it or pgo.imu_noise is model."""
+    from kiss_imu.imu import in_motion_densities
+
+    base = _params()
+    noise = {"gyro_noise_density": 1e-3, "gyro_random_walk": 1e-4, "accel_noise_density": 1e-2,
+             "accel_random_walk": 1e-3, "gyro_bias_sigma": 0.002, "accel_bias_sigma": 0.02}
+    params = validate_params({**base.model_dump(), "datasets": {"d": {"platform": "wheeled", "imu_noise": noise}}})
+    dt, n = 0.0025, 8000
+    t = (np.arange(n) * dt * 1e9).astype(np.int64)
+    rng = np.random.default_rng(3)
+    quiet = np.c_[rng.normal(0, 1e-4 / np.sqrt(dt), (n, 3)), rng.normal(0, 1e-3 / np.sqrt(dt), (n, 3))]
+    # 40 Hz vibration, 4 cycles per 0.1 s interval: a quadratic over the interval leaves all of it,
+    # rms amplitude / sqrt(2), i.e. density amplitude * sqrt(dt / 2).
+    shake = quiet.copy()
+    shake[:, 0] += 0.2 * np.sin(2 * np.pi * 40 * t * 1e-9)
+    shake[:, 4] += 3.0 * np.sin(2 * np.pi * 40 * t * 1e-9)
+    got = train_stage.train_params_for(params, "d", {"a": (t, quiet), "b": (t, shake)}, [0.1]).network
+    m = in_motion_densities(t, shake[:, :3], shake[:, 3:], 0.1)
+    assert (got.gyro_eta_init, got.acc_eta_init) == (m.gyro ** 2, m.accel ** 2)
+    np.testing.assert_allclose([m.gyro, m.accel], np.array([0.2, 3.0]) * np.sqrt(dt / 2), rtol=0.1)
+    quiet_only = train_stage.train_params_for(params, "d", {"a": (t, quiet)}, [0.1]).network
+    assert (quiet_only.gyro_eta_init, quiet_only.acc_eta_init) == (1e-3 ** 2, 1e-2 ** 2)
+    model = validate_params({**params.model_dump(), "pgo": {**params.pgo.model_dump(), "imu_noise": "model"}})
+    as_model = train_stage.train_params_for(model, "d", {"b": (t, shake)}, [0.1]).network
+    assert (as_model.gyro_eta_init, as_model.acc_eta_init) == (1e-3 ** 2, 1e-2 ** 2)
+
+
 def test_both_label_anchors_read_the_same_ideal_labels_alike(tree):
     """With exact labels and PGO nodes, chained and PGO-anchored states coincide, so the
     two anchors train the same network (up to float rounding in the states)."""

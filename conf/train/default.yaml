@@ -28,8 +28,8 @@ network:
   gru_layers: 1           # stacked GRU layers
   gyro_scale: 0.017453292519943295  # rad/s per unit of the gyro correction head (1 deg/s), at least: raised to the unit's gyro_bias_sigma where larger
   acc_scale: 0.1          # m/s^2 per unit of the accelerometer correction head, at least: raised to accel_bias_sigma where larger
-  gyro_eta_init: null     # gyro noise density at init [(rad/s)^2/Hz]; null: the dataset's imu_noise (sigma_g^2)
-  acc_eta_init: null      # accelerometer noise density at init [(m/s^2)^2/Hz]; null: sigma_a^2
+  gyro_eta_init: null     # gyro noise density at init [(rad/s)^2/Hz]; null: the dataset's imu_noise (sigma_g^2), raised to the training recordings' in-motion density (pgo.imu_noise: recording)
+  acc_eta_init: null      # accelerometer noise density at init [(m/s^2)^2/Hz]; null: sigma_a^2, raised likewise
   gyro_eta_floor: 1.0e-10 # gyro eta lower bound
   acc_eta_floor: 1.0e-08  # accelerometer eta lower bound
   eta_log_range: 12.0     # eta = eta_init * exp(u) + floor, u clipped to +-12

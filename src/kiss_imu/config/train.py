@@ -33,10 +33,11 @@ class NetworkParams(Section):
                              "the train stage raises it to the dataset unit's accel_bias_sigma where that is larger")
     gyro_eta_init: float | None = Field(None, gt=0, le=1.0,
                                         description="gyro noise density eta at init, (rad/s)^2/Hz; variance = eta/dt; "
-                                        "null: the dataset's noise model, gyro_noise_density^2")
+                                        "null: the dataset's noise model's gyro_noise_density^2, raised to the training recordings' "
+                                        "in-motion density where pgo.imu_noise is recording")
     acc_eta_init: float | None = Field(None, gt=0, le=100.0,
                                        description="accelerometer noise density eta at init, (m/s^2)^2/Hz; null: "
-                                       "accel_noise_density^2 of the dataset's noise model")
+                                       "accel_noise_density^2 of the dataset's noise model, raised as the gyro's")
     gyro_eta_floor: float = Field(1e-10, gt=0, le=1e-2, description="lower bound of the gyro eta, (rad/s)^2/Hz")
     acc_eta_floor: float = Field(1e-8, gt=0, le=1.0, description="lower bound of the accelerometer eta, (m/s^2)^2/Hz")
     eta_log_range: float = Field(12.0, gt=0, le=30.0,
