@@ -173,7 +173,7 @@ def train_params_for(params, dataset: str, imus: dict | None = None, intervals_s
     in-motion densities of the training recordings `imus` ({seq: (t_ns, m)}) over their median label
     interval (`intervals_s`, seconds; imu/in_motion.py): the measurement the fixed-weight graphs
     make, no ground truth. Started at the datasheet's instead, the quadruped's eta was still climbing
-    when training ended (the validation NLL falling 0.7-2.8 nats an epoch at the end, velocity NEES
+    when training ended (the validation NLL falling 0.4-0.7 nats an epoch at the end, velocity NEES
     15-37 against the truth; docs/training.md, "Where the densities start").
 
     Units: Adam moves an output by about lr units per weight and step, so a training run of ~80
