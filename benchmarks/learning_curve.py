@@ -69,6 +69,8 @@ def load_sets(params, dataset: str, variant: str, lengths: list[int]):
         wf = ((lambda a, b, seq=seq: window_weights_at(weights_df, a, b, sequence=seq)) if weights_df is not None
               else (lambda a, b: np.ones(len(a))))
         inputs.append((seq, states, imu, wf))
+    if not inputs:
+        raise SystemExit(f"dataset {dataset!r}, variant {variant!r}: no training sequence has labels; run `dvc repro` first")
     p_stage = train_stage.train_params_for(params, dataset, {seq: imu for seq, _, imu, _ in inputs},
                                            np.concatenate([(st.t_j_ns - st.t_i_ns) * 1e-9 for _, st, _, _ in inputs]))
     sets, val_start = {}, {}
