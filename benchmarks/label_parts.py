@@ -98,9 +98,9 @@ def main() -> None:
     def states_with(part):
         def states(params, seq, variant):
             st, src = labelled_states(params, seq, variant)
-            gt_file = layout.extract_dir(params, seq) / "gt.parquet"
             if st is None or part == "labelled":
                 return st, src
+            gt_file = layout.extract_dir(params, seq) / "gt.parquet"
             if not gt_file.exists():
                 raise SystemExit(f"{seq}: no ground truth ({gt_file}); this benchmark needs the simulator's")
             gt = read_frame_checked(gt_file, GT_COLUMNS, what="ground truth")
