@@ -21,6 +21,11 @@ leaves is part of the error its covariance must cover (noise `learned:<variant>`
 states take a constant from it, so each network is also scored less its mean error against the
 truth over the recording (`learned:<variant> less mean`).
 
+Over longer horizons (`--horizons`, seconds; default one edge, 1 s and 5 s) the same windows of
+consecutive edges are preintegrated whole, each at the true bias at its start: what the white-noise
+model says the unit errs by over seconds, against what it does (the ICP side of the same question is
+benchmarks/bench_chain_nees.py).
+
 Writes reports/bench_imu_nees.md and .csv.
 """
 
@@ -28,6 +33,7 @@ from __future__ import annotations
 
 import _pinned  # noqa: F401  (first: the CPU code paths are pinned before numpy loads)
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -47,7 +53,33 @@ def block_nees(e: np.ndarray, cov: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
+HORIZONS_S = (0.1, 1.0, 5.0)
+STARTS_PER_HORIZON = 5  # window starts per horizon length, as in bench_chain_nees.py
+
+
+def window_starts(n_nodes: int, H: int) -> np.ndarray:
+    """First node of every window of H edges: all of them for one edge, else H // STARTS_PER_HORIZON apart."""
+    return np.arange(0, n_nodes - H, 1 if H == 1 else max(1, H // STARTS_PER_HORIZON))
+
+
+def window_errors(R: np.ndarray, v: np.ndarray, p: np.ndarray, a: np.ndarray, b: np.ndarray, pre,
+                  gravity: float) -> np.ndarray:
+    """(W, 9) error of the preintegrated deltas `pre` over nodes a -> b against the true states (R, v, p):
+    [Log(dR^T R_a^T R_b), R_a^T (v_b - v_a - g T) - dv, R_a^T (p_b - p_a - v_a T - g T^2 / 2) - dp]."""
+    from kiss_imu import lie
+
+    g = np.array([0.0, 0.0, -gravity])
+    Rat, T = np.swapaxes(R[a], 1, 2), pre.dt_total[:, None]
+    return np.hstack([lie.so3_log(np.swapaxes(pre.dR, 1, 2) @ Rat @ R[b]),
+                      np.einsum("nij,nj->ni", Rat, v[b] - v[a] - g * T) - pre.dv,
+                      np.einsum("nij,nj->ni", Rat, p[b] - p[a] - v[a] * T - 0.5 * g * T * T) - pre.dp])
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--horizons", nargs="*", type=float, default=list(HORIZONS_S),
+                    help="window lengths, s (rounded to whole edges; one edge at least)")
+    args = ap.parse_args()
     import layout
     import _stage
     from bench_icp_drift import ideal_imu
@@ -86,9 +118,7 @@ def main() -> None:
         models = {"model": noise}
         if measured is not None:  # what the graph uses with pgo.imu_noise: recording
             models["recording"] = noise.at_least(measured.gyro, measured.accel)
-        g = np.array([0.0, 0.0, -params.pgo.gravity])
-        Rit = np.swapaxes(R[:-1], 1, 2)
-        streams = {name: (gyro, acc, model.eta, bias[:-1], model) for name, model in models.items()}
+        streams = {name: (gyro, acc, model.eta, bias, model) for name, model in models.items()}
         true = ideal_imu(truth, t_imu, 0.0, 0.0, np.random.default_rng(0), biases=False)  # rate, specific force
         for variant in ("plain", "gmm", "supervised"):
             path = layout.model_dir(info.dataset, variant) / "model.pt"
@@ -100,21 +130,25 @@ def main() -> None:
                 # Less its mean error against the truth: what the graph's bias states can take from it.
                 c = m - (m - true).mean(0)
                 streams[f"learned:{variant} less mean"] = (c[:, :3], c[:, 3:], eta, None, None)
-        for name, (gyro_s, acc_s, eta_s, bias_s, model) in streams.items():
-            pre = preintegrate_stream(t_imu, gyro_s, acc_s, t[:-1], t[1:], eta=eta_s, bias=bias_s,
-                                      integration=params.pgo.integration, jacobians=False)
-            dt = pre.dt_total[:, None]
-            e = np.hstack([lie.so3_log(np.swapaxes(pre.dR, 1, 2) @ Rit @ R[1:]),
-                           np.einsum("nij,nj->ni", Rit, v[1:] - v[:-1] - g * dt) - pre.dv,
-                           np.einsum("nij,nj->ni", Rit, p[1:] - p[:-1] - v[:-1] * dt - 0.5 * g * dt * dt) - pre.dp])
-            n = block_nees(e, pre.cov)
-            rows.append({"sequence": seq, "role": info.role, "noise": name,
-                         "gyro_density": model.gyro_noise_density if model else float("nan"),
-                         "accel_density": model.accel_noise_density if model else float("nan"), "edges": len(e), "rot_mean": n["rot"].mean(),
-                         "vel_mean": n["vel"].mean(), "pos_mean": n["pos"].mean(), "all_mean": n["all"].mean(),
-                         "rot_median": np.median(n["rot"]), "vel_median": np.median(n["vel"])})
-            print(f"{seq:24s} {name:28s} NEES/dof rot {n['rot'].mean():8.2f} vel {n['vel'].mean():8.2f} "
-                  f"pos {n['pos'].mean():8.2f} all {n['all'].mean():8.2f}", flush=True)
+        dt_edge = float(np.median(np.diff(t))) * 1e-9
+        for H in sorted({max(1, int(round(h / dt_edge))) for h in args.horizons}):
+            a = window_starts(len(t), H)
+            for name, (gyro_s, acc_s, eta_s, bias_s, model) in streams.items():
+                pre = preintegrate_stream(t_imu, gyro_s, acc_s, t[a], t[a + H], eta=eta_s,
+                                          bias=None if bias_s is None else bias_s[a],
+                                          integration=params.pgo.integration, jacobians=False)
+                e = window_errors(R, v, p, a, a + H, pre, params.pgo.gravity)
+                n = block_nees(e, pre.cov)
+                rows.append({"sequence": seq, "role": info.role, "horizon_s": H * dt_edge, "noise": name,
+                             "gyro_density": model.gyro_noise_density if model else float("nan"),
+                             "accel_density": model.accel_noise_density if model else float("nan"), "windows": len(e),
+                             "rot_mean": n["rot"].mean(), "vel_mean": n["vel"].mean(), "pos_mean": n["pos"].mean(),
+                             "all_mean": n["all"].mean(), "rot_median": np.median(n["rot"]),
+                             "vel_median": np.median(n["vel"]),
+                             "rot_rms_mrad": 1e3 * float(np.sqrt((e[:, :3] ** 2).sum(1).mean())),
+                             "rot_model_rms_mrad": 1e3 * float(np.sqrt(np.trace(pre.cov[:, :3, :3], axis1=1, axis2=2).mean()))})
+                print(f"{seq:24s} {H * dt_edge:5.1f} s {name:28s} NEES/dof rot {n['rot'].mean():8.2f} "
+                      f"vel {n['vel'].mean():8.2f} pos {n['pos'].mean():8.2f} all {n['all'].mean():8.2f}", flush=True)
     if not rows:
         raise SystemExit("no simulated sequence with pgo artifacts and truth.parquet: run `dvc repro pgo` first")
     df = pd.DataFrame(rows)
@@ -123,7 +157,10 @@ def main() -> None:
           "recording's in-motion densities (what the graph uses, pgo.imu_noise); `learned:<variant>` = that "
           "network's corrected IMU under its own learned densities, no bias subtracted (what the adaptive variants "
           "use); `... less mean`: that IMU less its mean error against the truth (what a constant bias state can "
-          "take from it). Consistent: mean 1. Command: `.venv/bin/python benchmarks/bench_imu_nees.py`.\n\n"
+          "take from it). horizon_s: the window, whole edges preintegrated at the true bias at its start; windows: "
+          "how many; rot_rms_mrad / rot_model_rms_mrad: the rotation error's rms and the model's sqrt(trace). "
+          "Consistent: mean 1. Command: `.venv/bin/python benchmarks/bench_imu_nees.py --horizons "
+          + " ".join(f"{h:g}" for h in args.horizons) + "`.\n\n"
           + df.to_markdown(index=False, floatfmt=".3g") + "\n")
     print(md)
     write_text(md, REPORTS / "bench_imu_nees.md")  # atomic, like every other benchmark's report
