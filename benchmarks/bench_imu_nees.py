@@ -9,8 +9,13 @@ left is the unit's noise, vibration and unmodelled errors) and its error against
 
     e = [Log(dR^T R_i^T R_j), R_i^T (v_j - v_i - g dt) - dv, R_i^T (p_j - p_i - v_i dt - g dt^2/2) - dp],
 
-is scored under two covariances (eq. 5): from the dataset's noise model as it is
-(datasets.<name>.imu_noise) and from that model raised to the recording's in-motion densities (what
+is scored under two covariances (eq. 5). The true bias is the one a bias state sees
+(io/bias_truth.read_effective_biases, as in the report's bias claim): the additive bias plus the
+g-sensitivity and the accelerometer's scale and misalignment acting on gravity at the recording's mean
+attitude, a constant no graph can tell from a bias (on the check preset's quadruped the g-sensitivity
+alone is 3.8 mrad/s, which over 5 s would read as rotation error). The covariances: from the
+dataset's noise model as it is (datasets.<name>.imu_noise) and from that model raised to the
+recording's in-motion densities (what
 the graph uses with pgo.imu_noise: recording; imu/in_motion.py), per block (rotation 3, velocity 3, position 3: each under its marginal
 covariance) and all 9. A consistent model reads near 1 (mean); > 1 is over-confident, < 1 conservative.
 
@@ -88,6 +93,7 @@ def main() -> None:
     from kiss_imu.imu import preintegrate_stream
     from kiss_imu.imu import in_motion_densities
     from kiss_imu.io.artifacts import write_text
+    from kiss_imu.io.bias_truth import ACCEL_BIAS_COLUMNS, GYRO_BIAS_COLUMNS, SIM_RECORD, read_effective_biases
     from kiss_imu.io.scans import read_imu
     from kiss_imu.model.network import infer_stream, load_model
 
@@ -110,7 +116,10 @@ def main() -> None:
         tr = truth.iloc[k]
         R = lie.quat_to_matrix(tr[["qx", "qy", "qz", "qw"]].to_numpy(np.float64))
         p, v = tr[["x", "y", "z"]].to_numpy(np.float64), tr[["vx", "vy", "vz"]].to_numpy(np.float64)
-        bias = tr[["bgx", "bgy", "bgz", "bax", "bay", "baz"]].to_numpy(np.float64)
+        effective = read_effective_biases(truth_file, truth_file.parent / SIM_RECORD)
+        if not np.array_equal(effective["t_ns"].to_numpy(np.int64), tt):
+            raise SystemExit(f"{truth_file}: expected time-sorted samples")
+        bias = effective.iloc[k][GYRO_BIAS_COLUMNS + ACCEL_BIAS_COLUMNS].to_numpy(np.float64)
         noise = _stage.imu_noise(params, seq)
         t_imu = imu["t_ns"].to_numpy(np.int64)
         gyro, acc = imu[["gx", "gy", "gz"]].to_numpy(np.float64), imu[["ax", "ay", "az"]].to_numpy(np.float64)
