@@ -11,7 +11,8 @@ sequences. Models go to a temporary directory; the pipeline's models/ are not to
 - velocity:  the truth's body-frame velocities, put in the labels' attitude (frames stay consistent);
 - relative:  the truth's relative pose of each interval, from the labelled start state;
 - pose:      the truth's attitudes and positions, the labels' body-frame velocities;
-- tilt:      the truth's roll and pitch under the labels' yaw, all else as labelled.
+- tilt:      the truth's roll and pitch under the labels' yaw, all else as labelled;
+- truth:     every state the truth's (the `supervised` network's labels, trained without its weights).
 
 A part whose swap brings the RPE to `supervised`'s is what the labels lack. This reads ground truth
 throughout: it diagnoses, it picks no default. Prints and writes reports/label_parts.md and .csv.
@@ -33,7 +34,7 @@ from scipy.spatial.transform import Rotation
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "stages"))
 
-PARTS = ("labelled", "velocity", "relative", "pose", "tilt")
+PARTS = ("labelled", "velocity", "relative", "pose", "tilt", "truth")
 
 
 def _body(R: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -69,10 +70,32 @@ def swap_part(labels, truth, part: str):
         s.v_i, s.v_j = _world(g.R_i, v_i), _world(g.R_j, v_j)
     elif part == "tilt":
         s.R_i, s.R_j = with_yaw_of(g.R_i, s.R_i), with_yaw_of(g.R_j, s.R_j)
+    elif part == "truth":
+        s.R_i, s.p_i, s.v_i, s.R_j, s.p_j, s.v_j = g.R_i, g.p_i, g.v_i, g.R_j, g.p_j, g.v_j
     elif part != "labelled":
         raise SystemExit(f"--parts {part!r}: expected some of {list(PARTS)}")
     s.usable = s.usable & g.usable
     return s
+
+
+def states_with(part: str, labelled_states):
+    """A stand-in for stages/train.py's `sequence_states` that swaps `part` (PARTS) of the states
+    `labelled_states` gives for the truth's at the same scan times."""
+    import layout
+
+    from kiss_imu.io.artifacts import read_frame_checked
+    from kiss_imu.train.dataset import GT_COLUMNS, ground_truth_states
+
+    def states(params, seq, variant):
+        st, src = labelled_states(params, seq, variant)
+        if st is None or part == "labelled":
+            return st, src
+        gt_file = layout.extract_dir(params, seq) / "gt.parquet"
+        if not gt_file.exists():
+            raise SystemExit(f"{seq}: no ground truth ({gt_file}); this benchmark needs the simulator's")
+        gt = read_frame_checked(gt_file, GT_COLUMNS, what="ground truth")
+        return swap_part(st, ground_truth_states(gt, st.t_i_ns, st.t_j_ns, where=str(gt_file)), part), src
+    return states
 
 
 def main() -> None:
@@ -86,26 +109,13 @@ def main() -> None:
     from seed_spread import unseen_rpe_mm
 
     from kiss_imu.config import load_params
-    from kiss_imu.io.artifacts import read_frame_checked, write_text
-    from kiss_imu.train.dataset import GT_COLUMNS, ground_truth_states
+    from kiss_imu.io.artifacts import write_text
 
     base = load_params(ROOT / "params.yaml")
     unknown = sorted(set(args.datasets) - set(base.dataset_names))
     if unknown:
         raise SystemExit(f"--datasets {unknown}: not in params.yaml; expected some of {base.dataset_names}")
     labelled_states = train_stage.sequence_states
-
-    def states_with(part):
-        def states(params, seq, variant):
-            st, src = labelled_states(params, seq, variant)
-            if st is None or part == "labelled":
-                return st, src
-            gt_file = layout.extract_dir(params, seq) / "gt.parquet"
-            if not gt_file.exists():
-                raise SystemExit(f"{seq}: no ground truth ({gt_file}); this benchmark needs the simulator's")
-            gt = read_frame_checked(gt_file, GT_COLUMNS, what="ground truth")
-            return swap_part(st, ground_truth_states(gt, st.t_i_ns, st.t_j_ns, where=str(gt_file)), part), src
-        return states
 
     rows = []
     with tempfile.TemporaryDirectory(prefix="label_parts.") as tmp:
@@ -114,7 +124,7 @@ def main() -> None:
             raw = {k: v for k, v in unseen_rpe_mm(base, dataset, None).items()
                    if not k.endswith(("_rare", "_common", "_rare_share"))}
             for part in args.parts:
-                train_stage.sequence_states = states_with(part)
+                train_stage.sequence_states = states_with(part, labelled_states)
                 for seed in args.seeds:
                     params = base.model_copy(update={"train": base.train.model_copy(update={"seed": seed})})
                     train_stage.main(params, [dataset, "plain"])

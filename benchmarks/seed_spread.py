@@ -13,6 +13,10 @@ are also split by how rare their motion is in the training set: an interval is "
 measured rotation rate |gyro| is above the training sequences' `--rare-quantile` (default 0.95)
 quantile of the same quantity over their RPE intervals. The rare and common means of both networks
 are reported side by side (measured IMU only: no ground truth picks the classes).
+
+`--labels truth` trains both on the simulator's truth instead of the pseudo-labels (every label
+state swapped, benchmarks/label_parts.py's part `truth`): whether balancing pays where the labels
+are exact, which separates the labels' quality on the rare motions from the weighting itself.
 """
 
 from __future__ import annotations
@@ -100,9 +104,12 @@ def main() -> None:
     ap.add_argument("--datasets", nargs="+", default=None, help="datasets to retrain (default: all of params.yaml)")
     ap.add_argument("--rare-quantile", type=float, default=0.95,
                     help="training-set quantile of the per-interval rotation rate above which an unseen interval is rare")
+    ap.add_argument("--labels", choices=("pseudo", "truth"), default="pseudo",
+                    help="what both networks train on: the pipeline's pseudo-labels or the simulator's truth")
     args = ap.parse_args()
     import layout
     import train as train_stage
+    from label_parts import states_with
     from kiss_imu.config import load_params
     from kiss_imu.io.artifacts import write_text
 
@@ -112,6 +119,9 @@ def main() -> None:
     if unknown:
         raise SystemExit(f"--datasets {unknown}: not in params.yaml; expected some of {base.dataset_names}")
     rows, weights_note = [], []
+    labelled_states = train_stage.sequence_states
+    if args.labels == "truth":
+        train_stage.sequence_states = states_with("truth", labelled_states)
     with tempfile.TemporaryDirectory(prefix="seed_spread.") as tmp:
         layout.MODELS = Path(tmp)  # retrained models stay out of the pipeline's models/
         for dataset in datasets:
@@ -135,6 +145,7 @@ def main() -> None:
                 print(f"{dataset} seed {seed}: plain {row['plain_mean_mm']:.3f} mm, gmm {row['gmm_mean_mm']:.3f} mm "
                       f"({row['gmm_minus_plain_pct']:+.1f} %); rare intervals {row['gmm_minus_plain_rare_pct']:+.1f} %, "
                       f"common {row['gmm_minus_plain_common_pct']:+.1f} %", flush=True)
+    train_stage.sequence_states = labelled_states
     df = pd.DataFrame(rows)
     summary = df.groupby("dataset").agg(plain_min=("plain_mean_mm", "min"), plain_max=("plain_mean_mm", "max"),
                                         gmm_min=("gmm_mean_mm", "min"), gmm_max=("gmm_mean_mm", "max"),
@@ -142,7 +153,8 @@ def main() -> None:
     summary["gmm_better"] = summary["gmm_better"].astype(str)  # a count: keep it out of floatfmt
     shares = ", ".join(f"{c[:-len('_rare_share')]} {100 * df[c].dropna().iloc[0]:.1f} %"
                        for c in df.columns if c.endswith("_rare_share"))
-    md = ("# plain vs gmm across training seeds (mean IMU-only RPE over unseen sequences, mm)\n\n"
+    md = (f"# plain vs gmm across training seeds (mean IMU-only RPE over unseen sequences, mm; trained on the "
+          f"{'pseudo-labels' if args.labels == 'pseudo' else 'truth'})\n\n"
           + df[["dataset", "seed", "plain_mean_mm", "gmm_mean_mm", "gmm_minus_plain_pct"]].to_markdown(index=False, floatfmt=".3f")
           + f"\n\nThe same split by motion: rare = intervals whose mean |gyro| is above the training sequences' "
           f"{args.rare_quantile:g} quantile (rare_rate_rad_s); share of rare intervals per unseen sequence: {shares}. "
@@ -151,7 +163,7 @@ def main() -> None:
                 "plain_common_mean_mm", "gmm_common_mean_mm", "gmm_minus_plain_common_pct"]].to_markdown(index=False, floatfmt=".3f")
           + "\n\nSpread per dataset (gmm_better: seeds where gmm < plain):\n\n" + summary.to_markdown(floatfmt=".3f")
           + f"\n\nReproduce: `.venv/bin/python benchmarks/seed_spread.py --seeds {' '.join(map(str, args.seeds))} "
-            f"--rare-quantile {args.rare_quantile:g}`\n")
+            f"--rare-quantile {args.rare_quantile:g} --labels {args.labels}`\n")
     print(md)
     write_text(md, ROOT / "reports" / "seed_spread.md")
     write_text(df.to_csv(index=False), ROOT / "reports" / "seed_spread.csv")

@@ -86,3 +86,11 @@ def test_labelled_changes_nothing_but_usability_and_an_unknown_part_is_refused(s
         np.testing.assert_array_equal(getattr(out, k), getattr(labels, k))
     with pytest.raises(SystemExit, match="expected some of"):
         lp.swap_part(copy.deepcopy(labels), truth, "bias")
+
+
+def test_truth_takes_every_state_and_keeps_the_truths_unusable_intervals_out(states):
+    labels, truth = states
+    out = lp.swap_part(copy.deepcopy(labels), truth, "truth")
+    for k in ("R_i", "v_i", "p_i", "R_j", "v_j", "p_j"):
+        np.testing.assert_array_equal(getattr(out, k), getattr(truth, k))
+    assert not out.usable[[3, 17]].any() and out.usable.sum() == N - 2
