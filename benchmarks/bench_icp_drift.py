@@ -246,12 +246,12 @@ def sequence_rows(params, seq: str, seed: int) -> list[dict]:
     return [{**r, **apes} for r in rows]
 
 
-def publish(name: str, md: str, frame) -> None:
-    """Print the benchmark's markdown with its reproduce line and write it and `frame` as
-    reports/<name>.md and .csv; the ground-truth benchmarks share it."""
+def publish(name: str, md: str, frame, args: str = "") -> None:
+    """Print the benchmark's markdown with its reproduce line (`args`: the command-line arguments it
+    ran with) and write it and `frame` as reports/<name>.md and .csv; the benchmarks share it."""
     from kiss_imu.io.artifacts import write_text
 
-    md += f"\n\nReproduce: `.venv/bin/python benchmarks/{name}.py`\n"
+    md += f"\n\nReproduce: `.venv/bin/python benchmarks/{name}.py{' ' + args if args else ''}`\n"
     print(md)
     write_text(md, ROOT / "reports" / f"{name}.md")
     write_text(frame.to_csv(index=False), ROOT / "reports" / f"{name}.csv")

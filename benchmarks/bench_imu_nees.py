@@ -10,7 +10,7 @@ left is the unit's noise, vibration and unmodelled errors) and its error against
     e = [Log(dR^T R_i^T R_j), R_i^T (v_j - v_i - g dt) - dv, R_i^T (p_j - p_i - v_i dt - g dt^2/2) - dp],
 
 is scored under two covariances (eq. 5). The true bias is the one a bias state sees
-(io/bias_truth.read_effective_biases, as in the report's bias claim): the additive bias plus the
+(the extract stage's bias_truth.parquet, io/bias_truth.py, as in the report's bias claim): the additive bias plus the
 g-sensitivity and the accelerometer's scale and misalignment acting on gravity at the recording's mean
 attitude, a constant no graph can tell from a bias (on the check preset's quadruped the g-sensitivity
 alone is 3.8 mrad/s, which over 5 s would read as rotation error). The covariances: from the
@@ -47,7 +47,6 @@ import pandas as pd
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "stages"))
-REPORTS = ROOT / "reports"
 
 
 def block_nees(e: np.ndarray, cov: np.ndarray) -> dict[str, np.ndarray]:
@@ -92,8 +91,8 @@ def main() -> None:
     from kiss_imu.config import load_params
     from kiss_imu.imu import preintegrate_stream
     from kiss_imu.imu import in_motion_densities
-    from kiss_imu.io.artifacts import write_text
-    from kiss_imu.io.bias_truth import ACCEL_BIAS_COLUMNS, GYRO_BIAS_COLUMNS, SIM_RECORD, read_effective_biases
+    from bench_icp_drift import publish
+    from kiss_imu.io.bias_truth import ACCEL_BIAS_COLUMNS, BIAS_TRUTH_FILE, GYRO_BIAS_COLUMNS
     from kiss_imu.io.scans import read_imu
     from kiss_imu.model.network import infer_stream, load_model
 
@@ -116,9 +115,10 @@ def main() -> None:
         tr = truth.iloc[k]
         R = lie.quat_to_matrix(tr[["qx", "qy", "qz", "qw"]].to_numpy(np.float64))
         p, v = tr[["x", "y", "z"]].to_numpy(np.float64), tr[["vx", "vy", "vz"]].to_numpy(np.float64)
-        effective = read_effective_biases(truth_file, truth_file.parent / SIM_RECORD)
+        # the extract stage's copy of the truth's biases, as a bias state sees them (one row per truth sample)
+        effective = pd.read_parquet(layout.extract_dir(params, seq) / BIAS_TRUTH_FILE)
         if not np.array_equal(effective["t_ns"].to_numpy(np.int64), tt):
-            raise SystemExit(f"{truth_file}: expected time-sorted samples")
+            raise SystemExit(f"{seq}: {BIAS_TRUTH_FILE} and {truth_file} disagree in their sample times: run `dvc repro extract`")
         bias = effective.iloc[k][GYRO_BIAS_COLUMNS + ACCEL_BIAS_COLUMNS].to_numpy(np.float64)
         noise = _stage.imu_noise(params, seq)
         t_imu = imu["t_ns"].to_numpy(np.int64)
@@ -168,12 +168,8 @@ def main() -> None:
           "use); `... less mean`: that IMU less its mean error against the truth (what a constant bias state can "
           "take from it). horizon_s: the window, whole edges preintegrated at the true bias at its start; windows: "
           "how many; rot_rms_mrad / rot_model_rms_mrad: the rotation error's rms and the model's sqrt(trace). "
-          "Consistent: mean 1. Command: `.venv/bin/python benchmarks/bench_imu_nees.py --horizons "
-          + " ".join(f"{h:g}" for h in args.horizons) + "`.\n\n"
-          + df.to_markdown(index=False, floatfmt=".3g") + "\n")
-    print(md)
-    write_text(md, REPORTS / "bench_imu_nees.md")  # atomic, like every other benchmark's report
-    write_text(df.to_csv(index=False), REPORTS / "bench_imu_nees.csv")
+          "Consistent: mean 1.\n\n" + df.to_markdown(index=False, floatfmt=".3g"))
+    publish("bench_imu_nees", md, df, "--horizons " + " ".join(f"{h:g}" for h in args.horizons))
 
 
 if __name__ == "__main__":

@@ -108,8 +108,8 @@ def main() -> None:
     import train as train_stage
     from seed_spread import unseen_rpe_mm
 
+    from bench_icp_drift import publish
     from kiss_imu.config import load_params
-    from kiss_imu.io.artifacts import write_text
 
     base = load_params(ROOT / "params.yaml")
     unknown = sorted(set(args.datasets) - set(base.dataset_names))
@@ -139,12 +139,9 @@ def main() -> None:
     md = ("# Which part of the pseudo-labels limits the networks (`plain`, IMU-only RPE on unseen sequences, mm)\n\n"
           "One part of the label states swapped for the simulator's truth (benchmarks/label_parts.py's "
           "docstring); vs_raw_pct: against the raw IMU.\n\n"
-          + df.to_markdown(index=False, floatfmt=".3f")
-          + f"\n\nReproduce: `.venv/bin/python benchmarks/label_parts.py --datasets {' '.join(args.datasets)} "
-            f"--seeds {' '.join(map(str, args.seeds))} --parts {' '.join(args.parts)}`\n")
-    print(md)
-    write_text(md, ROOT / "reports" / "label_parts.md")
-    write_text(df.to_csv(index=False), ROOT / "reports" / "label_parts.csv")
+          + df.to_markdown(index=False, floatfmt=".3f"))
+    publish("label_parts", md, df, f"--datasets {' '.join(args.datasets)} --seeds {' '.join(map(str, args.seeds))} "
+                                   f"--parts {' '.join(args.parts)}")
 
 
 if __name__ == "__main__":

@@ -109,9 +109,9 @@ def main() -> None:
     args = ap.parse_args()
     import layout
     import train as train_stage
+    from bench_icp_drift import publish
     from label_parts import states_with
     from kiss_imu.config import load_params
-    from kiss_imu.io.artifacts import write_text
 
     base = load_params(ROOT / "params.yaml")
     datasets = args.datasets or base.dataset_names
@@ -161,12 +161,9 @@ def main() -> None:
           f"How the gmm stage weighs the training windows above the same rate: {'; '.join(weights_note)}.\n\n"
           + df[["dataset", "seed", "rare_rate_rad_s", "plain_rare_mean_mm", "gmm_rare_mean_mm", "gmm_minus_plain_rare_pct",
                 "plain_common_mean_mm", "gmm_common_mean_mm", "gmm_minus_plain_common_pct"]].to_markdown(index=False, floatfmt=".3f")
-          + "\n\nSpread per dataset (gmm_better: seeds where gmm < plain):\n\n" + summary.to_markdown(floatfmt=".3f")
-          + f"\n\nReproduce: `.venv/bin/python benchmarks/seed_spread.py --seeds {' '.join(map(str, args.seeds))} "
-            f"--rare-quantile {args.rare_quantile:g} --labels {args.labels}`\n")
-    print(md)
-    write_text(md, ROOT / "reports" / "seed_spread.md")
-    write_text(df.to_csv(index=False), ROOT / "reports" / "seed_spread.csv")
+          + "\n\nSpread per dataset (gmm_better: seeds where gmm < plain):\n\n" + summary.to_markdown(floatfmt=".3f"))
+    publish("seed_spread", md, df, f"--seeds {' '.join(map(str, args.seeds))} --rare-quantile {args.rare_quantile:g} "
+                                   f"--labels {args.labels}" + (f" --datasets {' '.join(args.datasets)}" if args.datasets else ""))
 
 
 if __name__ == "__main__":
